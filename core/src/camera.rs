@@ -142,7 +142,10 @@ impl CameraModel {
         let [cx, cy] = c
             .principal_px
             .unwrap_or([c.width as f64 / 2.0, c.height as f64 / 2.0]);
-        for (field, v, max) in [("principal_px[0]", cx, c.width), ("principal_px[1]", cy, c.height)] {
+        for (field, v, max) in [
+            ("principal_px[0]", cx, c.width),
+            ("principal_px[1]", cy, c.height),
+        ] {
             if !(v.is_finite() && v >= 0.0 && v <= max as f64) {
                 return Err(CameraError::OutOfRange {
                     field,
@@ -210,7 +213,17 @@ impl CameraModel {
 
     /// Intrinsic matrix K.
     pub fn k(&self) -> Matrix3<f64> {
-        Matrix3::new(self.focal_px, 0.0, self.cx, 0.0, self.focal_px, self.cy, 0.0, 0.0, 1.0)
+        Matrix3::new(
+            self.focal_px,
+            0.0,
+            self.cx,
+            0.0,
+            self.focal_px,
+            self.cy,
+            0.0,
+            0.0,
+            1.0,
+        )
     }
 
     /// Project a point in the camera frame to pixel coordinates, applying
@@ -316,7 +329,10 @@ mod tests {
     #[test]
     fn project_and_ray_are_inverse_with_distortion() {
         let mut c = cam();
-        c.distortion = Distortion { k1: -0.12, k2: 0.03 };
+        c.distortion = Distortion {
+            k1: -0.12,
+            k2: 0.03,
+        };
         let p = Vector3::new(1.3, -0.7, 4.0);
         let px = c.project(&p).unwrap();
         let r = c.ray(px.x, px.y);
@@ -352,17 +368,30 @@ mod tests {
         };
         let mut c = base.clone();
         c.width = 0;
-        assert!(CameraModel::from_config(&c).unwrap_err().to_string().contains("width"));
+        assert!(CameraModel::from_config(&c)
+            .unwrap_err()
+            .to_string()
+            .contains("width"));
         let mut c = base.clone();
         c.hfov_deg = Some(60.0);
-        assert_eq!(CameraModel::from_config(&c).unwrap_err(), CameraError::FocalLength);
+        assert_eq!(
+            CameraModel::from_config(&c).unwrap_err(),
+            CameraError::FocalLength
+        );
         let mut c = base.clone();
         c.focal_px = Some(f64::NAN);
-        assert!(CameraModel::from_config(&c).unwrap_err().to_string().contains("focal_px"));
+        assert!(CameraModel::from_config(&c)
+            .unwrap_err()
+            .to_string()
+            .contains("focal_px"));
         let mut c = base;
         c.principal_px = Some([700.0, 10.0]);
-        assert!(CameraModel::from_config(&c).unwrap_err().to_string().contains("principal_px[0]"));
-        let err = toml::from_str::<CameraConfig>("width = 640\nheight = 480\nfocal = 3").unwrap_err();
+        assert!(CameraModel::from_config(&c)
+            .unwrap_err()
+            .to_string()
+            .contains("principal_px[0]"));
+        let err =
+            toml::from_str::<CameraConfig>("width = 640\nheight = 480\nfocal = 3").unwrap_err();
         assert!(err.to_string().contains("focal"));
     }
 }

@@ -1,0 +1,361 @@
+//! The row detector: from one downward camera frame to the PV row under the
+//! vehicle and its mid-line (seed thesis, chapters 2 and 3.2).
+//!
+//! Pipeline: grey level -> Gaussian 5x5 -> Sobel -> non-maximum suppression
+//! -> hysteresis with Otsu thresholds ([`canny`]) -> gradient-directed Hough
+//! transform and line fitting ([`hough`]) -> dominant orientation, pairing of
+//! edges into rows ([`rows`]) -> the target row nearest the image centre.
+//! [`RowTracker`] keeps the same row across frames. A [`Detector`] owns every
+//! buffer, so a steady stream of same-sized frames allocates nothing.
+
+pub mod canny;
+pub mod hough;
+pub mod load;
+pub mod overlay;
+pub mod rows;
+pub mod tracker;
+
+pub use canny::OtsuOn;
+pub use hough::{EdgeLine, HoughConfig};
+pub use rows::{RowConfig, RowInView};
+pub use tracker::{RowTracker, TrackerConfig};
+
+use image::{DynamicImage, GrayImage};
+use serde::{Deserialize, Serialize};
+
+/// Everything that tunes the detector; every field has a default chosen on
+/// the rendered test set (docs/vision.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorConfig {
+    /// Hysteresis low threshold as a fraction of the high one, in [0.4, 0.5]
+    /// per the seed (accepted in [0.1, 0.9]).
+    pub k_low: f32,
+    pub otsu_on: OtsuOn,
+    pub hough: HoughConfig,
+    /// Edge pixels within this distance of a Hough peak refine it, pixels.
+    pub fit_band_px: f32,
+    /// ... and within this angle of its orientation, degrees.
+    pub fit_dir_tol_deg: f32,
+    pub rows: RowConfig,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            k_low: 0.4,
+            otsu_on: OtsuOn::Gradient,
+            hough: HoughConfig::default(),
+            fit_band_px: 2.5,
+            fit_dir_tol_deg: 6.0,
+            rows: RowConfig::default(),
+        }
+    }
+}
+
+/// A configuration value outside the range the detector works in.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("detector config: {field} must be {what}, got {value}")]
+pub struct ConfigError {
+    pub field: &'static str,
+    pub what: &'static str,
+    pub value: f64,
+}
+
+impl DetectorConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let check = |field, ok: bool, what, value: f32| {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigError {
+                    field,
+                    what,
+                    value: value as f64,
+                })
+            }
+        };
+        let h = &self.hough;
+        let r = &self.rows;
+        check(
+            "k_low",
+            (0.1..=0.9).contains(&self.k_low),
+            "in [0.1, 0.9]",
+            self.k_low,
+        )?;
+        check(
+            "hough.theta_res_deg",
+            (0.05..=5.0).contains(&h.theta_res_deg),
+            "in [0.05, 5]",
+            h.theta_res_deg,
+        )?;
+        check(
+            "hough.rho_res_px",
+            (0.25..=8.0).contains(&h.rho_res_px),
+            "in [0.25, 8]",
+            h.rho_res_px,
+        )?;
+        check(
+            "hough.window_deg",
+            (0.0..=90.0).contains(&h.window_deg),
+            "in [0, 90]",
+            h.window_deg,
+        )?;
+        check(
+            "hough.min_votes_frac",
+            (0.01..=2.0).contains(&h.min_votes_frac),
+            "in [0.01, 2]",
+            h.min_votes_frac,
+        )?;
+        check(
+            "hough.max_peaks",
+            (1..=1000).contains(&h.max_peaks),
+            "in [1, 1000]",
+            h.max_peaks as f32,
+        )?;
+        check(
+            "fit_band_px",
+            (0.5..=20.0).contains(&self.fit_band_px),
+            "in [0.5, 20]",
+            self.fit_band_px,
+        )?;
+        check(
+            "fit_dir_tol_deg",
+            (0.5..=45.0).contains(&self.fit_dir_tol_deg),
+            "in [0.5, 45]",
+            self.fit_dir_tol_deg,
+        )?;
+        check(
+            "rows.orientation_tol_deg",
+            (0.1..=45.0).contains(&r.orientation_tol_deg),
+            "in [0.1, 45]",
+            r.orientation_tol_deg,
+        )?;
+        check(
+            "rows.min_width_frac",
+            r.min_width_frac >= 0.0 && r.min_width_frac < r.max_width_frac,
+            "at least 0 and below rows.max_width_frac",
+            r.min_width_frac,
+        )?;
+        check(
+            "rows.max_width_frac",
+            r.max_width_frac <= 1.0,
+            "at most 1",
+            r.max_width_frac,
+        )?;
+        check(
+            "rows.min_confidence",
+            (0.0..=1.0).contains(&r.min_confidence),
+            "in [0, 1]",
+            r.min_confidence,
+        )?;
+        Ok(())
+    }
+}
+
+/// What one frame showed. Borrowed from the [`Detector`] that made it.
+#[derive(Debug, Clone, Default)]
+pub struct Detection {
+    pub width: u32,
+    pub height: u32,
+    /// Rows in view, left to right.
+    pub rows: Vec<RowInView>,
+    /// Index in `rows` of the row nearest the image centre.
+    pub target: Option<usize>,
+    /// Every straight edge found, before grouping (for overlays and tuning).
+    pub lines: Vec<EdgeLine>,
+    pub edge_pixels: usize,
+    pub thresholds: (u16, u16),
+}
+
+impl Detection {
+    pub fn target_row(&self) -> Option<&RowInView> {
+        self.target.map(|i| &self.rows[i])
+    }
+}
+
+/// The row detector, with all its buffers. Reuse one per camera.
+#[derive(Debug, Default)]
+pub struct Detector {
+    cfg: DetectorConfig,
+    gray: GrayImage,
+    edges: canny::EdgeStage,
+    hough: hough::Hough,
+    grouper: rows::RowGrouper,
+    out: Detection,
+}
+
+impl Detector {
+    pub fn new(cfg: DetectorConfig) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            ..Default::default()
+        })
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.cfg
+    }
+
+    /// Detect on any decoded image: RGB (luminance), 8-bit grey, 16-bit
+    /// grey (radiometric thermal, stretched to 8 bits) or a thermal palette
+    /// image (its luminance is monotonic enough in temperature).
+    pub fn detect_image(&mut self, img: &DynamicImage) -> &Detection {
+        let mut gray = std::mem::take(&mut self.gray);
+        load::to_gray_into(img, &mut gray);
+        self.detect_gray(&gray);
+        self.gray = gray;
+        &self.out
+    }
+
+    /// Detect on a grey image.
+    pub fn detect_gray(&mut self, gray: &GrayImage) -> &Detection {
+        let (w, h) = (gray.width() as usize, gray.height() as usize);
+        let out = &mut self.out;
+        out.width = w as u32;
+        out.height = h as u32;
+        out.rows.clear();
+        out.lines.clear();
+        out.target = None;
+        out.edge_pixels = 0;
+        if w < 8 || h < 8 {
+            return out;
+        }
+        self.edges
+            .run(gray.as_raw(), w, h, self.cfg.k_low, self.cfg.otsu_on);
+        out.edge_pixels = self.edges.edges.len();
+        out.thresholds = (self.edges.low, self.edges.high);
+        self.hough.run(&self.cfg.hough, &self.edges.edges, w, h);
+        hough::refine_peaks(
+            &self.hough,
+            &self.edges.edges,
+            self.cfg.fit_band_px,
+            self.cfg.fit_dir_tol_deg,
+            &mut out.lines,
+        );
+        let g = rows::Gray {
+            px: &self.edges.blurred,
+            width: w,
+            height: h,
+        };
+        self.grouper
+            .run(&self.cfg.rows, &out.lines, &self.hough, &g);
+        out.rows.extend_from_slice(&self.grouper.rows);
+        out.target = self.grouper.nearest_centre();
+        out
+    }
+
+    /// The last result.
+    pub fn last(&self) -> &Detection {
+        &self.out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Luma;
+
+    /// A synthetic frame: a bright band between two straight edges on a dark
+    /// ground, with the given mid-line x at the middle row and angle.
+    pub(crate) fn band_image(
+        w: u32,
+        h: u32,
+        x_mid: f32,
+        angle_deg: f32,
+        width: f32,
+        bright: bool,
+    ) -> GrayImage {
+        let (s, c) = angle_deg.to_radians().sin_cos();
+        let (fg, bg) = if bright { (200u8, 60u8) } else { (50u8, 170u8) };
+        GrayImage::from_fn(w, h, |x, y| {
+            // Distance across the band, sampled 4x4 for anti-aliasing.
+            let mut acc = 0f32;
+            for sy in 0..4 {
+                for sx in 0..4 {
+                    let px = x as f32 + (sx as f32 + 0.5) / 4.0;
+                    let py = y as f32 + (sy as f32 + 0.5) / 4.0;
+                    // Line direction (sin a, -cos a); normal (cos a, sin a).
+                    let d = (px - x_mid) * c + (py - h as f32 / 2.0) * s;
+                    // Along the band: module frames every 30 px, 2 px wide.
+                    let t = -(px - x_mid) * s + (py - h as f32 / 2.0) * c;
+                    let frame = t.rem_euclid(30.0) < 2.0;
+                    let v = if d.abs() > width / 2.0 {
+                        bg
+                    } else if frame {
+                        (fg as u16 + bg as u16) as u8 / 2
+                    } else {
+                        fg
+                    };
+                    acc += v as f32;
+                }
+            }
+            Luma([(acc / 16.0).round() as u8])
+        })
+    }
+
+    #[test]
+    fn a_two_edge_band_gives_its_mid_line() {
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        for (x, a, wd, bright) in [
+            (300.5f32, 0.0f32, 80.0f32, true),
+            (350.2, -12.4, 60.0, false),
+            (280.0, 25.0, 100.0, true),
+        ] {
+            let img = band_image(640, 480, x, a, wd, bright);
+            let d = det.detect_gray(&img);
+            let row = d
+                .target_row()
+                .unwrap_or_else(|| panic!("no row for {x} {a}: {d:?}"));
+            assert!(
+                (row.midline.x_px - x as f64).abs() < 0.5,
+                "x {x}: {:?}",
+                row.midline
+            );
+            assert!(
+                (row.midline.angle_deg - a as f64).abs() < 0.2,
+                "angle {a}: {:?}",
+                row.midline
+            );
+            assert!(
+                (row.width_px - wd).abs() < 1.5,
+                "width {wd}: {}",
+                row.width_px
+            );
+            assert_eq!(row.contrast > 0.0, bright);
+            assert!(row.confidence > 0.5);
+        }
+    }
+
+    #[test]
+    fn a_flat_or_tiny_frame_has_no_row() {
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        let d = det.detect_gray(&GrayImage::from_pixel(320, 240, Luma([90])));
+        assert!(d.target.is_none() && d.rows.is_empty());
+        let d = det.detect_gray(&GrayImage::from_pixel(1, 1, Luma([90])));
+        assert!(d.target.is_none());
+    }
+
+    #[test]
+    fn a_single_edge_is_not_a_row() {
+        let img = GrayImage::from_fn(320, 240, |x, _| Luma([if x < 150 { 40 } else { 190 }]));
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        assert!(det.detect_gray(&img).target.is_none());
+    }
+
+    #[test]
+    fn bad_config_is_refused_with_the_field() {
+        let mut c = DetectorConfig::default();
+        c.k_low = 1.5;
+        assert_eq!(Detector::new(c).unwrap_err().field, "k_low");
+        let mut c = DetectorConfig::default();
+        c.hough.theta_res_deg = 0.0;
+        assert!(Detector::new(c)
+            .unwrap_err()
+            .to_string()
+            .contains("hough.theta_res_deg"));
+        let err = toml::from_str::<DetectorConfig>("k_lo = 0.4").unwrap_err();
+        assert!(err.to_string().contains("k_lo"));
+    }
+}

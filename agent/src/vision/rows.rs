@@ -1,0 +1,489 @@
+//! From straight edges to PV rows: keep the dominant orientation, pair
+//! parallel edges into bands and keep the bands that look like rows.
+//!
+//! A row is a band between two long parallel edges of opposite polarity
+//! (ground -> panel -> ground), whose interior is uniform and differs from
+//! the ground on both sides. Module-frame lines across a row and roads or
+//! fences at other angles fall out with the orientation filter; frame lines
+//! *along* a row (two modules across) fail the test that the interior
+//! differs from what lies beyond each edge.
+
+use super::hough::{line_to_midline, EdgeLine, Hough};
+use rowpilot_core::MidLine;
+use std::f32::consts::PI;
+
+/// Parameters of the row grouping.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RowConfig {
+    /// Lines within this angle of the dominant orientation are row-edge
+    /// candidates, degrees (perspective from 6 degrees of tilt bends
+    /// parallel rows by up to ~3 degrees across the frame).
+    pub orientation_tol_deg: f32,
+    /// Row width bounds, as fractions of the image width.
+    pub min_width_frac: f32,
+    pub max_width_frac: f32,
+    /// Minimum row width in pixels whatever the image size.
+    pub min_width_px: f32,
+    /// Minimum grey-level difference between the row and the ground on
+    /// each side.
+    pub min_contrast: f32,
+    /// Minimum length both edges are seen together, fraction of the image
+    /// height.
+    pub min_overlap_frac: f32,
+    /// A detection below this confidence is reported as no row.
+    pub min_confidence: f32,
+}
+
+impl Default for RowConfig {
+    fn default() -> Self {
+        Self {
+            orientation_tol_deg: 4.0,
+            min_width_frac: 0.02,
+            max_width_frac: 0.7,
+            min_width_px: 6.0,
+            min_contrast: 8.0,
+            min_overlap_frac: 0.3,
+            min_confidence: 0.3,
+        }
+    }
+}
+
+/// A PV row seen in the image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RowInView {
+    pub midline: MidLine,
+    /// The two edges, left then right along the common normal.
+    pub left: EdgeLine,
+    pub right: EdgeLine,
+    pub left_midline: Option<MidLine>,
+    pub right_midline: Option<MidLine>,
+    /// Width across the row at the image's middle row, pixels.
+    pub width_px: f32,
+    /// Mean grey level inside the row minus outside (negative: dark row).
+    pub contrast: f32,
+    /// Perpendicular distance from the image centre to the mid-line.
+    pub centre_distance_px: f32,
+    pub confidence: f32,
+}
+
+/// Sampling access to the blurred grey image.
+pub struct Gray<'a> {
+    pub px: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Gray<'_> {
+    /// Grey level at centred coordinates, `None` outside the image.
+    #[inline]
+    fn at(&self, xc: f32, yc: f32) -> Option<f32> {
+        let x = xc + self.width as f32 / 2.0;
+        let y = yc + self.height as f32 / 2.0;
+        if x < 0.0 || y < 0.0 || x >= self.width as f32 || y >= self.height as f32 {
+            return None;
+        }
+        Some(self.px[y as usize * self.width + x as usize] as f32)
+    }
+}
+
+/// Up to two orientations (theta in [0, pi)) around which the long edges
+/// lie, strongest first: a circular vote over the lines, each weighted by
+/// its support times its length, so that the many short module frames
+/// across a row weigh less than the two long edges along it. The second
+/// candidate lies well away from the first (a road, a fence, or the frames).
+pub fn dominant_thetas(lines: &[EdgeLine], tol: f32) -> [Option<f32>; 2] {
+    let vote = |centre: f32| {
+        let (mut w, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
+        for b in lines {
+            if angle_diff(centre, b.theta).abs() <= tol {
+                let wt = b.support as f32 * b.length();
+                w += wt;
+                // Average on the doubled angle so 0 and pi agree.
+                sx += wt * (2.0 * b.theta).cos();
+                sy += wt * (2.0 * b.theta).sin();
+            }
+        }
+        (w, (0.5 * sy.atan2(sx)).rem_euclid(PI))
+    };
+    let mut first: Option<(f32, f32)> = None;
+    for a in lines {
+        let v = vote(a.theta);
+        if first.is_none_or(|(bw, _)| v.0 > bw) {
+            first = Some(v);
+        }
+    }
+    let Some((_, t1)) = first else {
+        return [None, None];
+    };
+    let mut second: Option<(f32, f32)> = None;
+    for a in lines {
+        if angle_diff(a.theta, t1).abs() <= 3.0 * tol {
+            continue;
+        }
+        let v = vote(a.theta);
+        if second.is_none_or(|(bw, _)| v.0 > bw) {
+            second = Some(v);
+        }
+    }
+    [Some(t1), second.map(|(_, t)| t)]
+}
+
+/// Signed difference a - b of two line orientations, in (-pi/2, pi/2].
+pub fn angle_diff(a: f32, b: f32) -> f32 {
+    let mut d = (a - b).rem_euclid(PI);
+    if d > PI / 2.0 {
+        d -= PI;
+    }
+    d
+}
+
+/// A line re-expressed with its normal on the side of `theta_ref`, so that
+/// parallel lines can be ordered by rho.
+fn aligned(l: &EdgeLine, theta_ref: f32) -> EdgeLine {
+    let d = l.theta - theta_ref;
+    if d.abs() > PI / 2.0 {
+        let shift = if d > 0.0 { -PI } else { PI };
+        EdgeLine {
+            theta: l.theta + shift,
+            rho: -l.rho,
+            polarity: -l.polarity,
+            t_min: -l.t_max,
+            t_max: -l.t_min,
+            ..*l
+        }
+    } else {
+        *l
+    }
+}
+
+/// Where the normal through point `m` (direction `n`) meets line `l`, as
+/// the signed distance from `m`.
+#[inline]
+fn cross_at(l: &EdgeLine, m: (f32, f32), n: (f32, f32)) -> f32 {
+    let (c, s) = (l.theta.cos(), l.theta.sin());
+    let denom = c * n.0 + s * n.1;
+    (l.rho - (c * m.0 + s * m.1)) / denom
+}
+
+struct BandStats {
+    contrast: f32,
+    side_min: f32,
+    nonuniform: f32,
+}
+
+/// Mean grey levels inside the band between `a` and `b` and just outside
+/// each edge, sampled along the part of the mid-line where both edges are
+/// seen.
+fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<BandStats> {
+    let th = 0.5 * (a.theta + b.theta);
+    let (s, c) = th.sin_cos();
+    let n = (c, s);
+    let rho = 0.5 * (a.rho + b.rho);
+    const ALONG: usize = 24;
+    const FRACS: [f32; 5] = [0.2, 0.35, 0.5, 0.65, 0.8];
+    let mut inner = [0f32; 5];
+    let mut inner_n = 0f32;
+    let (mut left, mut right, mut ln, mut rn) = (0f32, 0f32, 0f32, 0f32);
+    for i in 0..ALONG {
+        let t = t0 + (t1 - t0) * (i as f32 + 0.5) / ALONG as f32;
+        let m = (rho * c - t * s, rho * s + t * c);
+        let sa = cross_at(a, m, n);
+        let sb = cross_at(b, m, n);
+        let w = sb - sa;
+        if w <= 2.0 {
+            continue;
+        }
+        let mut vals = [0f32; 5];
+        let mut seen = true;
+        for (v, f) in vals.iter_mut().zip(FRACS) {
+            let d = sa + f * w;
+            match g.at(m.0 + d * n.0, m.1 + d * n.1) {
+                Some(x) => *v = x,
+                None => seen = false,
+            }
+        }
+        if seen {
+            for (acc, x) in inner.iter_mut().zip(vals) {
+                *acc += x;
+            }
+            inner_n += 1.0;
+        }
+        // Outside: a guard of a few pixels past the edge blur, then a strip.
+        let gap = (0.2 * w).clamp(2.5, 10.0);
+        for k in [1.0f32, 2.0] {
+            if let Some(v) = g.at(m.0 + (sa - gap * k) * n.0, m.1 + (sa - gap * k) * n.1) {
+                left += v;
+                ln += 1.0;
+            }
+            if let Some(v) = g.at(m.0 + (sb + gap * k) * n.0, m.1 + (sb + gap * k) * n.1) {
+                right += v;
+                rn += 1.0;
+            }
+        }
+    }
+    if inner_n < 6.0 || ln + rn < 6.0 {
+        return None;
+    }
+    for v in &mut inner {
+        *v /= inner_n;
+    }
+    let mean_in = inner.iter().sum::<f32>() / 5.0;
+    let side = |sum: f32, cnt: f32| {
+        if cnt >= 3.0 {
+            Some(mean_in - sum / cnt)
+        } else {
+            None
+        }
+    };
+    let (cl, cr) = (side(left, ln), side(right, rn));
+    let (contrast, side_min) = match (cl, cr) {
+        (Some(l), Some(r)) if l.signum() == r.signum() => (0.5 * (l + r), l.abs().min(r.abs())),
+        (Some(_), Some(_)) => (0.0, 0.0),
+        // A row at the image border: only one side is seen.
+        (Some(x), None) | (None, Some(x)) => (x, 0.75 * x.abs()),
+        (None, None) => return None,
+    };
+    let spread = inner.iter().cloned().fold(f32::MIN, f32::max)
+        - inner.iter().cloned().fold(f32::MAX, f32::min);
+    Some(BandStats {
+        contrast,
+        side_min,
+        nonuniform: spread / contrast.abs().max(1.0),
+    })
+}
+
+/// Candidate pairs, their score and the chosen rows, reused across frames.
+#[derive(Debug, Default)]
+pub struct RowGrouper {
+    aligned: Vec<EdgeLine>,
+    pairs: Vec<Candidate>,
+    /// Prefix sums, over the offset across the rows, of the edge pixels whose
+    /// gradient runs along the rows (module frames across a row).
+    cross_edges: Vec<u32>,
+    chosen: [Vec<RowInView>; 2],
+    widths: Vec<f32>,
+    best: Vec<RowInView>,
+    pub rows: Vec<RowInView>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    score: f32,
+    /// Edge pixels across the row per pixel of band area.
+    cross_density: f32,
+    row: RowInView,
+}
+
+impl RowGrouper {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Group `lines` into rows; the rows, ordered left to right by `x_px`,
+    /// are left in `self.rows`. Both candidate orientations are tried and
+    /// the one whose rows score higher wins.
+    pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], hough: &Hough, gray: &Gray) {
+        self.best.clear();
+        let mut best_score = 0.0;
+        let tol = cfg.orientation_tol_deg.to_radians();
+        for theta in dominant_thetas(lines, tol).into_iter().flatten() {
+            let score = self.group_at(theta, cfg, lines, hough, gray);
+            if score > best_score {
+                best_score = score;
+                std::mem::swap(&mut self.best, &mut self.rows);
+            }
+        }
+        std::mem::swap(&mut self.best, &mut self.rows);
+    }
+
+    /// Rows among the lines within tolerance of orientation `theta`, into
+    /// `self.rows`; returns their total score.
+    fn group_at(
+        &mut self,
+        theta: f32,
+        cfg: &RowConfig,
+        lines: &[EdgeLine],
+        hough: &Hough,
+        gray: &Gray,
+    ) -> f32 {
+        self.rows.clear();
+        self.pairs.clear();
+        self.aligned.clear();
+        let (w, h) = (gray.width as f32, gray.height as f32);
+        let tol = cfg.orientation_tol_deg.to_radians();
+        self.aligned.extend(
+            lines
+                .iter()
+                .filter(|l| angle_diff(l.theta, theta).abs() <= tol)
+                .map(|l| aligned(l, theta)),
+        );
+        self.aligned.sort_by(|a, b| a.rho.total_cmp(&b.rho));
+        self.count_cross_edges(theta, hough, w, h);
+        let min_w = (cfg.min_width_frac * w).max(cfg.min_width_px);
+        let max_w = cfg.max_width_frac * w;
+        let min_overlap = cfg.min_overlap_frac * h;
+        for i in 0..self.aligned.len() {
+            for j in i + 1..self.aligned.len() {
+                let (a, b) = (&self.aligned[i], &self.aligned[j]);
+                let width = b.rho - a.rho;
+                if width < min_w {
+                    continue;
+                }
+                if width > max_w {
+                    break;
+                }
+                // Ground -> row -> ground: the grey level changes one way
+                // at one edge and back at the other.
+                if a.polarity == b.polarity {
+                    continue;
+                }
+                let (t0, t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
+                if t1 - t0 < min_overlap {
+                    continue;
+                }
+                let Some(st) = band_stats(a, b, t0, t1, gray) else {
+                    continue;
+                };
+                // The edges' polarity must agree with the band's contrast.
+                let bright = st.contrast > 0.0;
+                if (a.polarity > 0) != bright || st.side_min < cfg.min_contrast {
+                    continue;
+                }
+                let contrast_q = (st.side_min / 40.0).min(1.0);
+                let cover_q = (a.coverage * b.coverage).sqrt();
+                let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
+                let uniform_q = (1.0 - 0.5 * st.nonuniform).clamp(0.0, 1.0);
+                let conf =
+                    (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q).clamp(0.0, 1.0);
+                let th = 0.5 * (a.theta + b.theta);
+                let rho = 0.5 * (a.rho + b.rho);
+                let Some(midline) = line_to_midline(th, rho, gray.width as u32, gray.height as u32)
+                else {
+                    continue;
+                };
+                let row = RowInView {
+                    midline,
+                    left: *a,
+                    right: *b,
+                    left_midline: a.midline(gray.width as u32, gray.height as u32),
+                    right_midline: b.midline(gray.width as u32, gray.height as u32),
+                    width_px: width,
+                    contrast: st.contrast,
+                    centre_distance_px: rho.abs(),
+                    confidence: conf,
+                };
+                let cross = self.cross_between(a.rho + 2.0, b.rho - 2.0);
+                let cross_density = cross as f32 / ((width - 4.0).max(1.0) * (t1 - t0));
+                self.pairs.push(Candidate {
+                    score: conf * st.side_min.min(60.0),
+                    cross_density,
+                    row,
+                });
+            }
+        }
+        // Best bands first; a band may not overlap one already taken. Bright
+        // and dark bands are chosen apart: between two bright rows lies a
+        // dark strip of ground with the same two edges, so a frame's rows are
+        // the bright bands or the dark ones, never both.
+        self.pairs.sort_by(|a, b| b.score.total_cmp(&a.score));
+        let mut stats = [(0f32, 0f32, 0f32); 2]; // (score, cross density, count)
+        for (k, bright) in [(0usize, true), (1, false)] {
+            self.chosen[k].clear();
+            for c in &self.pairs {
+                let row = &c.row;
+                if (row.contrast > 0.0) != bright || row.confidence < cfg.min_confidence {
+                    continue;
+                }
+                let (lo, hi) = (row.left.rho, row.right.rho);
+                let overlaps = self.chosen[k]
+                    .iter()
+                    .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0);
+                if !overlaps {
+                    self.chosen[k].push(*row);
+                    stats[k].0 += c.score;
+                    stats[k].1 += c.cross_density;
+                    stats[k].2 += 1.0;
+                }
+            }
+        }
+        let density = |k: usize| stats[k].1 / stats[k].2.max(1.0);
+        let pick = if stats[1].2 == 0.0 {
+            0
+        } else if stats[0].2 == 0.0 {
+            1
+        } else if density(0) > 1.5 * density(1) + 1e-3 {
+            // PV rows carry module frames across them; ground does not.
+            0
+        } else if density(1) > 1.5 * density(0) + 1e-3 {
+            1
+        } else if stats[0].0 >= stats[1].0 {
+            0
+        } else {
+            1
+        };
+        self.rows.extend_from_slice(&self.chosen[pick]);
+        // Rows of one plant share a width: a band far from the others' width
+        // (a row merged with its shadow, a road) loses confidence.
+        if self.rows.len() >= 3 {
+            self.widths.clear();
+            self.widths.extend(self.rows.iter().map(|r| r.width_px));
+            self.widths.sort_by(f32::total_cmp);
+            let med = self.widths[self.widths.len() / 2];
+            for r in &mut self.rows {
+                let ratio = r.width_px / med;
+                if !(0.7..=1.4).contains(&ratio) {
+                    r.confidence *= 0.6;
+                }
+            }
+        }
+        self.rows
+            .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
+        stats[pick].0
+    }
+
+    /// Histogram, over the offset along the rows' common normal, of the edge
+    /// pixels whose gradient runs along the rows (within 12 degrees).
+    fn count_cross_edges(&mut self, theta: f32, hough: &Hough, w: f32, h: f32) {
+        let half = ((w * w + h * h).sqrt() / 2.0).ceil() as usize + 2;
+        self.cross_edges.clear();
+        self.cross_edges.resize(2 * half + 2, 0);
+        let n = hough.n_theta() as i32;
+        let step = hough.theta_step();
+        let t_along = (((theta + PI / 2.0) % PI / step).round() as i32).rem_euclid(n);
+        let tol = (12f32.to_radians() / step).round() as i32;
+        let (c, s) = (theta.cos(), theta.sin());
+        for i in 0..hough.votes_t.len() {
+            let dt = (hough.votes_t[i] as i32 - t_along).rem_euclid(n);
+            if dt.min(n - dt) > tol {
+                continue;
+            }
+            let r = hough.votes_x[i] * c + hough.votes_y[i] * s;
+            let bin = (r + half as f32).clamp(0.0, 2.0 * half as f32) as usize;
+            self.cross_edges[bin + 1] += 1;
+        }
+        for i in 1..self.cross_edges.len() {
+            self.cross_edges[i] += self.cross_edges[i - 1];
+        }
+    }
+
+    fn cross_between(&self, lo: f32, hi: f32) -> u32 {
+        if hi <= lo {
+            return 0;
+        }
+        let half = (self.cross_edges.len() / 2 - 1) as f32;
+        let max = (self.cross_edges.len() - 1) as f32;
+        let a = (lo + half).clamp(0.0, max) as usize;
+        let b = (hi + half).clamp(0.0, max) as usize;
+        self.cross_edges[b] - self.cross_edges[a]
+    }
+
+    /// Index of the row nearest the image centre.
+    pub fn nearest_centre(&self) -> Option<usize> {
+        self.rows
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.centre_distance_px.total_cmp(&b.1.centre_distance_px))
+            .map(|(i, _)| i)
+    }
+}
