@@ -104,7 +104,7 @@ impl CameraModel {
 
     pub fn from_config(c: &CameraConfig) -> Result<Self, CameraError> {
         let side = |field, v: u32| {
-            if v < 2 || v > MAX_SIDE {
+            if !(2..=MAX_SIDE).contains(&v) {
                 Err(CameraError::OutOfRange {
                     field,
                     what: "between 2 and 16384 pixels",

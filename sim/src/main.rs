@@ -1,1 +1,13 @@
-fn main() {}
+//! `rowpilot-sim`: the SITL vehicle's binary. Parses the command line and
+//! reports errors with a non-zero exit; the work is in the library.
+
+use clap::Parser;
+
+fn main() {
+    if let Err(e) = rowpilot_sim::cli::run(rowpilot_sim::cli::Cli::parse()) {
+        // The chain of contexts, without a backtrace: the message is for
+        // the operator, who needs to know which argument or file is wrong.
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -42,7 +42,7 @@ impl Default for HoughConfig {
             rho_res_px: 1.0,
             window_deg: 2.5,
             min_votes_frac: 0.18,
-            max_peaks: 40,
+            max_peaks: 64,
             nms_theta_bins: 4,
             nms_rho_bins: 3,
         }
@@ -135,6 +135,12 @@ pub struct Hough {
     pub votes_x: Vec<f32>,
     pub votes_y: Vec<f32>,
     pub votes_t: Vec<u16>,
+    /// Edge indices ordered by theta bin, and where each bin starts in it,
+    /// so a line's supporting pixels are looked for only among the edges of
+    /// nearby orientation.
+    order: Vec<u32>,
+    bucket: Vec<u32>,
+    next: Vec<u32>,
     pub peaks: Vec<HoughPeak>,
 }
 
@@ -204,6 +210,42 @@ impl Hough {
             }
         }
         self.pick_peaks(cfg, height);
+        self.bucket_edges();
+    }
+
+    /// Counting sort of the edges by theta bin.
+    fn bucket_edges(&mut self) {
+        self.bucket.clear();
+        self.bucket.resize(self.n_theta + 1, 0);
+        for &t in &self.votes_t {
+            self.bucket[t as usize + 1] += 1;
+        }
+        for i in 1..self.bucket.len() {
+            self.bucket[i] += self.bucket[i - 1];
+        }
+        self.order.clear();
+        self.order.resize(self.votes_t.len(), 0);
+        let mut next = std::mem::take(&mut self.next);
+        next.clear();
+        next.extend_from_slice(&self.bucket[..self.n_theta]);
+        for (i, &t) in self.votes_t.iter().enumerate() {
+            let slot = &mut next[t as usize];
+            self.order[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+        self.next = next;
+    }
+
+    /// Indices of the edges whose gradient bin is within `tol` bins of `t`.
+    pub fn edges_near_theta(&self, t: i32, tol: i32) -> impl Iterator<Item = usize> + '_ {
+        let n = self.n_theta as i32;
+        let span = (2 * tol + 1).min(n);
+        (0..span).flat_map(move |k| {
+            let b = (t - tol + k).rem_euclid(n) as usize;
+            self.order[self.bucket[b] as usize..self.bucket[b + 1] as usize]
+                .iter()
+                .map(|&i| i as usize)
+        })
     }
 
     fn at(&self, t: isize, r: isize) -> u16 {
@@ -301,11 +343,7 @@ pub fn refine_peaks(
             let tp = ((theta / step).round() as i32).rem_euclid(n);
             // Moments of the supporting pixels, split by polarity.
             let mut m = [[0f64; 6]; 2];
-            for i in 0..edges.len() {
-                let dt = (hough.votes_t[i] as i32 - tp).rem_euclid(n);
-                if dt.min(n - dt) > tol_bins {
-                    continue;
-                }
+            for i in hough.edges_near_theta(tp, tol_bins) {
                 let (x, y) = (hough.votes_x[i], hough.votes_y[i]);
                 if (x * c + y * s - rho).abs() > band {
                     continue;
@@ -359,11 +397,7 @@ pub fn refine_peaks(
         let (c, s) = (theta.cos(), theta.sin());
         let tp = ((theta / step).round() as i32).rem_euclid(n);
         let (mut t_min, mut t_max, mut support) = (f32::MAX, f32::MIN, 0u32);
-        for i in 0..edges.len() {
-            let dt = (hough.votes_t[i] as i32 - tp).rem_euclid(n);
-            if dt.min(n - dt) > tol_bins {
-                continue;
-            }
+        for i in hough.edges_near_theta(tp, tol_bins) {
             let (x, y) = (hough.votes_x[i], hough.votes_y[i]);
             if (x * c + y * s - rho).abs() > band_px * 0.6 {
                 continue;

@@ -239,8 +239,7 @@ impl Detector {
             width: w,
             height: h,
         };
-        self.grouper
-            .run(&self.cfg.rows, &out.lines, &self.hough, &g);
+        self.grouper.run(&self.cfg.rows, &out.lines, &g);
         out.rows.extend_from_slice(&self.grouper.rows);
         out.target = self.grouper.nearest_centre();
         out

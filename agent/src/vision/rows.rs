@@ -8,7 +8,7 @@
 //! *along* a row (two modules across) fail the test that the interior
 //! differs from what lies beyond each edge.
 
-use super::hough::{line_to_midline, EdgeLine, Hough};
+use super::hough::{line_to_midline, EdgeLine};
 use rowpilot_core::MidLine;
 use std::f32::consts::PI;
 
@@ -172,6 +172,78 @@ struct BandStats {
     nonuniform: f32,
 }
 
+/// How much the band looks like a row of modules rather than ground: the
+/// correlation between two grey-level profiles taken along the band at a
+/// quarter and three quarters of its width, each high-passed. The frames
+/// and gaps between modules cross the whole row, so inside a row the two
+/// profiles rise and fall together; ground texture is not coherent over
+/// half a row's width. In [-1, 1]; about 0 for ground.
+fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> f32 {
+    const N: usize = 384;
+    const HALF_WIN: usize = 6;
+    let th = 0.5 * (a.theta + b.theta);
+    let (s, c) = th.sin_cos();
+    let n = (c, s);
+    let rho = 0.5 * (a.rho + b.rho);
+    let len = t1 - t0;
+    let count = (len as usize).clamp(16, N);
+    let step = len / count as f32;
+    let mut prof = [[0f32; N]; 2];
+    let mut valid = 0usize;
+    for i in 0..count {
+        let t = t0 + (i as f32 + 0.5) * step;
+        let m = (rho * c - t * s, rho * s + t * c);
+        let sa = cross_at(a, m, n);
+        let sb = cross_at(b, m, n);
+        let w = sb - sa;
+        let mut ok = true;
+        for (k, f) in [0.25f32, 0.75].into_iter().enumerate() {
+            let d = sa + f * w;
+            match g.at(m.0 + d * n.0, m.1 + d * n.1) {
+                Some(v) => prof[k][valid] = v,
+                None => ok = false,
+            }
+        }
+        if ok {
+            valid += 1;
+        }
+    }
+    if valid < 16 {
+        return 0.0;
+    }
+    // High-pass: subtract a running mean (box of 2 * HALF_WIN + 1).
+    let mut hp = [[0f32; N]; 2];
+    for k in 0..2 {
+        let p = &prof[k][..valid];
+        let mut acc: f32 = p[..HALF_WIN.min(valid)].iter().sum();
+        let mut lo = 0usize;
+        let mut hi = HALF_WIN.min(valid);
+        for i in 0..valid {
+            while hi < valid && hi <= i + HALF_WIN {
+                acc += p[hi];
+                hi += 1;
+            }
+            while lo + HALF_WIN < i {
+                acc -= p[lo];
+                lo += 1;
+            }
+            hp[k][i] = p[i] - acc / (hi - lo) as f32;
+        }
+    }
+    let (mut sxy, mut sxx, mut syy) = (0f32, 0f32, 0f32);
+    for i in 0..valid {
+        let (x, y) = (hp[0][i], hp[1][i]);
+        sxy += x * y;
+        sxx += x * x;
+        syy += y * y;
+    }
+    // A flat band (no structure at all) says nothing either way.
+    if sxx < 0.25 * valid as f32 || syy < 0.25 * valid as f32 {
+        return 0.0;
+    }
+    sxy / (sxx * syy).sqrt()
+}
+
 /// Mean grey levels inside the band between `a` and `b` and just outside
 /// each edge, sampled along the part of the mid-line where both edges are
 /// seen.
@@ -181,8 +253,9 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
     let n = (c, s);
     let rho = 0.5 * (a.rho + b.rho);
     const ALONG: usize = 24;
-    const FRACS: [f32; 5] = [0.2, 0.35, 0.5, 0.65, 0.8];
-    let mut inner = [0f32; 5];
+    // Off the middle, where the frame between two modules across runs.
+    const FRACS: [f32; 6] = [0.15, 0.27, 0.39, 0.61, 0.73, 0.85];
+    let mut inner = [0f32; 6];
     let mut inner_n = 0f32;
     let (mut left, mut right, mut ln, mut rn) = (0f32, 0f32, 0f32, 0f32);
     for i in 0..ALONG {
@@ -194,7 +267,7 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
         if w <= 2.0 {
             continue;
         }
-        let mut vals = [0f32; 5];
+        let mut vals = [0f32; 6];
         let mut seen = true;
         for (v, f) in vals.iter_mut().zip(FRACS) {
             let d = sa + f * w;
@@ -228,7 +301,7 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
     for v in &mut inner {
         *v /= inner_n;
     }
-    let mean_in = inner.iter().sum::<f32>() / 5.0;
+    let mean_in = inner.iter().sum::<f32>() / 6.0;
     let side = |sum: f32, cnt: f32| {
         if cnt >= 3.0 {
             Some(mean_in - sum / cnt)
@@ -244,12 +317,14 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
         (Some(x), None) | (None, Some(x)) => (x, 0.75 * x.abs()),
         (None, None) => return None,
     };
-    let spread = inner.iter().cloned().fold(f32::MIN, f32::max)
-        - inner.iter().cloned().fold(f32::MAX, f32::min);
+    // A row merged with its shadow (or two rows with the strip between)
+    // has halves of different grey; one thin frame line inside a row moves
+    // one sample of three.
+    let halves = ((inner[0] + inner[1] + inner[2]) - (inner[3] + inner[4] + inner[5])).abs() / 3.0;
     Some(BandStats {
         contrast,
         side_min,
-        nonuniform: spread / contrast.abs().max(1.0),
+        nonuniform: halves / contrast.abs().max(1.0),
     })
 }
 
@@ -258,9 +333,6 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
 pub struct RowGrouper {
     aligned: Vec<EdgeLine>,
     pairs: Vec<Candidate>,
-    /// Prefix sums, over the offset across the rows, of the edge pixels whose
-    /// gradient runs along the rows (module frames across a row).
-    cross_edges: Vec<u32>,
     chosen: [Vec<RowInView>; 2],
     widths: Vec<f32>,
     best: Vec<RowInView>,
@@ -270,8 +342,8 @@ pub struct RowGrouper {
 #[derive(Debug, Clone, Copy)]
 struct Candidate {
     score: f32,
-    /// Edge pixels across the row per pixel of band area.
-    cross_density: f32,
+    /// [`band_coherence`] of the band.
+    coherence: f32,
     row: RowInView,
 }
 
@@ -283,12 +355,12 @@ impl RowGrouper {
     /// Group `lines` into rows; the rows, ordered left to right by `x_px`,
     /// are left in `self.rows`. Both candidate orientations are tried and
     /// the one whose rows score higher wins.
-    pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], hough: &Hough, gray: &Gray) {
+    pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray) {
         self.best.clear();
         let mut best_score = 0.0;
         let tol = cfg.orientation_tol_deg.to_radians();
         for theta in dominant_thetas(lines, tol).into_iter().flatten() {
-            let score = self.group_at(theta, cfg, lines, hough, gray);
+            let score = self.group_at(theta, cfg, lines, gray);
             if score > best_score {
                 best_score = score;
                 std::mem::swap(&mut self.best, &mut self.rows);
@@ -299,14 +371,7 @@ impl RowGrouper {
 
     /// Rows among the lines within tolerance of orientation `theta`, into
     /// `self.rows`; returns their total score.
-    fn group_at(
-        &mut self,
-        theta: f32,
-        cfg: &RowConfig,
-        lines: &[EdgeLine],
-        hough: &Hough,
-        gray: &Gray,
-    ) -> f32 {
+    fn group_at(&mut self, theta: f32, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray) -> f32 {
         self.rows.clear();
         self.pairs.clear();
         self.aligned.clear();
@@ -319,7 +384,6 @@ impl RowGrouper {
                 .map(|l| aligned(l, theta)),
         );
         self.aligned.sort_by(|a, b| a.rho.total_cmp(&b.rho));
-        self.count_cross_edges(theta, hough, w, h);
         let min_w = (cfg.min_width_frac * w).max(cfg.min_width_px);
         let max_w = cfg.max_width_frac * w;
         let min_overlap = cfg.min_overlap_frac * h;
@@ -345,6 +409,9 @@ impl RowGrouper {
                 let Some(st) = band_stats(a, b, t0, t1, gray) else {
                     continue;
                 };
+                if std::env::var_os("ROWPILOT_DEBUG").is_some() {
+                    eprintln!("pair coh {:.2} rho {:.1}..{:.1} pol {} {} contrast {:.1} side {:.1} nonuni {:.2} cov {:.2} {:.2} ovl {:.0}", band_coherence(a, b, t0, t1, gray), a.rho, b.rho, a.polarity, b.polarity, st.contrast, st.side_min, st.nonuniform, a.coverage, b.coverage, t1 - t0);
+                }
                 // The edges' polarity must agree with the band's contrast.
                 let bright = st.contrast > 0.0;
                 if (a.polarity > 0) != bright || st.side_min < cfg.min_contrast {
@@ -373,11 +440,10 @@ impl RowGrouper {
                     centre_distance_px: rho.abs(),
                     confidence: conf,
                 };
-                let cross = self.cross_between(a.rho + 2.0, b.rho - 2.0);
-                let cross_density = cross as f32 / ((width - 4.0).max(1.0) * (t1 - t0));
+                let coherence = band_coherence(a, b, t0, t1, gray);
                 self.pairs.push(Candidate {
                     score: conf * st.side_min.min(60.0),
-                    cross_density,
+                    coherence,
                     row,
                 });
             }
@@ -402,20 +468,28 @@ impl RowGrouper {
                 if !overlaps {
                     self.chosen[k].push(*row);
                     stats[k].0 += c.score;
-                    stats[k].1 += c.cross_density;
+                    stats[k].1 += c.coherence;
                     stats[k].2 += 1.0;
                 }
             }
         }
-        let density = |k: usize| stats[k].1 / stats[k].2.max(1.0);
+        let coherence = |k: usize| stats[k].1 / stats[k].2.max(1.0);
+        if std::env::var_os("ROWPILOT_DEBUG").is_some() {
+            eprintln!(
+                "theta {:.1} stats bright {:?} dark {:?}",
+                theta.to_degrees(),
+                stats[0],
+                stats[1]
+            );
+        }
         let pick = if stats[1].2 == 0.0 {
             0
         } else if stats[0].2 == 0.0 {
             1
-        } else if density(0) > 1.5 * density(1) + 1e-3 {
+        } else if coherence(0) > coherence(1) + 0.15 {
             // PV rows carry module frames across them; ground does not.
             0
-        } else if density(1) > 1.5 * density(0) + 1e-3 {
+        } else if coherence(1) > coherence(0) + 0.15 {
             1
         } else if stats[0].0 >= stats[1].0 {
             0
@@ -440,42 +514,6 @@ impl RowGrouper {
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
         stats[pick].0
-    }
-
-    /// Histogram, over the offset along the rows' common normal, of the edge
-    /// pixels whose gradient runs along the rows (within 12 degrees).
-    fn count_cross_edges(&mut self, theta: f32, hough: &Hough, w: f32, h: f32) {
-        let half = ((w * w + h * h).sqrt() / 2.0).ceil() as usize + 2;
-        self.cross_edges.clear();
-        self.cross_edges.resize(2 * half + 2, 0);
-        let n = hough.n_theta() as i32;
-        let step = hough.theta_step();
-        let t_along = (((theta + PI / 2.0) % PI / step).round() as i32).rem_euclid(n);
-        let tol = (12f32.to_radians() / step).round() as i32;
-        let (c, s) = (theta.cos(), theta.sin());
-        for i in 0..hough.votes_t.len() {
-            let dt = (hough.votes_t[i] as i32 - t_along).rem_euclid(n);
-            if dt.min(n - dt) > tol {
-                continue;
-            }
-            let r = hough.votes_x[i] * c + hough.votes_y[i] * s;
-            let bin = (r + half as f32).clamp(0.0, 2.0 * half as f32) as usize;
-            self.cross_edges[bin + 1] += 1;
-        }
-        for i in 1..self.cross_edges.len() {
-            self.cross_edges[i] += self.cross_edges[i - 1];
-        }
-    }
-
-    fn cross_between(&self, lo: f32, hi: f32) -> u32 {
-        if hi <= lo {
-            return 0;
-        }
-        let half = (self.cross_edges.len() / 2 - 1) as f32;
-        let max = (self.cross_edges.len() - 1) as f32;
-        let a = (lo + half).clamp(0.0, max) as usize;
-        let b = (hi + half).clamp(0.0, max) as usize;
-        self.cross_edges[b] - self.cross_edges[a]
     }
 
     /// Index of the row nearest the image centre.

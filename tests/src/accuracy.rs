@@ -1,0 +1,216 @@
+//! Scoring the row detector on the rendered, labelled test set.
+//!
+//! A detection is *correct* when its target row's mid-line is within 2
+//! degrees and 3% of the image width (at the middle row) of the truth's
+//! target row; where the truth marks the frame ambiguous (two rows equally
+//! near the centre), either of the two nearest rows counts. A *false
+//! detection* is a row reported on a frame with no row in view. Errors are
+//! reported over the correct detections; the x error is also scaled to a
+//! 640 px wide frame so that resolutions compare.
+
+use rowpilot_agent::vision::{Detector, DetectorConfig};
+use rowpilot_core::midline::normalise_angle_deg;
+use rowpilot_sim::testset::{self, FrameTruth};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Angle and position tolerances of a correct detection.
+pub const ANGLE_TOL_DEG: f64 = 2.0;
+pub const X_TOL_FRAC: f64 = 0.03;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SampleResult {
+    pub index: u64,
+    pub modality: String,
+    pub width: u32,
+    pub height: u32,
+    pub has_row: bool,
+    pub found: bool,
+    pub correct: bool,
+    /// Errors of the reported row against the nearest acceptable truth
+    /// (also for wrong detections; the summary uses the correct ones).
+    pub angle_err_deg: Option<f64>,
+    pub x_err_px: Option<f64>,
+    /// x error scaled to a 640 px wide image.
+    pub x_err_640: Option<f64>,
+    pub ms: f64,
+    /// What was reported and the truth it was compared with, for failure
+    /// analysis: reported (x, angle, width), the truth target's, and the
+    /// distance in x to the nearest truth row of any kind.
+    pub reported: Option<(f64, f64, f64)>,
+    pub truth: Option<(f64, f64, f64)>,
+    pub nearest_any_row_dx: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub samples: usize,
+    pub with_row: usize,
+    pub without_row: usize,
+    pub correct_rate: f64,
+    pub false_rate: f64,
+    pub missed: usize,
+    pub wrong: usize,
+    pub false_detections: usize,
+    pub angle_err_p50_deg: f64,
+    pub angle_err_p95_deg: f64,
+    pub x_err_p50_640: f64,
+    pub x_err_p95_640: f64,
+    /// x error p95 on the 640 px wide frames only, pixels.
+    pub x_err_p95_px_at_640: f64,
+    pub ms_median: f64,
+}
+
+/// Compare one detection with its truth.
+pub fn score(truth: &FrameTruth, found: Option<(f64, f64)>) -> (bool, Option<f64>, Option<f64>) {
+    let Some(t) = truth.target else {
+        return (false, None, None);
+    };
+    let Some((x, a)) = found else {
+        return (false, None, None);
+    };
+    let mut candidates = vec![t];
+    if truth.ambiguous {
+        // The second-nearest eligible row is as good an answer.
+        let h = truth.height as f64;
+        let second = truth
+            .rows
+            .iter()
+            .enumerate()
+            .filter(|(i, r)| *i != t && r.visible_len_px >= 0.4 * h)
+            .min_by(|a, b| a.1.centre_distance_px.total_cmp(&b.1.centre_distance_px))
+            .map(|(i, _)| i);
+        candidates.extend(second);
+    }
+    let best = candidates
+        .iter()
+        .map(|&i| {
+            let m = &truth.rows[i].midline;
+            (
+                normalise_angle_deg(a - m.angle_deg).abs(),
+                (x - m.x_px).abs(),
+            )
+        })
+        .min_by(|p, q| {
+            (p.1 / truth.width as f64 + p.0 / 90.0)
+                .total_cmp(&(q.1 / truth.width as f64 + q.0 / 90.0))
+        })
+        .unwrap();
+    let correct = best.0 <= ANGLE_TOL_DEG && best.1 <= X_TOL_FRAC * truth.width as f64;
+    (correct, Some(best.0), Some(best.1))
+}
+
+/// Render samples `0..count` of set `seed` and run the detector on each.
+pub fn evaluate(seed: u64, count: u64, cfg: DetectorConfig) -> (Vec<SampleResult>, Summary) {
+    evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg)
+}
+
+/// Run the detector on a set written by `rowpilot-sim render-set` (the
+/// files as a user would have them, JPEG artefacts included).
+pub fn evaluate_dir(
+    dir: &std::path::Path,
+    cfg: DetectorConfig,
+) -> anyhow::Result<(Vec<SampleResult>, Summary)> {
+    let text = std::fs::read_to_string(dir.join("truth.json"))?;
+    let entries: Vec<testset::Entry> = serde_json::from_str(&text)?;
+    let mut samples = Vec::with_capacity(entries.len());
+    for e in entries {
+        let image = rowpilot_agent::vision::load::load_image(&dir.join(&e.file))?;
+        samples.push(testset::Sample {
+            image,
+            truth: e.truth,
+        });
+    }
+    Ok(evaluate_samples(samples.into_iter(), cfg))
+}
+
+fn evaluate_samples(
+    samples: impl Iterator<Item = testset::Sample>,
+    cfg: DetectorConfig,
+) -> (Vec<SampleResult>, Summary) {
+    let mut det = Detector::new(cfg).expect("valid detector config");
+    let mut out = Vec::new();
+    for s in samples {
+        let index = s.truth.index;
+        let t0 = Instant::now();
+        let d = det.detect_image(&s.image);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let found = d
+            .target_row()
+            .map(|r| (r.midline.x_px, r.midline.angle_deg));
+        let reported = d
+            .target_row()
+            .map(|r| (r.midline.x_px, r.midline.angle_deg, r.width_px as f64));
+        let truth = s.truth.target.map(|t| {
+            let r = &s.truth.rows[t];
+            (r.midline.x_px, r.midline.angle_deg, r.width_px)
+        });
+        let nearest_any_row_dx = reported.and_then(|(x, _, _)| {
+            s.truth
+                .rows
+                .iter()
+                .map(|r| (r.midline.x_px - x).abs())
+                .min_by(f64::total_cmp)
+        });
+        let (correct, angle_err, x_err) = score(&s.truth, found);
+        out.push(SampleResult {
+            index,
+            modality: s.truth.meta.modality.clone(),
+            width: s.truth.width,
+            height: s.truth.height,
+            has_row: s.truth.target.is_some(),
+            found: found.is_some(),
+            correct,
+            angle_err_deg: angle_err,
+            x_err_px: x_err,
+            x_err_640: x_err.map(|e| e * 640.0 / s.truth.width as f64),
+            ms,
+            reported,
+            truth,
+            nearest_any_row_dx,
+        });
+    }
+    let summary = summarise(&out);
+    (out, summary)
+}
+
+fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let k = ((v.len() - 1) as f64 * p).round() as usize;
+    v[k]
+}
+
+pub fn summarise(r: &[SampleResult]) -> Summary {
+    let pos: Vec<_> = r.iter().filter(|s| s.has_row).collect();
+    let neg: Vec<_> = r.iter().filter(|s| !s.has_row).collect();
+    let correct = pos.iter().filter(|s| s.correct).count();
+    let missed = pos.iter().filter(|s| !s.found).count();
+    let false_det = neg.iter().filter(|s| s.found).count();
+    let ok: Vec<_> = pos.iter().filter(|s| s.correct).collect();
+    let angles: Vec<f64> = ok.iter().filter_map(|s| s.angle_err_deg).collect();
+    let x640: Vec<f64> = ok.iter().filter_map(|s| s.x_err_640).collect();
+    let x_at_640: Vec<f64> = ok
+        .iter()
+        .filter(|s| s.width == 640)
+        .filter_map(|s| s.x_err_px)
+        .collect();
+    Summary {
+        samples: r.len(),
+        with_row: pos.len(),
+        without_row: neg.len(),
+        correct_rate: correct as f64 / pos.len().max(1) as f64,
+        false_rate: false_det as f64 / neg.len().max(1) as f64,
+        missed,
+        wrong: pos.len() - correct - missed,
+        false_detections: false_det,
+        angle_err_p50_deg: percentile(angles.clone(), 0.5),
+        angle_err_p95_deg: percentile(angles, 0.95),
+        x_err_p50_640: percentile(x640.clone(), 0.5),
+        x_err_p95_640: percentile(x640, 0.95),
+        x_err_p95_px_at_640: percentile(x_at_640, 0.95),
+        ms_median: percentile(r.iter().map(|s| s.ms).collect(), 0.5),
+    }
+}

@@ -1,0 +1,49 @@
+//! Prints the detector's accuracy on the rendered test set, for docs/perf.md
+//! and for tuning: `cargo run --release -p rowpilot-e2e --bin accuracy --
+//! --seed 1 --count 400 [--k-low 0.4] [--otsu-on gradient|intensity]
+//! [--failures] [--dir SET]` (`--dir`: a set written by `rowpilot-sim
+//! render-set`, read from disk instead of rendered).
+
+use anyhow::{bail, Context};
+use rowpilot_agent::vision::{DetectorConfig, OtsuOn};
+use rowpilot_e2e::accuracy::{evaluate, evaluate_dir};
+
+fn main() -> anyhow::Result<()> {
+    let mut cfg = DetectorConfig::default();
+    let (mut seed, mut count, mut failures) = (1u64, 400u64, false);
+    let mut dir: Option<std::path::PathBuf> = None;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let mut val = || args.next().with_context(|| format!("{a} needs a value"));
+        match a.as_str() {
+            "--seed" => seed = val()?.parse().context("--seed")?,
+            "--count" => count = val()?.parse().context("--count")?,
+            "--k-low" => cfg.k_low = val()?.parse().context("--k-low")?,
+            "--otsu-on" => {
+                cfg.otsu_on = match val()?.as_str() {
+                    "gradient" => OtsuOn::Gradient,
+                    "intensity" => OtsuOn::Intensity,
+                    other => bail!("--otsu-on: expected gradient or intensity, got {other}"),
+                }
+            }
+            "--failures" => failures = true,
+            "--dir" => dir = Some(val()?.into()),
+            other => bail!("unknown argument {other}"),
+        }
+    }
+    cfg.validate()?;
+    let (results, summary) = match &dir {
+        Some(d) => evaluate_dir(d, cfg)?,
+        None => evaluate(seed, count, cfg),
+    };
+    if failures {
+        for r in results
+            .iter()
+            .filter(|r| (r.has_row && !r.correct) || (!r.has_row && r.found))
+        {
+            println!("{}", serde_json::to_string(r)?);
+        }
+    }
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
+}
