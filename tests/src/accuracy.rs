@@ -40,6 +40,9 @@ pub struct SampleResult {
     pub reported: Option<(f64, f64, f64)>,
     pub truth: Option<(f64, f64, f64)>,
     pub nearest_any_row_dx: Option<f64>,
+    /// The reported row's confidence and texture coherence.
+    pub confidence: Option<f32>,
+    pub coherence: Option<f32>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -168,6 +171,8 @@ fn evaluate_samples(
             reported,
             truth,
             nearest_any_row_dx,
+            confidence: d.target_row().map(|r| r.confidence),
+            coherence: d.target_row().map(|r| r.coherence),
         });
     }
     let summary = summarise(&out);

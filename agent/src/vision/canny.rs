@@ -25,8 +25,8 @@ pub const MAG_FLOOR: u16 = 16;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OtsuOn {
-    /// Magnitudes of the non-maximum-suppressed candidate edge pixels: the
-    /// split between weak texture edges and strong structural edges.
+    /// Gradient magnitudes of the image: the split between flat or weakly
+    /// textured areas and edges, whatever the exposure.
     Gradient,
     /// Grey levels of the blurred image, as in the seed thesis; the level is
     /// used directly as the high threshold on the Sobel magnitude scale.
@@ -40,6 +40,48 @@ pub struct EdgePx {
     pub y: u16,
     pub gx: i16,
     pub gy: i16,
+    /// Sub-pixel position of the edge relative to the pixel centre, from a
+    /// parabola through the magnitudes across the edge (quantised to 1/64
+    /// pixel): what lets a straight edge be fitted below the pixel size
+    /// even when it runs exactly along a pixel column.
+    pub sub_x: i8,
+    pub sub_y: i8,
+}
+
+impl EdgePx {
+    /// Position of the edge, pixel-centre convention (pixel (i, j) spans
+    /// [i, i+1) x [j, j+1)).
+    #[inline]
+    pub fn position(&self) -> (f32, f32) {
+        (
+            self.x as f32 + 0.5 + self.sub_x as f32 / 64.0,
+            self.y as f32 + 0.5 + self.sub_y as f32 / 64.0,
+        )
+    }
+}
+
+/// Offset of the magnitude peak from pixel `i` along the NMS sector of its
+/// gradient, as (dx, dy) in 1/64 pixel.
+#[inline]
+fn subpixel(mag: &[u16], gx: i16, gy: i16, i: usize, w: usize) -> (i8, i8) {
+    let (ax, ay) = (gx.unsigned_abs() as u32, gy.unsigned_abs() as u32);
+    let (step, dir) = if ay * 128 < ax * 53 {
+        (1, (1, 0))
+    } else if ax * 128 < ay * 53 {
+        (w, (0, 1))
+    } else if (gx ^ gy) >= 0 {
+        (w + 1, (1, 1))
+    } else {
+        (w - 1, (-1, 1))
+    };
+    let (m0, m1, m2) = (mag[i - step] as f32, mag[i] as f32, mag[i + step] as f32);
+    let d = m0 - 2.0 * m1 + m2;
+    if d >= 0.0 {
+        return (0, 0);
+    }
+    let delta = (0.5 * (m0 - m2) / d).clamp(-0.5, 0.5);
+    let q = (delta * 64.0).round() as i8;
+    (q * dir.0, q * dir.1)
 }
 
 /// Buffers and results of the edge stage for one image size.
@@ -98,22 +140,16 @@ impl EdgeStage {
             width,
             height,
         );
-        nms(
-            &self.gx,
-            &self.gy,
-            &self.mag,
-            width,
-            height,
-            &mut self.state,
-            &mut self.candidates,
-        );
         let high = match otsu_on {
             OtsuOn::Gradient => {
                 // Histogram of magnitudes / 8 (the L1 Sobel magnitude of an
-                // 8-bit image is at most 2040).
+                // 8-bit image is at most 2040) over every other pixel of
+                // every other row: plenty for a 256-bin histogram.
                 let mut hist = [0u32; 256];
-                for &i in &self.candidates {
-                    hist[(self.mag[i as usize] >> 3).min(255) as usize] += 1;
+                for y in (1..height.saturating_sub(1)).step_by(2) {
+                    for &m in self.mag[y * width..(y + 1) * width].iter().step_by(2) {
+                        hist[(m >> 3).min(255) as usize] += 1;
+                    }
                 }
                 (otsu_level(&hist) as u16) << 3
             }
@@ -127,12 +163,23 @@ impl EdgeStage {
         };
         self.high = high.max(MAG_FLOOR + 1);
         self.low = ((self.high as f32 * k_low) as u16).max(MAG_FLOOR);
+        // Only pixels that could join an edge are worth suppressing.
+        nms(
+            &self.gx,
+            &self.gy,
+            &self.mag,
+            width,
+            height,
+            self.low,
+            &mut self.state,
+            &mut self.candidates,
+        );
         hysteresis(
             &self.mag,
             &self.gx,
             &self.gy,
             width,
-            height,
+            (height / 16).max(8),
             self.low,
             self.high,
             &mut self.state,
@@ -224,6 +271,7 @@ pub fn nms(
     mag: &[u16],
     w: usize,
     h: usize,
+    floor: u16,
     state: &mut [u8],
     candidates: &mut Vec<u32>,
 ) {
@@ -232,30 +280,26 @@ pub fn nms(
     if w < 3 || h < 3 {
         return;
     }
+    // Neighbour across the edge, per sector: left/right, up/down, the
+    // diagonal down-right (gx, gy of one sign) and down-left.
+    let offsets = [1, w, w + 1, w - 1];
     for y in 1..h - 1 {
         let row = y * w;
         for x in 1..w - 1 {
             let i = row + x;
             let m = mag[i];
-            if m < MAG_FLOOR {
+            if m < floor {
                 continue;
             }
-            let ax = gx[i].unsigned_abs() as u32 * 128;
-            let ay = gy[i].unsigned_abs() as u32 * 128;
-            let (ax53, ay53) = (
-                gx[i].unsigned_abs() as u32 * 53,
-                gy[i].unsigned_abs() as u32 * 53,
-            );
-            let (n1, n2) = if ay < ax53 {
-                // Gradient mostly along x: compare left and right.
-                (mag[i - 1], mag[i + 1])
-            } else if ax < ay53 {
-                (mag[i - w], mag[i + w])
-            } else if (gx[i] > 0) == (gy[i] > 0) {
-                (mag[i - w - 1], mag[i + w + 1])
-            } else {
-                (mag[i - w + 1], mag[i + w - 1])
-            };
+            // Sector without branches (they mispredict on texture): 0 along
+            // x, 1 along y, 2 and 3 the diagonals; then one table look-up.
+            let (ax, ay) = (gx[i].unsigned_abs() as u32, gy[i].unsigned_abs() as u32);
+            let not_x = (ay * 128 >= ax * 53) as usize;
+            let not_y = (ax * 128 >= ay * 53) as usize;
+            let anti = ((gx[i] ^ gy[i]) < 0) as usize;
+            let sector = not_x * (1 + not_y * (1 + anti));
+            let off = offsets[sector];
+            let (n1, n2) = (mag[i - off], mag[i + off]);
             if m > n1 && m >= n2 {
                 state[i] = CAND;
                 candidates.push(i as u32);
@@ -303,14 +347,15 @@ pub fn otsu_level(hist: &[u32; 256]) -> u8 {
 
 /// Hysteresis: every candidate at or above `high` seeds a flood through
 /// 8-connected candidates at or above `low`. Edges are appended in flood
-/// order with their gradient.
+/// order with their gradient; a connected chain shorter than `min_chain`
+/// pixels is dropped.
 #[allow(clippy::too_many_arguments)]
 pub fn hysteresis(
     mag: &[u16],
     gx: &[i16],
     gy: &[i16],
     w: usize,
-    _h: usize,
+    min_chain: usize,
     low: u16,
     high: u16,
     state: &mut [u8],
@@ -323,11 +368,14 @@ pub fn hysteresis(
     let mark = |i: usize, state: &mut [u8], stack: &mut Vec<u32>, edges: &mut Vec<EdgePx>| {
         state[i] = EDGE;
         stack.push(i as u32);
+        let (sub_x, sub_y) = subpixel(mag, gx[i], gy[i], i, w);
         edges.push(EdgePx {
             x: (i % w) as u16,
             y: (i / w) as u16,
             gx: gx[i],
             gy: gy[i],
+            sub_x,
+            sub_y,
         });
     };
     for &c in candidates {
@@ -335,6 +383,7 @@ pub fn hysteresis(
         if state[c] != CAND || mag[c] < high {
             continue;
         }
+        let start = edges.len();
         mark(c, state, stack, edges);
         while let Some(p) = stack.pop() {
             let p = p as usize;
@@ -353,6 +402,11 @@ pub fn hysteresis(
                     mark(q, state, stack, edges);
                 }
             }
+        }
+        // A short chain of edge pixels is texture: it cannot make the long
+        // straight edge of a row, and would only cost Hough votes.
+        if edges.len() - start < min_chain {
+            edges.truncate(start);
         }
     }
 }

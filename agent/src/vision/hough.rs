@@ -190,22 +190,34 @@ impl Hough {
         let inv_res = 1.0 / cfg.rho_res_px;
         let k = (cfg.window_deg.to_radians() / step).round() as isize;
         let (cx, cy) = (width as f32 / 2.0, height as f32 / 2.0);
+        // cos and sin pre-scaled to rho bins; the window as a run of theta
+        // bins that wraps at pi (where rho changes sign by itself, since it
+        // is computed from the wrapped bin's angle).
+        let k = k as usize;
+        let off = rho_off + 0.5;
+        let max_r = (n_rho - 1) as f32;
         for e in edges {
-            let xc = e.x as f32 + 0.5 - cx;
-            let yc = e.y as f32 + 0.5 - cy;
             let mut phi = fast_atan2(e.gy as f32, e.gx as f32);
             if phi < 0.0 {
                 phi += PI;
             }
-            let t0 = ((phi / step).round() as usize) % n_theta;
-            self.votes_x.push(xc);
-            self.votes_y.push(yc);
-            self.votes_t.push(t0 as u16);
-            for dk in -k..=k {
-                let t = (t0 as isize + dk).rem_euclid(n_theta as isize) as usize;
-                let rho = xc * self.cos[t] + yc * self.sin[t];
-                let r = (rho * inv_res + rho_off + 0.5) as usize;
-                let cell = &mut self.acc[t * n_rho + r.min(n_rho - 1)];
+            let (x, y) = e.position();
+            self.votes_x.push(x - cx);
+            self.votes_y.push(y - cy);
+            self.votes_t.push((((phi / step + 0.5) as usize) % n_theta) as u16);
+        }
+        // Local slices so the hot loop keeps its pointers in registers.
+        let (cos, sin, acc) = (&self.cos[..], &self.sin[..], &mut self.acc[..]);
+        for ((&xc, &yc), &t0) in self.votes_x.iter().zip(&self.votes_y).zip(&self.votes_t) {
+            let (x, y) = (xc * inv_res, yc * inv_res);
+            let first = (t0 as usize + n_theta - k) % n_theta;
+            for j in 0..=2 * k {
+                let mut t = first + j;
+                if t >= n_theta {
+                    t -= n_theta;
+                }
+                let r = (x * cos[t] + y * sin[t] + off).clamp(0.0, max_r) as usize;
+                let cell = &mut acc[t * n_rho + r];
                 *cell = cell.saturating_add(1);
             }
         }
@@ -214,6 +226,7 @@ impl Hough {
     }
 
     /// Counting sort of the edges by theta bin.
+    #[inline(never)]
     fn bucket_edges(&mut self) {
         self.bucket.clear();
         self.bucket.resize(self.n_theta + 1, 0);
@@ -265,6 +278,7 @@ impl Hough {
         }
     }
 
+    #[inline(never)]
     fn pick_peaks(&mut self, cfg: &HoughConfig, height: usize) {
         self.peaks.clear();
         let min_votes = ((cfg.min_votes_frac * height as f32) as u16).max(12);
@@ -486,6 +500,8 @@ mod tests {
                         y: y as u16,
                         gx: (100.0 * c) as i16,
                         gy: (100.0 * s) as i16,
+                        sub_x: 0,
+                        sub_y: 0,
                     });
                 }
             }

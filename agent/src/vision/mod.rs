@@ -21,6 +21,7 @@ pub use rows::{RowConfig, RowInView};
 pub use tracker::{RowTracker, TrackerConfig};
 
 use image::{DynamicImage, GrayImage};
+use rowpilot_core::MidLine;
 use serde::{Deserialize, Serialize};
 
 /// Everything that tunes the detector; every field has a default chosen on
@@ -38,6 +39,13 @@ pub struct DetectorConfig {
     /// ... and within this angle of its orientation, degrees.
     pub fit_dir_tol_deg: f32,
     pub rows: RowConfig,
+    /// Frames wider than this are reduced by an integer factor (box average
+    /// of f x f pixels) before detection; 0 never reduces. Results are in
+    /// the frame's own pixels. Rows are tens of pixels wide, so a working
+    /// width of ~320-400 keeps sub-pixel mid-lines and costs a quarter of
+    /// the full-resolution time, while the averaging calms ground texture
+    /// that the 5x5 blur alone leaves as edges (docs/vision.md: measured).
+    pub max_work_width: u32,
 }
 
 impl Default for DetectorConfig {
@@ -49,6 +57,7 @@ impl Default for DetectorConfig {
             fit_band_px: 2.5,
             fit_dir_tol_deg: 6.0,
             rows: RowConfig::default(),
+            max_work_width: 400,
         }
     }
 }
@@ -144,6 +153,12 @@ impl DetectorConfig {
             r.max_width_frac,
         )?;
         check(
+            "max_work_width",
+            self.max_work_width == 0 || self.max_work_width >= 64,
+            "0 (never reduce) or at least 64",
+            self.max_work_width as f32,
+        )?;
+        check(
             "rows.min_confidence",
             (0.0..=1.0).contains(&r.min_confidence),
             "in [0, 1]",
@@ -162,8 +177,12 @@ pub struct Detection {
     pub rows: Vec<RowInView>,
     /// Index in `rows` of the row nearest the image centre.
     pub target: Option<usize>,
-    /// Every straight edge found, before grouping (for overlays and tuning).
+    /// Every straight edge found, before grouping (for tuning). These and
+    /// the `left`/`right` edge lines of the rows are in working pixels: the
+    /// frame's pixels divided by `scale`.
     pub lines: Vec<EdgeLine>,
+    /// Reduction factor from the frame to the working image (1 = none).
+    pub scale: u32,
     pub edge_pixels: usize,
     pub thresholds: (u16, u16),
 }
@@ -182,6 +201,7 @@ pub struct Detector {
     edges: canny::EdgeStage,
     hough: hough::Hough,
     grouper: rows::RowGrouper,
+    work: GrayImage,
     out: Detection,
 }
 
@@ -211,16 +231,51 @@ impl Detector {
 
     /// Detect on a grey image.
     pub fn detect_gray(&mut self, gray: &GrayImage) -> &Detection {
+        let (fw, fh) = (gray.width(), gray.height());
+        let max = self.cfg.max_work_width;
+        let f = if max > 0 && fw > max { fw.div_ceil(max) } else { 1 };
+        if f == 1 {
+            self.detect_work(gray);
+        } else {
+            let mut work = std::mem::take(&mut self.work);
+            downsample(gray, f, &mut work);
+            self.detect_work(&work);
+            self.work = work;
+        }
+        let out = &mut self.out;
+        out.scale = f;
+        out.width = fw;
+        out.height = fh;
+        if f > 1 {
+            let (wh, s) = (((fh / f) as f64), f as f64);
+            let up = |m: MidLine| {
+                let p = (m.x_at(0.0, wh) * s, 0.0);
+                let q = (m.x_at(wh, wh) * s, wh * s);
+                MidLine::through(p, q, fh as f64).unwrap_or(m)
+            };
+            for r in &mut out.rows {
+                r.midline = up(r.midline);
+                r.left_midline = r.left_midline.map(up);
+                r.right_midline = r.right_midline.map(up);
+                r.width_px *= f as f32;
+                r.centre_distance_px =
+                    r.midline
+                        .distance_to(fw as f64 / 2.0, fh as f64 / 2.0, fh as f64) as f32;
+            }
+        }
+        out
+    }
+
+    /// The detection proper, on the working image.
+    fn detect_work(&mut self, gray: &GrayImage) {
         let (w, h) = (gray.width() as usize, gray.height() as usize);
         let out = &mut self.out;
-        out.width = w as u32;
-        out.height = h as u32;
         out.rows.clear();
         out.lines.clear();
         out.target = None;
         out.edge_pixels = 0;
         if w < 8 || h < 8 {
-            return out;
+            return;
         }
         self.edges
             .run(gray.as_raw(), w, h, self.cfg.k_low, self.cfg.otsu_on);
@@ -242,12 +297,42 @@ impl Detector {
         self.grouper.run(&self.cfg.rows, &out.lines, &g);
         out.rows.extend_from_slice(&self.grouper.rows);
         out.target = self.grouper.nearest_centre();
-        out
     }
 
     /// The last result.
     pub fn last(&self) -> &Detection {
         &self.out
+    }
+}
+
+/// Reduce `src` by `f` in both directions, each output pixel the rounded
+/// mean of an f x f block (the right and bottom remainders are dropped).
+pub fn downsample(src: &GrayImage, f: u32, out: &mut GrayImage) {
+    let (w, h) = (src.width() / f, src.height() / f);
+    if out.dimensions() != (w, h) {
+        *out = GrayImage::new(w, h);
+    }
+    let (sw, f, w) = (src.width() as usize, f as usize, w as usize);
+    let px = src.as_raw();
+    let div = (f * f) as u32;
+    for (y, row) in out.as_mut().chunks_exact_mut(w).enumerate() {
+        if f == 2 {
+            // The common case (VGA to QVGA), written so it vectorises.
+            let a = &px[2 * y * sw..2 * y * sw + 2 * w];
+            let b = &px[(2 * y + 1) * sw..(2 * y + 1) * sw + 2 * w];
+            for ((o, pa), pb) in row.iter_mut().zip(a.chunks_exact(2)).zip(b.chunks_exact(2)) {
+                *o = ((pa[0] as u16 + pa[1] as u16 + pb[0] as u16 + pb[1] as u16 + 2) >> 2) as u8;
+            }
+            continue;
+        }
+        for (x, o) in row.iter_mut().enumerate() {
+            let mut acc = 0u32;
+            for dy in 0..f {
+                let base = (y * f + dy) * sw + x * f;
+                acc += px[base..base + f].iter().map(|&v| v as u32).sum::<u32>();
+            }
+            *o = ((acc + div / 2) / div) as u8;
+        }
     }
 }
 

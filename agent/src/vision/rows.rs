@@ -64,6 +64,9 @@ pub struct RowInView {
     pub contrast: f32,
     /// Perpendicular distance from the image centre to the mid-line.
     pub centre_distance_px: f32,
+    /// Coherence of the texture inside across the row (module frames):
+    /// near 1 for a row of modules, near 0 for ground.
+    pub coherence: f32,
     pub confidence: f32,
 }
 
@@ -167,20 +170,35 @@ fn cross_at(l: &EdgeLine, m: (f32, f32), n: (f32, f32)) -> f32 {
 }
 
 struct BandStats {
-    contrast: f32,
-    side_min: f32,
-    nonuniform: f32,
+    /// Inside minus outside, grey levels, per side (None: off the image).
+    left: Option<f32>,
+    right: Option<f32>,
+    /// Difference between the two halves of the inside, grey levels.
+    halves: f32,
 }
 
-/// How much the band looks like a row of modules rather than ground: the
-/// correlation between two grey-level profiles taken along the band at a
-/// quarter and three quarters of its width, each high-passed. The frames
-/// and gaps between modules cross the whole row, so inside a row the two
-/// profiles rise and fall together; ground texture is not coherent over
-/// half a row's width. In [-1, 1]; about 0 for ground.
-fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> f32 {
+/// How much the band looks like a row of modules rather than ground, and
+/// whether that texture stops at each edge.
+///
+/// The frames and gaps between modules cross the whole row, so inside a row
+/// two grey-level profiles taken along the band, at a quarter and three
+/// quarters of its width, rise and fall together (`inside` near 1); ground
+/// texture is not coherent over half a row's width (about 0). Just outside a
+/// true row edge the profile no longer follows the inside one (`left_out`,
+/// `right_out` low), which tells a row edge from a frame line inside the
+/// row even where a shadow beside the row is as dark as the panels.
+#[derive(Debug, Clone, Copy, Default)]
+struct Coherence {
+    inside: f32,
+    left_out: Option<f32>,
+    right_out: Option<f32>,
+}
+
+fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coherence {
     const N: usize = 384;
-    const HALF_WIN: usize = 6;
+    // Band-pass: a sample against its neighbours this far along the band,
+    // which keeps frame lines a few pixels wide and drops slow shading.
+    const LAG: usize = 4;
     let th = 0.5 * (a.theta + b.theta);
     let (s, c) = th.sin_cos();
     let n = (c, s);
@@ -188,60 +206,53 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> f32
     let len = t1 - t0;
     let count = (len as usize).clamp(16, N);
     let step = len / count as f32;
-    let mut prof = [[0f32; N]; 2];
-    let mut valid = 0usize;
+    // Profiles: outside left, 1/4, 3/4, outside right; NaN where off-image.
+    let mut prof = [[f32::NAN; N]; 4];
     for i in 0..count {
         let t = t0 + (i as f32 + 0.5) * step;
         let m = (rho * c - t * s, rho * s + t * c);
         let sa = cross_at(a, m, n);
         let sb = cross_at(b, m, n);
         let w = sb - sa;
-        let mut ok = true;
-        for (k, f) in [0.25f32, 0.75].into_iter().enumerate() {
-            let d = sa + f * w;
-            match g.at(m.0 + d * n.0, m.1 + d * n.1) {
-                Some(v) => prof[k][valid] = v,
-                None => ok = false,
+        let gap = (0.15 * w).clamp(3.0, 12.0);
+        for (k, d) in [sa - gap, sa + 0.25 * w, sa + 0.75 * w, sb + gap].into_iter().enumerate() {
+            if let Some(v) = g.at(m.0 + d * n.0, m.1 + d * n.1) {
+                prof[k][i] = v;
             }
         }
-        if ok {
-            valid += 1;
+    }
+    let mut hp = [[f32::NAN; N]; 4];
+    for k in 0..4 {
+        for i in LAG..count.saturating_sub(LAG) {
+            hp[k][i] = prof[k][i] - 0.5 * (prof[k][i - LAG] + prof[k][i + LAG]);
         }
     }
-    if valid < 16 {
-        return 0.0;
-    }
-    // High-pass: subtract a running mean (box of 2 * HALF_WIN + 1).
-    let mut hp = [[0f32; N]; 2];
-    for k in 0..2 {
-        let p = &prof[k][..valid];
-        let mut acc: f32 = p[..HALF_WIN.min(valid)].iter().sum();
-        let mut lo = 0usize;
-        let mut hi = HALF_WIN.min(valid);
-        for i in 0..valid {
-            while hi < valid && hi <= i + HALF_WIN {
-                acc += p[hi];
-                hi += 1;
+    let corr = |x: &[f32; N], y: &[f32; N]| -> Option<f32> {
+        let (mut sxy, mut sxx, mut syy, mut cnt) = (0f32, 0f32, 0f32, 0usize);
+        for i in 0..count {
+            let (p, q) = (x[i], y[i]);
+            if p.is_nan() || q.is_nan() {
+                continue;
             }
-            while lo + HALF_WIN < i {
-                acc -= p[lo];
-                lo += 1;
-            }
-            hp[k][i] = p[i] - acc / (hi - lo) as f32;
+            sxy += p * q;
+            sxx += p * p;
+            syy += q * q;
+            cnt += 1;
         }
+        if cnt < 16 {
+            return None;
+        }
+        // A flat profile (no structure at all) says nothing either way.
+        if sxx < 0.25 * cnt as f32 || syy < 0.25 * cnt as f32 {
+            return Some(0.0);
+        }
+        Some(sxy / (sxx * syy).sqrt())
+    };
+    Coherence {
+        inside: corr(&hp[1], &hp[2]).unwrap_or(0.0),
+        left_out: corr(&hp[0], &hp[1]),
+        right_out: corr(&hp[2], &hp[3]),
     }
-    let (mut sxy, mut sxx, mut syy) = (0f32, 0f32, 0f32);
-    for i in 0..valid {
-        let (x, y) = (hp[0][i], hp[1][i]);
-        sxy += x * y;
-        sxx += x * x;
-        syy += y * y;
-    }
-    // A flat band (no structure at all) says nothing either way.
-    if sxx < 0.25 * valid as f32 || syy < 0.25 * valid as f32 {
-        return 0.0;
-    }
-    sxy / (sxx * syy).sqrt()
 }
 
 /// Mean grey levels inside the band between `a` and `b` and just outside
@@ -309,23 +320,15 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
             None
         }
     };
-    let (cl, cr) = (side(left, ln), side(right, rn));
-    let (contrast, side_min) = match (cl, cr) {
-        (Some(l), Some(r)) if l.signum() == r.signum() => (0.5 * (l + r), l.abs().min(r.abs())),
-        (Some(_), Some(_)) => (0.0, 0.0),
-        // A row at the image border: only one side is seen.
-        (Some(x), None) | (None, Some(x)) => (x, 0.75 * x.abs()),
-        (None, None) => return None,
-    };
+    let (left, right) = (side(left, ln), side(right, rn));
+    if left.is_none() && right.is_none() {
+        return None;
+    }
     // A row merged with its shadow (or two rows with the strip between)
     // has halves of different grey; one thin frame line inside a row moves
     // one sample of three.
     let halves = ((inner[0] + inner[1] + inner[2]) - (inner[3] + inner[4] + inner[5])).abs() / 3.0;
-    Some(BandStats {
-        contrast,
-        side_min,
-        nonuniform: halves / contrast.abs().max(1.0),
-    })
+    Some(BandStats { left, right, halves })
 }
 
 /// Candidate pairs, their score and the chosen rows, reused across frames.
@@ -397,11 +400,6 @@ impl RowGrouper {
                 if width > max_w {
                     break;
                 }
-                // Ground -> row -> ground: the grey level changes one way
-                // at one edge and back at the other.
-                if a.polarity == b.polarity {
-                    continue;
-                }
                 let (t0, t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
                 if t1 - t0 < min_overlap {
                     continue;
@@ -409,20 +407,49 @@ impl RowGrouper {
                 let Some(st) = band_stats(a, b, t0, t1, gray) else {
                     continue;
                 };
+                let coh = band_coherence(a, b, t0, t1, gray);
+                // Bright or dark row: the sign of the larger grey step.
+                let steps = [st.left, st.right];
+                let sum: f32 = steps.iter().flatten().sum();
+                let bright = sum > 0.0;
+                let sign = if bright { 1.0 } else { -1.0 };
+                // Each side must differ from the row: in grey level (with
+                // the edge's polarity agreeing: ground -> row -> ground), or,
+                // where a shadow is as dark as the panels, in texture (the
+                // module pattern stops at the edge).
+                let texture = |out: Option<f32>| match out {
+                    Some(o) if coh.inside >= 0.3 => 40.0 * (coh.inside - o.max(0.0)),
+                    _ => 0.0,
+                };
+                let grey = |step: Option<f32>, edge: &EdgeLine, rising_into_row: i8| match step {
+                    Some(d) if d * sign > 0.0 && edge.polarity == rising_into_row * sign as i8 => d.abs(),
+                    _ => 0.0,
+                };
+                let side_l = grey(st.left, a, 1).max(texture(coh.left_out));
+                let side_r = grey(st.right, b, -1).max(texture(coh.right_out));
+                let side_min = match (st.left, st.right) {
+                    (Some(_), Some(_)) => side_l.min(side_r),
+                    // A row at the image border: only one side is seen.
+                    (Some(_), None) => 0.75 * side_l,
+                    _ => 0.75 * side_r,
+                };
+                let contrast = sum / steps.iter().flatten().count() as f32;
                 if std::env::var_os("ROWPILOT_DEBUG").is_some() {
-                    eprintln!("pair coh {:.2} rho {:.1}..{:.1} pol {} {} contrast {:.1} side {:.1} nonuni {:.2} cov {:.2} {:.2} ovl {:.0}", band_coherence(a, b, t0, t1, gray), a.rho, b.rho, a.polarity, b.polarity, st.contrast, st.side_min, st.nonuniform, a.coverage, b.coverage, t1 - t0);
+                    eprintln!("pair {:.1}..{:.1} pol {} {} steps {:?} {:?} coh {:?} side {:.1} {:.1} halves {:.1}", a.rho, b.rho, a.polarity, b.polarity, st.left, st.right, coh, side_l, side_r, st.halves);
                 }
-                // The edges' polarity must agree with the band's contrast.
-                let bright = st.contrast > 0.0;
-                if (a.polarity > 0) != bright || st.side_min < cfg.min_contrast {
+                if side_min < cfg.min_contrast {
                     continue;
                 }
-                let contrast_q = (st.side_min / 40.0).min(1.0);
+                let nonuniform = st.halves / contrast.abs().max(1.0);
+                let contrast_q = (side_min / 40.0).min(1.0);
                 let cover_q = (a.coverage * b.coverage).sqrt();
                 let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
-                let uniform_q = (1.0 - 0.5 * st.nonuniform).clamp(0.0, 1.0);
-                let conf =
-                    (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q).clamp(0.0, 1.0);
+                let uniform_q = (1.0 - 0.5 * nonuniform).clamp(0.0, 1.0);
+                // PV rows show their module pattern; ground, roads and the
+                // strips between rows do not (docs/vision.md: measured).
+                let texture_q = ((coh.inside + 0.1) / 0.5).clamp(0.15, 1.0);
+                let conf = (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q)
+                    .clamp(0.0, 1.0);
                 let th = 0.5 * (a.theta + b.theta);
                 let rho = 0.5 * (a.rho + b.rho);
                 let Some(midline) = line_to_midline(th, rho, gray.width as u32, gray.height as u32)
@@ -436,14 +463,14 @@ impl RowGrouper {
                     left_midline: a.midline(gray.width as u32, gray.height as u32),
                     right_midline: b.midline(gray.width as u32, gray.height as u32),
                     width_px: width,
-                    contrast: st.contrast,
+                    contrast,
                     centre_distance_px: rho.abs(),
+                    coherence: coh.inside,
                     confidence: conf,
                 };
-                let coherence = band_coherence(a, b, t0, t1, gray);
                 self.pairs.push(Candidate {
-                    score: conf * st.side_min.min(60.0),
-                    coherence,
+                    score: conf * side_min.min(60.0),
+                    coherence: coh.inside,
                     row,
                 });
             }

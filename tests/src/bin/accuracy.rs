@@ -12,6 +12,7 @@ fn main() -> anyhow::Result<()> {
     let mut cfg = DetectorConfig::default();
     let (mut seed, mut count, mut failures) = (1u64, 400u64, false);
     let mut dir: Option<std::path::PathBuf> = None;
+    let mut all = false;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().with_context(|| format!("{a} needs a value"));
@@ -27,6 +28,10 @@ fn main() -> anyhow::Result<()> {
                 }
             }
             "--failures" => failures = true,
+            "--all" => {
+                failures = true;
+                all = true
+            }
             "--dir" => dir = Some(val()?.into()),
             other => bail!("unknown argument {other}"),
         }
@@ -39,7 +44,7 @@ fn main() -> anyhow::Result<()> {
     if failures {
         for r in results
             .iter()
-            .filter(|r| (r.has_row && !r.correct) || (!r.has_row && r.found))
+            .filter(|r| all || (r.has_row && !r.correct) || (!r.has_row && r.found))
         {
             println!("{}", serde_json::to_string(r)?);
         }
