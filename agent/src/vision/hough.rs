@@ -41,7 +41,7 @@ impl Default for HoughConfig {
             theta_res_deg: 0.5,
             rho_res_px: 1.0,
             window_deg: 2.5,
-            min_votes_frac: 0.18,
+            min_votes_frac: 0.10,
             max_peaks: 64,
             nms_theta_bins: 4,
             nms_rho_bins: 3,

@@ -206,8 +206,11 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
     let len = t1 - t0;
     let count = (len as usize).clamp(16, N);
     let step = len / count as f32;
-    // Profiles: outside left, 1/4, 3/4, outside right; NaN where off-image.
-    let mut prof = [[f32::NAN; N]; 4];
+    // Profiles: outside left, four inside (near each edge and either side
+    // of the middle, where a frame between two modules across may run),
+    // outside right; NaN where off-image.
+    const FR: [f32; 4] = [0.12, 0.4, 0.6, 0.88];
+    let mut prof = [[f32::NAN; N]; 6];
     for i in 0..count {
         let t = t0 + (i as f32 + 0.5) * step;
         let m = (rho * c - t * s, rho * s + t * c);
@@ -215,14 +218,15 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
         let sb = cross_at(b, m, n);
         let w = sb - sa;
         let gap = (0.15 * w).clamp(3.0, 12.0);
-        for (k, d) in [sa - gap, sa + 0.25 * w, sa + 0.75 * w, sb + gap].into_iter().enumerate() {
+        let offsets = [sa - gap, sa + FR[0] * w, sa + FR[1] * w, sa + FR[2] * w, sa + FR[3] * w, sb + gap];
+        for (k, d) in offsets.into_iter().enumerate() {
             if let Some(v) = g.at(m.0 + d * n.0, m.1 + d * n.1) {
                 prof[k][i] = v;
             }
         }
     }
-    let mut hp = [[f32::NAN; N]; 4];
-    for k in 0..4 {
+    let mut hp = [[f32::NAN; N]; 6];
+    for k in 0..6 {
         for i in LAG..count.saturating_sub(LAG) {
             hp[k][i] = prof[k][i] - 0.5 * (prof[k][i - LAG] + prof[k][i + LAG]);
         }
@@ -248,10 +252,14 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
         }
         Some(sxy / (sxx * syy).sqrt())
     };
+    // Both spans must be coherent: a row merged with the shadow beside it
+    // has no module pattern in its outer part.
+    let a_span = corr(&hp[1], &hp[3]).unwrap_or(0.0);
+    let b_span = corr(&hp[2], &hp[4]).unwrap_or(0.0);
     Coherence {
-        inside: corr(&hp[1], &hp[2]).unwrap_or(0.0),
+        inside: a_span.min(b_span),
         left_out: corr(&hp[0], &hp[1]),
-        right_out: corr(&hp[2], &hp[3]),
+        right_out: corr(&hp[4], &hp[5]),
     }
 }
 

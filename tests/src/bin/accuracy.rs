@@ -1,7 +1,7 @@
 //! Prints the detector's accuracy on the rendered test set, for docs/perf.md
 //! and for tuning: `cargo run --release -p rowpilot-e2e --bin accuracy --
 //! --seed 1 --count 400 [--k-low 0.4] [--otsu-on gradient|intensity]
-//! [--failures] [--dir SET]` (`--dir`: a set written by `rowpilot-sim
+//! [--failures] [--all] [--dir SET] [--toml 'rows.min_confidence = 0.2']` (`--dir`: a set written by `rowpilot-sim
 //! render-set`, read from disk instead of rendered).
 
 use anyhow::{bail, Context};
@@ -33,6 +33,12 @@ fn main() -> anyhow::Result<()> {
                 all = true
             }
             "--dir" => dir = Some(val()?.into()),
+            // Any detector parameter, as the [detector] table of the agent's
+            // TOML file: --toml 'rows.min_confidence = 0.2'.
+            "--toml" => {
+                let text = val()?.replace("\\n", "\n");
+                cfg = toml::from_str(&text).context("--toml")?;
+            }
             other => bail!("unknown argument {other}"),
         }
     }
