@@ -88,6 +88,141 @@ impl Gray<'_> {
         }
         Some(self.px[y as usize * self.width + x as usize] as f32)
     }
+
+    /// Bilinear grey level at centred coordinates (pixel centres at
+    /// half-integers), `None` outside the image.
+    #[inline]
+    fn at_bilinear(&self, xc: f32, yc: f32) -> Option<f32> {
+        let x = xc + self.width as f32 / 2.0 - 0.5;
+        let y = yc + self.height as f32 / 2.0 - 0.5;
+        if x < 0.0 || y < 0.0 || x >= (self.width - 1) as f32 || y >= (self.height - 1) as f32 {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let i = y0 * self.width + x0;
+        let p = |k: usize| self.px[k] as f32;
+        let top = p(i) + fx * (p(i + 1) - p(i));
+        let bot = p(i + self.width) + fx * (p(i + self.width + 1) - p(i + self.width));
+        Some(top + fy * (bot - top))
+    }
+}
+
+/// Where the module pattern stops inside the band between `a` and `b`, for a
+/// row whose edge on one side was not found because the shadow beside it is
+/// as dark as the panels: then the band found runs from the row's far edge
+/// to the shadow's, and only part of it carries the pattern. `from_a` says
+/// the pattern fills the side of `a`. Returns the new edge as a line
+/// parallel to the coherent edge, located on the grey-level ridge nearest
+/// where the pattern ends, or `None` when no such end is seen.
+fn trim_to_pattern(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray, from_a: bool) -> Option<EdgeLine> {
+    const N: usize = 256;
+    const LAG: usize = 4;
+    let (keep, other) = if from_a { (a, b) } else { (b, a) };
+    let (s, c) = keep.theta.sin_cos();
+    let n = (c, s);
+    // Distance of `other` from `keep` along n at the middle of the span.
+    let tm = 0.5 * (t0 + t1);
+    let m0 = (keep.rho * c - tm * s, keep.rho * s + tm * c);
+    let width = cross_at(other, m0, n);
+    let dir = width.signum();
+    let width = width.abs();
+    if width < 12.0 {
+        return None;
+    }
+    let count = ((t1 - t0) as usize).clamp(16, N);
+    let step = (t1 - t0) / count as f32;
+    let profile = |d: f32, out: &mut [f32; N]| {
+        for (i, o) in out.iter_mut().enumerate().take(count) {
+            let t = t0 + (i as f32 + 0.5) * step;
+            let p = (keep.rho * c - t * s + dir * d * n.0, keep.rho * s + t * c + dir * d * n.1);
+            *o = g.at_bilinear(p.0, p.1).unwrap_or(f32::NAN);
+        }
+    };
+    let highpass = |p: &[f32; N], out: &mut [f32; N]| {
+        for i in 0..count {
+            out[i] = if i >= LAG && i + LAG < count {
+                p[i] - 0.5 * (p[i - LAG] + p[i + LAG])
+            } else {
+                f32::NAN
+            };
+        }
+    };
+    let corr = |x: &[f32; N], y: &[f32; N]| {
+        let (mut sxy, mut sxx, mut syy) = (0f32, 0f32, 0f32);
+        for i in 0..count {
+            if x[i].is_nan() || y[i].is_nan() {
+                continue;
+            }
+            sxy += x[i] * y[i];
+            sxx += x[i] * x[i];
+            syy += y[i] * y[i];
+        }
+        if sxx < 1e-3 || syy < 1e-3 {
+            0.0
+        } else {
+            sxy / (sxx * syy).sqrt()
+        }
+    };
+    let (mut raw, mut reference, mut probe) = ([0f32; N], [0f32; N], [0f32; N]);
+    profile(0.15 * width, &mut raw);
+    highpass(&raw, &mut reference);
+    // Walk away from the coherent edge until the pattern stops following.
+    let mut end = None;
+    let mut d = 0.3 * width;
+    while d < 0.97 * width {
+        profile(d, &mut raw);
+        highpass(&raw, &mut probe);
+        if corr(&reference, &probe) < 0.3 {
+            end = Some(d);
+            break;
+        }
+        d += 1.0;
+    }
+    let end = end?;
+    // The edge: the strongest mean grey-level step across the band within
+    // a few pixels of where the pattern stopped, refined by a parabola.
+    let mut best = (0.0f32, end);
+    let mut steps = [0f32; 9];
+    for (k, st) in steps.iter_mut().enumerate() {
+        let d = end - 5.0 + k as f32;
+        profile(d - 1.0, &mut raw);
+        let lo: f32 = raw[..count].iter().filter(|v| !v.is_nan()).sum();
+        profile(d + 1.0, &mut raw);
+        let hi: f32 = raw[..count].iter().filter(|v| !v.is_nan()).sum();
+        *st = (hi - lo).abs() / count as f32;
+        if *st > best.0 {
+            best = (*st, d);
+        }
+    }
+    let k = (best.1 - (end - 5.0)) as usize;
+    let mut edge = best.1;
+    if (1..8).contains(&k) {
+        let (m0, m1, m2) = (steps[k - 1], steps[k], steps[k + 1]);
+        let den = m0 - 2.0 * m1 + m2;
+        if den < 0.0 {
+            edge += (0.5 * (m0 - m2) / den).clamp(-0.5, 0.5);
+        }
+    }
+    if best.0 < 1.0 || edge >= width - 1.0 {
+        return None;
+    }
+    // Polarity of the new edge as seen along the shared normal: the grey
+    // level goes from the row to the shadow (or back) across it.
+    let (tc, sc) = (tm, edge);
+    let p_in = (keep.rho * c - tc * s + dir * (sc - 2.0) * n.0, keep.rho * s + tc * c + dir * (sc - 2.0) * n.1);
+    let p_out = (keep.rho * c - tc * s + dir * (sc + 2.0) * n.0, keep.rho * s + tc * c + dir * (sc + 2.0) * n.1);
+    let rise = g.at_bilinear(p_out.0, p_out.1)? - g.at_bilinear(p_in.0, p_in.1)?;
+    let polarity = if (rise > 0.0) == (dir > 0.0) { 1 } else { -1 };
+    Some(EdgeLine {
+        theta: keep.theta,
+        rho: keep.rho + dir * edge,
+        polarity,
+        support: 0,
+        t_min: t0,
+        t_max: t1,
+        coverage: 0.5,
+    })
 }
 
 /// Up to two orientations (theta in [0, pi)) around which the long edges
@@ -190,6 +325,9 @@ struct BandStats {
 #[derive(Debug, Clone, Copy, Default)]
 struct Coherence {
     inside: f32,
+    /// The two halves' own coherence: near `a` and near `b`.
+    a_span: f32,
+    b_span: f32,
     left_out: Option<f32>,
     right_out: Option<f32>,
 }
@@ -258,6 +396,8 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
     let b_span = corr(&hp[2], &hp[4]).unwrap_or(0.0);
     Coherence {
         inside: a_span.min(b_span),
+        a_span,
+        b_span,
         left_out: corr(&hp[0], &hp[1]),
         right_out: corr(&hp[4], &hp[5]),
     }
@@ -400,7 +540,7 @@ impl RowGrouper {
         let min_overlap = cfg.min_overlap_frac * h;
         for i in 0..self.aligned.len() {
             for j in i + 1..self.aligned.len() {
-                let (a, b) = (&self.aligned[i], &self.aligned[j]);
+                let (mut a, mut b) = (self.aligned[i], self.aligned[j]);
                 let width = b.rho - a.rho;
                 if width < min_w {
                     continue;
@@ -412,10 +552,29 @@ impl RowGrouper {
                 if t1 - t0 < min_overlap {
                     continue;
                 }
-                let Some(st) = band_stats(a, b, t0, t1, gray) else {
+                let Some(mut st) = band_stats(&a, &b, t0, t1, gray) else {
                     continue;
                 };
-                let coh = band_coherence(a, b, t0, t1, gray);
+                let mut coh = band_coherence(&a, &b, t0, t1, gray);
+                // Half the band carries the module pattern, half not: the
+                // row and the shadow beside it; cut the band where the
+                // pattern stops.
+                if coh.inside < 0.3 && coh.a_span.max(coh.b_span) >= 0.5 {
+                    let from_a = coh.a_span >= coh.b_span;
+                    if let Some(cut) = trim_to_pattern(&a, &b, t0, t1, gray, from_a) {
+                        let (na, nb) = if from_a { (a, cut) } else { (cut, b) };
+                        if let Some(nst) = band_stats(&na, &nb, t0, t1, gray) {
+                            let ncoh = band_coherence(&na, &nb, t0, t1, gray);
+                            if ncoh.inside >= 0.3 {
+                                (a, b, st, coh) = (na, nb, nst, ncoh);
+                            }
+                        }
+                    }
+                }
+                let width = b.rho - a.rho;
+                if width < min_w {
+                    continue;
+                }
                 // Bright or dark row: the sign of the larger grey step.
                 let steps = [st.left, st.right];
                 let sum: f32 = steps.iter().flatten().sum();
@@ -433,8 +592,8 @@ impl RowGrouper {
                     Some(d) if d * sign > 0.0 && edge.polarity == rising_into_row * sign as i8 => d.abs(),
                     _ => 0.0,
                 };
-                let side_l = grey(st.left, a, 1).max(texture(coh.left_out));
-                let side_r = grey(st.right, b, -1).max(texture(coh.right_out));
+                let side_l = grey(st.left, &a, 1).max(texture(coh.left_out));
+                let side_r = grey(st.right, &b, -1).max(texture(coh.right_out));
                 let side_min = match (st.left, st.right) {
                     (Some(_), Some(_)) => side_l.min(side_r),
                     // A row at the image border: only one side is seen.
@@ -466,8 +625,8 @@ impl RowGrouper {
                 };
                 let row = RowInView {
                     midline,
-                    left: *a,
-                    right: *b,
+                    left: a,
+                    right: b,
                     left_midline: a.midline(gray.width as u32, gray.height as u32),
                     right_midline: b.midline(gray.width as u32, gray.height as u32),
                     width_px: width,
