@@ -159,6 +159,12 @@ impl DetectorConfig {
             self.max_work_width as f32,
         )?;
         check(
+            "rows.max_angle_deg",
+            (1.0..=90.0).contains(&r.max_angle_deg),
+            "in [1, 90]",
+            r.max_angle_deg,
+        )?;
+        check(
             "rows.min_confidence",
             (0.0..=1.0).contains(&r.min_confidence),
             "in [0, 1]",

@@ -33,6 +33,11 @@ pub struct RowConfig {
     pub min_overlap_frac: f32,
     /// A detection below this confidence is reported as no row.
     pub min_confidence: f32,
+    /// Rows further than this from image-up are not reported, degrees. The
+    /// camera's up is the direction of flight and guidance turns the
+    /// vehicle onto the rows, so a band across the image is a road, a fence
+    /// line or a row being crossed in a turn, never the row being followed.
+    pub max_angle_deg: f32,
 }
 
 impl Default for RowConfig {
@@ -45,6 +50,7 @@ impl Default for RowConfig {
             min_contrast: 8.0,
             min_overlap_frac: 0.3,
             min_confidence: 0.3,
+            max_angle_deg: 65.0,
         }
     }
 }
@@ -652,7 +658,10 @@ impl RowGrouper {
             self.chosen[k].clear();
             for c in &self.pairs {
                 let row = &c.row;
-                if (row.contrast > 0.0) != bright || row.confidence < cfg.min_confidence {
+                if (row.contrast > 0.0) != bright
+                    || row.confidence < cfg.min_confidence
+                    || row.midline.angle_deg.abs() > cfg.max_angle_deg as f64
+                {
                     continue;
                 }
                 let (lo, hi) = (row.left.rho, row.right.rho);
