@@ -200,20 +200,24 @@ pub fn blur5(src: &[u8], tmp: &mut [u16], dst: &mut [u8], w: usize, h: usize) {
         let s = &src[y * w..(y + 1) * w];
         let t = &mut tmp[y * w..(y + 1) * w];
         let at = |x: isize| s[x.clamp(0, w as isize - 1) as usize] as u16;
-        for x in 0..w.min(2) {
+        let clamped = |x: usize| {
             let xi = x as isize;
-            t[x] = k0 * (at(xi - 2) + at(xi + 2)) + k1 * (at(xi - 1) + at(xi + 1)) + k2 * at(xi);
+            k0 * (at(xi - 2) + at(xi + 2)) + k1 * (at(xi - 1) + at(xi + 1)) + k2 * at(xi)
+        };
+        // Borders with replicated pixels; the interior without bounds games.
+        let tail = w.saturating_sub(2).max(2);
+        for (x, v) in t.iter_mut().enumerate().take(w.min(2)) {
+            *v = clamped(x);
         }
         if w > 4 {
-            for x in 2..w - 2 {
-                t[x] = k0 * (s[x - 2] as u16 + s[x + 2] as u16)
+            for (x, v) in t.iter_mut().enumerate().take(w - 2).skip(2) {
+                *v = k0 * (s[x - 2] as u16 + s[x + 2] as u16)
                     + k1 * (s[x - 1] as u16 + s[x + 1] as u16)
                     + k2 * s[x] as u16;
             }
         }
-        for x in w.saturating_sub(2).max(2)..w {
-            let xi = x as isize;
-            t[x] = k0 * (at(xi - 2) + at(xi + 2)) + k1 * (at(xi - 1) + at(xi + 1)) + k2 * at(xi);
+        for (x, v) in t.iter_mut().enumerate().skip(tail) {
+            *v = clamped(x);
         }
     }
     let (k0, k1, k2) = (k0 as u32, k1 as u32, k2 as u32);
@@ -265,6 +269,7 @@ pub fn sobel(src: &[u8], gx: &mut [i16], gy: &mut [i16], mag: &mut [u16], w: usi
 /// four sectors of 45 degrees (tan 22.5 = 0.4142 ~ 53/128). A pixel stays a
 /// candidate if its magnitude is above both neighbours across the edge
 /// (strictly on one side, so a plateau two pixels wide keeps one).
+#[allow(clippy::too_many_arguments)]
 pub fn nms(
     gx: &[i16],
     gy: &[i16],

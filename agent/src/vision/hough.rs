@@ -204,7 +204,8 @@ impl Hough {
             let (x, y) = e.position();
             self.votes_x.push(x - cx);
             self.votes_y.push(y - cy);
-            self.votes_t.push((((phi / step + 0.5) as usize) % n_theta) as u16);
+            self.votes_t
+                .push((((phi / step + 0.5) as usize) % n_theta) as u16);
         }
         // Local slices so the hot loop keeps its pointers in registers.
         let (cos, sin, acc) = (&self.cos[..], &self.sin[..], &mut self.acc[..]);
@@ -329,7 +330,7 @@ impl Hough {
                 });
             }
         }
-        self.peaks.sort_by(|a, b| b.votes.cmp(&a.votes));
+        self.peaks.sort_by_key(|p| std::cmp::Reverse(p.votes));
         self.peaks.truncate(cfg.max_peaks);
     }
 }

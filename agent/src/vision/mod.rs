@@ -239,7 +239,11 @@ impl Detector {
     pub fn detect_gray(&mut self, gray: &GrayImage) -> &Detection {
         let (fw, fh) = (gray.width(), gray.height());
         let max = self.cfg.max_work_width;
-        let f = if max > 0 && fw > max { fw.div_ceil(max) } else { 1 };
+        let f = if max > 0 && fw > max {
+            fw.div_ceil(max)
+        } else {
+            1
+        };
         if f == 1 {
             self.detect_work(gray);
         } else {
@@ -266,7 +270,8 @@ impl Detector {
                 r.width_px *= f as f32;
                 r.centre_distance_px =
                     r.midline
-                        .distance_to(fw as f64 / 2.0, fh as f64 / 2.0, fh as f64) as f32;
+                        .distance_to(fw as f64 / 2.0, fh as f64 / 2.0, fh as f64)
+                        as f32;
             }
         }
         out
@@ -436,8 +441,10 @@ mod tests {
 
     #[test]
     fn bad_config_is_refused_with_the_field() {
-        let mut c = DetectorConfig::default();
-        c.k_low = 1.5;
+        let c = DetectorConfig {
+            k_low: 1.5,
+            ..Default::default()
+        };
         assert_eq!(Detector::new(c).unwrap_err().field, "k_low");
         let mut c = DetectorConfig::default();
         c.hough.theta_res_deg = 0.0;

@@ -121,7 +121,14 @@ impl Gray<'_> {
 /// the pattern fills the side of `a`. Returns the new edge as a line
 /// parallel to the coherent edge, located on the grey-level ridge nearest
 /// where the pattern ends, or `None` when no such end is seen.
-fn trim_to_pattern(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray, from_a: bool) -> Option<EdgeLine> {
+fn trim_to_pattern(
+    a: &EdgeLine,
+    b: &EdgeLine,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+    from_a: bool,
+) -> Option<EdgeLine> {
     const N: usize = 256;
     const LAG: usize = 4;
     let (keep, other) = if from_a { (a, b) } else { (b, a) };
@@ -141,7 +148,10 @@ fn trim_to_pattern(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray, from_
     let profile = |d: f32, out: &mut [f32; N]| {
         for (i, o) in out.iter_mut().enumerate().take(count) {
             let t = t0 + (i as f32 + 0.5) * step;
-            let p = (keep.rho * c - t * s + dir * d * n.0, keep.rho * s + t * c + dir * d * n.1);
+            let p = (
+                keep.rho * c - t * s + dir * d * n.0,
+                keep.rho * s + t * c + dir * d * n.1,
+            );
             *o = g.at_bilinear(p.0, p.1).unwrap_or(f32::NAN);
         }
     };
@@ -216,8 +226,14 @@ fn trim_to_pattern(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray, from_
     // Polarity of the new edge as seen along the shared normal: the grey
     // level goes from the row to the shadow (or back) across it.
     let (tc, sc) = (tm, edge);
-    let p_in = (keep.rho * c - tc * s + dir * (sc - 2.0) * n.0, keep.rho * s + tc * c + dir * (sc - 2.0) * n.1);
-    let p_out = (keep.rho * c - tc * s + dir * (sc + 2.0) * n.0, keep.rho * s + tc * c + dir * (sc + 2.0) * n.1);
+    let p_in = (
+        keep.rho * c - tc * s + dir * (sc - 2.0) * n.0,
+        keep.rho * s + tc * c + dir * (sc - 2.0) * n.1,
+    );
+    let p_out = (
+        keep.rho * c - tc * s + dir * (sc + 2.0) * n.0,
+        keep.rho * s + tc * c + dir * (sc + 2.0) * n.1,
+    );
     let rise = g.at_bilinear(p_out.0, p_out.1)? - g.at_bilinear(p_in.0, p_in.1)?;
     let polarity = if (rise > 0.0) == (dir > 0.0) { 1 } else { -1 };
     Some(EdgeLine {
@@ -338,6 +354,7 @@ struct Coherence {
     right_out: Option<f32>,
 }
 
+#[allow(clippy::needless_range_loop)] // six profiles filled per sample
 fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coherence {
     const N: usize = 384;
     // Band-pass: a sample against its neighbours this far along the band,
@@ -362,7 +379,14 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
         let sb = cross_at(b, m, n);
         let w = sb - sa;
         let gap = (0.15 * w).clamp(3.0, 12.0);
-        let offsets = [sa - gap, sa + FR[0] * w, sa + FR[1] * w, sa + FR[2] * w, sa + FR[3] * w, sb + gap];
+        let offsets = [
+            sa - gap,
+            sa + FR[0] * w,
+            sa + FR[1] * w,
+            sa + FR[2] * w,
+            sa + FR[3] * w,
+            sb + gap,
+        ];
         for (k, d) in offsets.into_iter().enumerate() {
             if let Some(v) = g.at(m.0 + d * n.0, m.1 + d * n.1) {
                 prof[k][i] = v;
@@ -482,7 +506,11 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
     // has halves of different grey; one thin frame line inside a row moves
     // one sample of three.
     let halves = ((inner[0] + inner[1] + inner[2]) - (inner[3] + inner[4] + inner[5])).abs() / 3.0;
-    Some(BandStats { left, right, halves })
+    Some(BandStats {
+        left,
+        right,
+        halves,
+    })
 }
 
 /// Candidate pairs, their score and the chosen rows, reused across frames.
@@ -595,7 +623,9 @@ impl RowGrouper {
                     _ => 0.0,
                 };
                 let grey = |step: Option<f32>, edge: &EdgeLine, rising_into_row: i8| match step {
-                    Some(d) if d * sign > 0.0 && edge.polarity == rising_into_row * sign as i8 => d.abs(),
+                    Some(d) if d * sign > 0.0 && edge.polarity == rising_into_row * sign as i8 => {
+                        d.abs()
+                    }
                     _ => 0.0,
                 };
                 let side_l = grey(st.left, &a, 1).max(texture(coh.left_out));
@@ -607,9 +637,6 @@ impl RowGrouper {
                     _ => 0.75 * side_r,
                 };
                 let contrast = sum / steps.iter().flatten().count() as f32;
-                if std::env::var_os("ROWPILOT_DEBUG").is_some() {
-                    eprintln!("pair {:.1}..{:.1} pol {} {} steps {:?} {:?} coh {:?} side {:.1} {:.1} halves {:.1}", a.rho, b.rho, a.polarity, b.polarity, st.left, st.right, coh, side_l, side_r, st.halves);
-                }
                 if side_min < cfg.min_contrast {
                     continue;
                 }
@@ -677,14 +704,6 @@ impl RowGrouper {
             }
         }
         let coherence = |k: usize| stats[k].1 / stats[k].2.max(1.0);
-        if std::env::var_os("ROWPILOT_DEBUG").is_some() {
-            eprintln!(
-                "theta {:.1} stats bright {:?} dark {:?}",
-                theta.to_degrees(),
-                stats[0],
-                stats[1]
-            );
-        }
         let pick = if stats[1].2 == 0.0 {
             0
         } else if stats[0].2 == 0.0 {
