@@ -97,6 +97,15 @@ fn bench_detect(c: &mut Criterion) {
         g.bench_function("rowpilot/detect_rgb", |b| {
             b.iter(|| black_box(det.detect_image(black_box(&f.rgb)).target))
         });
+        // The same pipeline without the working-resolution reduction.
+        let mut full = Detector::new(DetectorConfig {
+            max_work_width: 0,
+            ..Default::default()
+        })
+        .expect("valid config");
+        g.bench_function("rowpilot/detect_gray_full_res", |b| {
+            b.iter(|| black_box(full.detect_gray(black_box(&f.gray)).target))
+        });
         g.bench_function("imageproc/canny+hough", |b| {
             b.iter(|| black_box(reference(black_box(&f.gray), low, high, opts)))
         });

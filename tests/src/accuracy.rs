@@ -40,6 +40,9 @@ pub struct SampleResult {
     pub reported: Option<(f64, f64, f64)>,
     pub truth: Option<(f64, f64, f64)>,
     pub nearest_any_row_dx: Option<f64>,
+    /// Whether some row the detector reported (not only its target) is the
+    /// truth's target: tells a wrong choice from a row not seen.
+    pub target_among_rows: bool,
     /// The reported row's confidence and texture coherence.
     pub confidence: Option<f32>,
     pub coherence: Option<f32>,
@@ -171,6 +174,9 @@ fn evaluate_samples(
             reported,
             truth,
             nearest_any_row_dx,
+            target_among_rows: d.rows.iter().any(|r| {
+                score(&s.truth, Some((r.midline.x_px, r.midline.angle_deg))).0
+            }),
             confidence: d.target_row().map(|r| r.confidence),
             coherence: d.target_row().map(|r| r.coherence),
         });

@@ -519,7 +519,6 @@ pub struct RowGrouper {
     aligned: Vec<EdgeLine>,
     pairs: Vec<Candidate>,
     chosen: [Vec<RowInView>; 2],
-    widths: Vec<f32>,
     best: Vec<RowInView>,
     pub rows: Vec<RowInView>,
 }
@@ -719,19 +718,13 @@ impl RowGrouper {
             1
         };
         self.rows.extend_from_slice(&self.chosen[pick]);
-        // Rows of one plant share a width: a band far from the others' width
-        // (a row merged with its shadow, a road) loses confidence.
-        if self.rows.len() >= 3 {
-            self.widths.clear();
-            self.widths.extend(self.rows.iter().map(|r| r.width_px));
-            self.widths.sort_by(f32::total_cmp);
-            let med = self.widths[self.widths.len() / 2];
-            for r in &mut self.rows {
-                let ratio = r.width_px / med;
-                if !(0.7..=1.4).contains(&ratio) {
-                    r.confidence *= 0.6;
-                }
-            }
+        // Rows of one plant share a width (perspective changes it by a few
+        // per cent across the frame): a band far from the width of the most
+        // confident row is a strip between frame lines, a row merged with
+        // its shadow or a road, and is dropped.
+        if let Some(best) = self.rows.iter().max_by(|a, b| a.confidence.total_cmp(&b.confidence)) {
+            let w_ref = best.width_px;
+            self.rows.retain(|r| (0.6..=1.67).contains(&(r.width_px / w_ref)));
         }
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
