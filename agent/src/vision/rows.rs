@@ -513,6 +513,41 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
     })
 }
 
+/// Move an edge of a chosen row inwards where the module pattern stops short
+/// of it: a strip of shadow as dark as the panels, too narrow to spoil the
+/// band's coherence, still shifts the mid-line by half its width.
+fn tighten(r: &mut RowInView, g: &Gray) {
+    let (t0, t1) = (r.left.t_min.max(r.right.t_min), r.left.t_max.min(r.right.t_max));
+    let before = band_coherence(&r.left, &r.right, t0, t1, g).inside;
+    for from_left in [true, false] {
+        let Some(cut) = trim_to_pattern(&r.left, &r.right, t0, t1, g, from_left) else {
+            continue;
+        };
+        let (a, b) = if from_left { (r.left, cut) } else { (cut, r.right) };
+        let width = b.rho - a.rho;
+        // A strip of at least two pixels, at most a quarter of the band, and
+        // the row that is left at least as coherent as before.
+        if width > r.width_px - 2.0 || width < 0.75 * r.width_px {
+            continue;
+        }
+        if band_coherence(&a, &b, t0, t1, g).inside < before - 0.05 {
+            continue;
+        }
+        let (w, h) = (g.width as u32, g.height as u32);
+        let Some(midline) = line_to_midline(0.5 * (a.theta + b.theta), 0.5 * (a.rho + b.rho), w, h)
+        else {
+            continue;
+        };
+        r.midline = midline;
+        r.left = a;
+        r.right = b;
+        r.left_midline = a.midline(w, h);
+        r.right_midline = b.midline(w, h);
+        r.width_px = width;
+        r.centre_distance_px = (0.5 * (a.rho + b.rho)).abs();
+    }
+}
+
 /// Candidate pairs, their score and the chosen rows, reused across frames.
 #[derive(Debug, Default)]
 pub struct RowGrouper {
@@ -718,6 +753,9 @@ impl RowGrouper {
             1
         };
         self.rows.extend_from_slice(&self.chosen[pick]);
+        for r in &mut self.rows {
+            tighten(r, gray);
+        }
         // Rows of one plant share a width (perspective changes it by a few
         // per cent across the frame): a band far from the width of the most
         // confident row is a strip between frame lines, a row merged with
