@@ -174,9 +174,10 @@ fn evaluate_samples(
             reported,
             truth,
             nearest_any_row_dx,
-            target_among_rows: d.rows.iter().any(|r| {
-                score(&s.truth, Some((r.midline.x_px, r.midline.angle_deg))).0
-            }),
+            target_among_rows: d
+                .rows
+                .iter()
+                .any(|r| score(&s.truth, Some((r.midline.x_px, r.midline.angle_deg))).0),
             confidence: d.target_row().map(|r| r.confidence),
             coherence: d.target_row().map(|r| r.coherence),
         });

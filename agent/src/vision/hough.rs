@@ -250,16 +250,24 @@ impl Hough {
         self.next = next;
     }
 
-    /// Indices of the edges whose gradient bin is within `tol` bins of `t`.
-    pub fn edges_near_theta(&self, t: i32, tol: i32) -> impl Iterator<Item = usize> + '_ {
+    /// The runs of `order` holding the edges whose gradient bin is within
+    /// `tol` bins of `t`: at most two, where the window wraps at pi.
+    pub fn edges_near_theta(&self, t: i32, tol: i32) -> [&[u32]; 2] {
         let n = self.n_theta as i32;
-        let span = (2 * tol + 1).min(n);
-        (0..span).flat_map(move |k| {
-            let b = (t - tol + k).rem_euclid(n) as usize;
-            self.order[self.bucket[b] as usize..self.bucket[b + 1] as usize]
-                .iter()
-                .map(|&i| i as usize)
-        })
+        if 2 * tol + 1 >= n {
+            return [&self.order[..], &[]];
+        }
+        let (lo, hi) = (t - tol, t + tol + 1);
+        let run = |a: i32, b: i32| {
+            &self.order[self.bucket[a as usize] as usize..self.bucket[b as usize] as usize]
+        };
+        if lo < 0 {
+            [run(lo + n, n), run(0, hi)]
+        } else if hi > n {
+            [run(lo, n), run(0, hi - n)]
+        } else {
+            [run(lo, hi), &[]]
+        }
     }
 
     fn at(&self, t: isize, r: isize) -> u16 {
@@ -358,7 +366,8 @@ pub fn refine_peaks(
             let tp = ((theta / step).round() as i32).rem_euclid(n);
             // Moments of the supporting pixels, split by polarity.
             let mut m = [[0f64; 6]; 2];
-            for i in hough.edges_near_theta(tp, tol_bins) {
+            for i in hough.edges_near_theta(tp, tol_bins).into_iter().flatten() {
+                let i = *i as usize;
                 let (x, y) = (hough.votes_x[i], hough.votes_y[i]);
                 if (x * c + y * s - rho).abs() > band {
                     continue;
@@ -412,7 +421,8 @@ pub fn refine_peaks(
         let (c, s) = (theta.cos(), theta.sin());
         let tp = ((theta / step).round() as i32).rem_euclid(n);
         let (mut t_min, mut t_max, mut support) = (f32::MAX, f32::MIN, 0u32);
-        for i in hough.edges_near_theta(tp, tol_bins) {
+        for i in hough.edges_near_theta(tp, tol_bins).into_iter().flatten() {
+            let i = *i as usize;
             let (x, y) = (hough.votes_x[i], hough.votes_y[i]);
             if (x * c + y * s - rho).abs() > band_px * 0.6 {
                 continue;

@@ -517,13 +517,20 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
 /// of it: a strip of shadow as dark as the panels, too narrow to spoil the
 /// band's coherence, still shifts the mid-line by half its width.
 fn tighten(r: &mut RowInView, g: &Gray) {
-    let (t0, t1) = (r.left.t_min.max(r.right.t_min), r.left.t_max.min(r.right.t_max));
+    let (t0, t1) = (
+        r.left.t_min.max(r.right.t_min),
+        r.left.t_max.min(r.right.t_max),
+    );
     let before = band_coherence(&r.left, &r.right, t0, t1, g).inside;
     for from_left in [true, false] {
         let Some(cut) = trim_to_pattern(&r.left, &r.right, t0, t1, g, from_left) else {
             continue;
         };
-        let (a, b) = if from_left { (r.left, cut) } else { (cut, r.right) };
+        let (a, b) = if from_left {
+            (r.left, cut)
+        } else {
+            (cut, r.right)
+        };
         let width = b.rho - a.rho;
         // A strip of at least two pixels, at most a quarter of the band, and
         // the row that is left at least as coherent as before.
@@ -623,6 +630,17 @@ impl RowGrouper {
                 let Some(mut st) = band_stats(&a, &b, t0, t1, gray) else {
                     continue;
                 };
+                // A row differs in grey level from the ground on at least
+                // one side (the sunlit one); the costlier texture measures
+                // are only worth taking for bands that do.
+                let step_max = st
+                    .left
+                    .unwrap_or(0.0)
+                    .abs()
+                    .max(st.right.unwrap_or(0.0).abs());
+                if step_max < cfg.min_contrast {
+                    continue;
+                }
                 let mut coh = band_coherence(&a, &b, t0, t1, gray);
                 // Half the band carries the module pattern, half not: the
                 // row and the shadow beside it; cut the band where the
@@ -760,9 +778,14 @@ impl RowGrouper {
         // per cent across the frame): a band far from the width of the most
         // confident row is a strip between frame lines, a row merged with
         // its shadow or a road, and is dropped.
-        if let Some(best) = self.rows.iter().max_by(|a, b| a.confidence.total_cmp(&b.confidence)) {
+        if let Some(best) = self
+            .rows
+            .iter()
+            .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
+        {
             let w_ref = best.width_px;
-            self.rows.retain(|r| (0.6..=1.67).contains(&(r.width_px / w_ref)));
+            self.rows
+                .retain(|r| (0.6..=1.67).contains(&(r.width_px / w_ref)));
         }
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
