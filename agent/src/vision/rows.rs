@@ -420,10 +420,29 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
         }
         Some(sxy / (sxx * syy).sqrt())
     };
+    // The pattern must repeat along the row: correlation in each quarter of
+    // the length, the second lowest of the four kept (one quarter may be
+    // lost to glare). A road crossed by a track or two is coherent at those
+    // crossings only.
+    let spread = |x: &[f32; N], y: &[f32; N]| -> f32 {
+        let q = count / 4;
+        if q < 16 {
+            return corr(x, y).unwrap_or(0.0);
+        }
+        let mut c = [0f32; 4];
+        for (k, ck) in c.iter_mut().enumerate() {
+            let (mut xs, mut ys) = ([f32::NAN; N], [f32::NAN; N]);
+            xs[k * q..(k + 1) * q].copy_from_slice(&x[k * q..(k + 1) * q]);
+            ys[k * q..(k + 1) * q].copy_from_slice(&y[k * q..(k + 1) * q]);
+            *ck = corr(&xs, &ys).unwrap_or(0.0);
+        }
+        c.sort_by(f32::total_cmp);
+        c[1]
+    };
     // Both spans must be coherent: a row merged with the shadow beside it
     // has no module pattern in its outer part.
-    let a_span = corr(&hp[1], &hp[3]).unwrap_or(0.0);
-    let b_span = corr(&hp[2], &hp[4]).unwrap_or(0.0);
+    let a_span = spread(&hp[1], &hp[3]);
+    let b_span = spread(&hp[2], &hp[4]);
     Coherence {
         inside: a_span.min(b_span),
         a_span,
@@ -752,6 +771,30 @@ impl RowGrouper {
                     stats[k].0 += c.score;
                     stats[k].1 += c.coherence;
                     stats[k].2 += 1.0;
+                }
+            }
+            // Rows of one plant are alike: once a row is sure, a weaker band
+            // of the same polarity and width (within 12%) is a row too, one
+            // whose pattern or contrast suffered (glare, shadow, a road).
+            let Some(w_ref) = self.chosen[k].first().map(|r| r.width_px) else {
+                continue;
+            };
+            for c in &self.pairs {
+                let row = &c.row;
+                if (row.contrast > 0.0) != bright
+                    || row.confidence < cfg.min_confidence * 0.4
+                    || row.confidence >= cfg.min_confidence
+                    || row.midline.angle_deg.abs() > cfg.max_angle_deg as f64
+                    || !(0.88..=1.12).contains(&(row.width_px / w_ref))
+                {
+                    continue;
+                }
+                let (lo, hi) = (row.left.rho, row.right.rho);
+                let overlaps = self.chosen[k]
+                    .iter()
+                    .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0);
+                if !overlaps {
+                    self.chosen[k].push(*row);
                 }
             }
         }
