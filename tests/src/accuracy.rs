@@ -43,6 +43,14 @@ pub struct SampleResult {
     /// Whether some row the detector reported (not only its target) is the
     /// truth's target: tells a wrong choice from a row not seen.
     pub target_among_rows: bool,
+    /// The best band the detector weighed that matches the truth's target,
+    /// accepted or not: (confidence, coherence, contrast, width in frame
+    /// pixels); `None` when no band matched (the edges were not found).
+    pub target_candidate: Option<(f32, f32, f32, f32)>,
+    /// Whether straight edges were found where the truth target's two edges
+    /// are (within 3% of the width and 3 degrees): tells a band never formed
+    /// because an edge was missing from one rejected later.
+    pub target_edges_found: (bool, bool),
     /// The reported row's confidence and texture coherence.
     pub confidence: Option<f32>,
     pub coherence: Option<f32>,
@@ -139,7 +147,8 @@ fn evaluate_samples(
     for s in samples {
         let index = s.truth.index;
         let t0 = Instant::now();
-        let d = det.detect_image(&s.image);
+        det.detect_image(&s.image);
+        let d = det.last();
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         let found = d
             .target_row()
@@ -178,6 +187,33 @@ fn evaluate_samples(
                 .rows
                 .iter()
                 .any(|r| score(&s.truth, Some((r.midline.x_px, r.midline.angle_deg))).0),
+            target_candidate: {
+                let f = d.scale as f64;
+                det.candidates()
+                    .filter(|r| {
+                        let x = r.midline.x_px * f;
+                        score(&s.truth, Some((x, r.midline.angle_deg))).0
+                    })
+                    .map(|r| (r.confidence, r.coherence, r.contrast, r.width_px * f as f32))
+                    .max_by(|a, b| a.0.total_cmp(&b.0))
+            },
+            target_edges_found: s.truth.target.map_or((false, false), |t| {
+                let r = &s.truth.rows[t];
+                let f = d.scale as f64;
+                let half = r.width_px / 2.0 / r.midline.angle_deg.to_radians().cos();
+                let near = |x_edge: f64| {
+                    d.lines.iter().any(|l| {
+                        let wk = (s.truth.width as f64 / f) as u32;
+                        let hk = (s.truth.height as f64 / f) as u32;
+                        l.midline(wk, hk).is_some_and(|m| {
+                            (m.x_px * f - x_edge).abs() < 0.03 * s.truth.width as f64
+                                && normalise_angle_deg(m.angle_deg - r.midline.angle_deg).abs()
+                                    < 3.0
+                        })
+                    })
+                };
+                (near(r.midline.x_px - half), near(r.midline.x_px + half))
+            }),
             confidence: d.target_row().map(|r| r.confidence),
             coherence: d.target_row().map(|r| r.coherence),
         });

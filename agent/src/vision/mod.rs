@@ -310,6 +310,12 @@ impl Detector {
         out.target = self.grouper.nearest_centre();
     }
 
+    /// Every band the last frame's row grouping weighed, accepted or not,
+    /// in working pixels (see [`Detection::scale`]).
+    pub fn candidates(&self) -> impl Iterator<Item = &RowInView> {
+        self.grouper.candidates()
+    }
+
     /// The last result.
     pub fn last(&self) -> &Detection {
         &self.out

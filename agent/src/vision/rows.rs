@@ -581,6 +581,7 @@ pub struct RowGrouper {
     pairs: Vec<Candidate>,
     chosen: [Vec<RowInView>; 2],
     best: Vec<RowInView>,
+    best_pairs: Vec<RowInView>,
     pub rows: Vec<RowInView>,
 }
 
@@ -602,6 +603,7 @@ impl RowGrouper {
     /// the one whose rows score higher wins.
     pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray) {
         self.best.clear();
+        self.best_pairs.clear();
         let mut best_score = 0.0;
         let tol = cfg.orientation_tol_deg.to_radians();
         for theta in dominant_thetas(lines, tol).into_iter().flatten() {
@@ -609,6 +611,8 @@ impl RowGrouper {
             if score > best_score {
                 best_score = score;
                 std::mem::swap(&mut self.best, &mut self.rows);
+                self.best_pairs.clear();
+                self.best_pairs.extend(self.pairs.iter().map(|c| c.row));
             }
         }
         std::mem::swap(&mut self.best, &mut self.rows);
@@ -833,6 +837,12 @@ impl RowGrouper {
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
         stats[pick].0
+    }
+
+    /// Every band considered at the chosen orientation on the last frame,
+    /// accepted or not (for tuning and debug overlays).
+    pub fn candidates(&self) -> impl Iterator<Item = &RowInView> {
+        self.best_pairs.iter()
     }
 
     /// Index of the row nearest the image centre.
