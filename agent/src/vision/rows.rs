@@ -574,6 +574,14 @@ fn tighten(r: &mut RowInView, g: &Gray) {
     }
 }
 
+/// Whether a band belongs with the frame's bright rows (or dark ones). A row
+/// whose grey level is close to the ground's (blue panels on dark soil) but
+/// which shows the module pattern clearly goes with either: its polarity is
+/// noise, its texture is not.
+fn fits_polarity(row: &RowInView, bright: bool) -> bool {
+    (row.contrast > 0.0) == bright || (row.contrast.abs() < 20.0 && row.coherence >= 0.5)
+}
+
 /// Candidate pairs, their score and the chosen rows, reused across frames.
 #[derive(Debug, Default)]
 pub struct RowGrouper {
@@ -760,7 +768,7 @@ impl RowGrouper {
             self.chosen[k].clear();
             for c in &self.pairs {
                 let row = &c.row;
-                if (row.contrast > 0.0) != bright
+                if !fits_polarity(row, bright)
                     || row.confidence < cfg.min_confidence
                     || row.midline.angle_deg.abs() > cfg.max_angle_deg as f64
                 {
@@ -785,7 +793,7 @@ impl RowGrouper {
             };
             for c in &self.pairs {
                 let row = &c.row;
-                if (row.contrast > 0.0) != bright
+                if !fits_polarity(row, bright)
                     || row.confidence < cfg.min_confidence * 0.4
                     || row.confidence >= cfg.min_confidence
                     || row.midline.angle_deg.abs() > cfg.max_angle_deg as f64
