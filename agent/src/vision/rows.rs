@@ -582,6 +582,118 @@ fn fits_polarity(row: &RowInView, bright: bool) -> bool {
     (row.contrast > 0.0) == bright || (row.contrast.abs() < 20.0 && row.coherence >= 0.5)
 }
 
+/// Test the band between `a` and `b` (ordered along the shared normal) as a
+/// row: grey steps, texture, the shadow cut, and its confidence.
+fn evaluate_band(
+    mut a: EdgeLine,
+    mut b: EdgeLine,
+    cfg: &RowConfig,
+    gray: &Gray,
+) -> Option<Candidate> {
+    let (w, h) = (gray.width as f32, gray.height as f32);
+    let min_overlap = cfg.min_overlap_frac * h;
+    let min_w = (cfg.min_width_frac * w).max(cfg.min_width_px);
+    let (t0, t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
+    if t1 - t0 < min_overlap {
+        return None;
+    }
+    let Some(mut st) = band_stats(&a, &b, t0, t1, gray) else {
+        return None;
+    };
+    // A row differs in grey level from the ground on at least
+    // one side (the sunlit one); the costlier texture measures
+    // are only worth taking for bands that do.
+    let step_max = st
+        .left
+        .unwrap_or(0.0)
+        .abs()
+        .max(st.right.unwrap_or(0.0).abs());
+    if step_max < cfg.min_contrast {
+        return None;
+    }
+    let mut coh = band_coherence(&a, &b, t0, t1, gray);
+    // Half the band carries the module pattern, half not: the
+    // row and the shadow beside it; cut the band where the
+    // pattern stops.
+    if coh.inside < 0.3 && coh.a_span.max(coh.b_span) >= 0.5 {
+        let from_a = coh.a_span >= coh.b_span;
+        if let Some(cut) = trim_to_pattern(&a, &b, t0, t1, gray, from_a) {
+            let (na, nb) = if from_a { (a, cut) } else { (cut, b) };
+            if let Some(nst) = band_stats(&na, &nb, t0, t1, gray) {
+                let ncoh = band_coherence(&na, &nb, t0, t1, gray);
+                if ncoh.inside >= 0.3 {
+                    (a, b, st, coh) = (na, nb, nst, ncoh);
+                }
+            }
+        }
+    }
+    let width = b.rho - a.rho;
+    if width < min_w {
+        return None;
+    }
+    // Bright or dark row: the sign of the larger grey step.
+    let steps = [st.left, st.right];
+    let sum: f32 = steps.iter().flatten().sum();
+    let bright = sum > 0.0;
+    let sign = if bright { 1.0 } else { -1.0 };
+    // Each side must differ from the row: in grey level (with
+    // the edge's polarity agreeing: ground -> row -> ground), or,
+    // where a shadow is as dark as the panels, in texture (the
+    // module pattern stops at the edge).
+    let texture = |out: Option<f32>| match out {
+        Some(o) if coh.inside >= 0.3 => 40.0 * (coh.inside - o.max(0.0)),
+        _ => 0.0,
+    };
+    let grey = |step: Option<f32>, edge: &EdgeLine, rising_into_row: i8| match step {
+        Some(d) if d * sign > 0.0 && edge.polarity == rising_into_row * sign as i8 => d.abs(),
+        _ => 0.0,
+    };
+    let side_l = grey(st.left, &a, 1).max(texture(coh.left_out));
+    let side_r = grey(st.right, &b, -1).max(texture(coh.right_out));
+    let side_min = match (st.left, st.right) {
+        (Some(_), Some(_)) => side_l.min(side_r),
+        // A row at the image border: only one side is seen.
+        (Some(_), None) => 0.75 * side_l,
+        _ => 0.75 * side_r,
+    };
+    let contrast = sum / steps.iter().flatten().count() as f32;
+    if side_min < cfg.min_contrast {
+        return None;
+    }
+    let nonuniform = st.halves / contrast.abs().max(1.0);
+    let contrast_q = (side_min / 40.0).min(1.0);
+    let cover_q = (a.coverage * b.coverage).sqrt();
+    let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
+    let uniform_q = (1.0 - 0.5 * nonuniform).clamp(0.0, 1.0);
+    // PV rows show their module pattern; ground, roads and the
+    // strips between rows do not (docs/vision.md: measured).
+    let texture_q = ((coh.inside + 0.1) / 0.5).clamp(0.15, 1.0);
+    let conf =
+        (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q).clamp(0.0, 1.0);
+    let th = 0.5 * (a.theta + b.theta);
+    let rho = 0.5 * (a.rho + b.rho);
+    let Some(midline) = line_to_midline(th, rho, gray.width as u32, gray.height as u32) else {
+        return None;
+    };
+    let row = RowInView {
+        midline,
+        left: a,
+        right: b,
+        left_midline: a.midline(gray.width as u32, gray.height as u32),
+        right_midline: b.midline(gray.width as u32, gray.height as u32),
+        width_px: width,
+        contrast,
+        centre_distance_px: rho.abs(),
+        coherence: coh.inside,
+        confidence: conf,
+    };
+    Some(Candidate {
+        score: conf * side_min.min(60.0),
+        coherence: coh.inside,
+        row,
+    })
+}
+
 /// Candidate pairs, their score and the chosen rows, reused across frames.
 #[derive(Debug, Default)]
 pub struct RowGrouper {
@@ -632,7 +744,7 @@ impl RowGrouper {
         self.rows.clear();
         self.pairs.clear();
         self.aligned.clear();
-        let (w, h) = (gray.width as f32, gray.height as f32);
+        let w = gray.width as f32;
         let tol = cfg.orientation_tol_deg.to_radians();
         self.aligned.extend(
             lines
@@ -643,10 +755,9 @@ impl RowGrouper {
         self.aligned.sort_by(|a, b| a.rho.total_cmp(&b.rho));
         let min_w = (cfg.min_width_frac * w).max(cfg.min_width_px);
         let max_w = cfg.max_width_frac * w;
-        let min_overlap = cfg.min_overlap_frac * h;
         for i in 0..self.aligned.len() {
             for j in i + 1..self.aligned.len() {
-                let (mut a, mut b) = (self.aligned[i], self.aligned[j]);
+                let (a, b) = (self.aligned[i], self.aligned[j]);
                 let width = b.rho - a.rho;
                 if width < min_w {
                     continue;
@@ -654,108 +765,9 @@ impl RowGrouper {
                 if width > max_w {
                     break;
                 }
-                let (t0, t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
-                if t1 - t0 < min_overlap {
-                    continue;
+                if let Some(c) = evaluate_band(a, b, cfg, gray) {
+                    self.pairs.push(c);
                 }
-                let Some(mut st) = band_stats(&a, &b, t0, t1, gray) else {
-                    continue;
-                };
-                // A row differs in grey level from the ground on at least
-                // one side (the sunlit one); the costlier texture measures
-                // are only worth taking for bands that do.
-                let step_max = st
-                    .left
-                    .unwrap_or(0.0)
-                    .abs()
-                    .max(st.right.unwrap_or(0.0).abs());
-                if step_max < cfg.min_contrast {
-                    continue;
-                }
-                let mut coh = band_coherence(&a, &b, t0, t1, gray);
-                // Half the band carries the module pattern, half not: the
-                // row and the shadow beside it; cut the band where the
-                // pattern stops.
-                if coh.inside < 0.3 && coh.a_span.max(coh.b_span) >= 0.5 {
-                    let from_a = coh.a_span >= coh.b_span;
-                    if let Some(cut) = trim_to_pattern(&a, &b, t0, t1, gray, from_a) {
-                        let (na, nb) = if from_a { (a, cut) } else { (cut, b) };
-                        if let Some(nst) = band_stats(&na, &nb, t0, t1, gray) {
-                            let ncoh = band_coherence(&na, &nb, t0, t1, gray);
-                            if ncoh.inside >= 0.3 {
-                                (a, b, st, coh) = (na, nb, nst, ncoh);
-                            }
-                        }
-                    }
-                }
-                let width = b.rho - a.rho;
-                if width < min_w {
-                    continue;
-                }
-                // Bright or dark row: the sign of the larger grey step.
-                let steps = [st.left, st.right];
-                let sum: f32 = steps.iter().flatten().sum();
-                let bright = sum > 0.0;
-                let sign = if bright { 1.0 } else { -1.0 };
-                // Each side must differ from the row: in grey level (with
-                // the edge's polarity agreeing: ground -> row -> ground), or,
-                // where a shadow is as dark as the panels, in texture (the
-                // module pattern stops at the edge).
-                let texture = |out: Option<f32>| match out {
-                    Some(o) if coh.inside >= 0.3 => 40.0 * (coh.inside - o.max(0.0)),
-                    _ => 0.0,
-                };
-                let grey = |step: Option<f32>, edge: &EdgeLine, rising_into_row: i8| match step {
-                    Some(d) if d * sign > 0.0 && edge.polarity == rising_into_row * sign as i8 => {
-                        d.abs()
-                    }
-                    _ => 0.0,
-                };
-                let side_l = grey(st.left, &a, 1).max(texture(coh.left_out));
-                let side_r = grey(st.right, &b, -1).max(texture(coh.right_out));
-                let side_min = match (st.left, st.right) {
-                    (Some(_), Some(_)) => side_l.min(side_r),
-                    // A row at the image border: only one side is seen.
-                    (Some(_), None) => 0.75 * side_l,
-                    _ => 0.75 * side_r,
-                };
-                let contrast = sum / steps.iter().flatten().count() as f32;
-                if side_min < cfg.min_contrast {
-                    continue;
-                }
-                let nonuniform = st.halves / contrast.abs().max(1.0);
-                let contrast_q = (side_min / 40.0).min(1.0);
-                let cover_q = (a.coverage * b.coverage).sqrt();
-                let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
-                let uniform_q = (1.0 - 0.5 * nonuniform).clamp(0.0, 1.0);
-                // PV rows show their module pattern; ground, roads and the
-                // strips between rows do not (docs/vision.md: measured).
-                let texture_q = ((coh.inside + 0.1) / 0.5).clamp(0.15, 1.0);
-                let conf = (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q)
-                    .clamp(0.0, 1.0);
-                let th = 0.5 * (a.theta + b.theta);
-                let rho = 0.5 * (a.rho + b.rho);
-                let Some(midline) = line_to_midline(th, rho, gray.width as u32, gray.height as u32)
-                else {
-                    continue;
-                };
-                let row = RowInView {
-                    midline,
-                    left: a,
-                    right: b,
-                    left_midline: a.midline(gray.width as u32, gray.height as u32),
-                    right_midline: b.midline(gray.width as u32, gray.height as u32),
-                    width_px: width,
-                    contrast,
-                    centre_distance_px: rho.abs(),
-                    coherence: coh.inside,
-                    confidence: conf,
-                };
-                self.pairs.push(Candidate {
-                    score: conf * side_min.min(60.0),
-                    coherence: coh.inside,
-                    row,
-                });
             }
         }
         // Best bands first; a band may not overlap one already taken. Bright
