@@ -196,49 +196,86 @@ fn trim_to_pattern(
         d += 1.0;
     }
     let end = end?;
-    // The edge: the strongest mean grey-level step across the band within
-    // a few pixels of where the pattern stopped, refined by a parabola.
-    let mut best = (0.0f32, end);
-    let mut steps = [0f32; 9];
-    for (k, st) in steps.iter_mut().enumerate() {
-        let d = end - 5.0 + k as f32;
-        profile(d - 1.0, &mut raw);
-        let lo: f32 = raw[..count].iter().filter(|v| !v.is_nan()).sum();
-        profile(d + 1.0, &mut raw);
-        let hi: f32 = raw[..count].iter().filter(|v| !v.is_nan()).sum();
-        *st = (hi - lo).abs() / count as f32;
-        if *st > best.0 {
-            best = (*st, d);
+    // The edge: the strongest grey-level step within a few pixels of where
+    // the pattern stopped.
+    let (edge, strength) = strongest_step(keep, dir, end - 5.0, end + 3.0, t0, t1, g)?;
+    if strength < 1.0 || edge >= width - 1.0 {
+        return None;
+    }
+    parallel_edge(keep, dir, edge, t0, t1, g)
+}
+
+/// Mean grey level along the line parallel to `keep` at distance `d` on the
+/// `dir` side of it (its normal times `dir`), over `t0..t1` of its length.
+fn mean_along(keep: &EdgeLine, dir: f32, d: f32, t0: f32, t1: f32, g: &Gray) -> Option<f32> {
+    const SAMPLES: usize = 96;
+    let (s, c) = keep.theta.sin_cos();
+    let (mut sum, mut n) = (0f32, 0usize);
+    for i in 0..SAMPLES {
+        let t = t0 + (t1 - t0) * (i as f32 + 0.5) / SAMPLES as f32;
+        let r = keep.rho + dir * d;
+        if let Some(v) = g.at_bilinear(r * c - t * s, r * s + t * c) {
+            sum += v;
+            n += 1;
         }
     }
-    let k = (best.1 - (end - 5.0)) as usize;
-    let mut edge = best.1;
-    if (1..8).contains(&k) {
+    (n >= SAMPLES / 4).then(|| sum / n as f32)
+}
+
+/// The strongest mean grey-level step across lines parallel to `keep`, at
+/// distances `lo..=hi` on its `dir` side, placed below the pixel by a
+/// parabola: (distance, step in grey levels).
+fn strongest_step(
+    keep: &EdgeLine,
+    dir: f32,
+    lo: f32,
+    hi: f32,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+) -> Option<(f32, f32)> {
+    const MAX: usize = 64;
+    let n = ((hi - lo).max(0.0) as usize + 1).min(MAX);
+    let mut steps = [0f32; MAX];
+    for (k, st) in steps.iter_mut().enumerate().take(n) {
+        let d = lo + k as f32;
+        *st = (mean_along(keep, dir, d + 1.0, t0, t1, g)?
+            - mean_along(keep, dir, d - 1.0, t0, t1, g)?)
+        .abs();
+    }
+    let (k, &v) = steps[..n]
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))?;
+    let mut d = lo + k as f32;
+    if k > 0 && k + 1 < n {
         let (m0, m1, m2) = (steps[k - 1], steps[k], steps[k + 1]);
         let den = m0 - 2.0 * m1 + m2;
         if den < 0.0 {
-            edge += (0.5 * (m0 - m2) / den).clamp(-0.5, 0.5);
+            d += (0.5 * (m0 - m2) / den).clamp(-0.5, 0.5);
         }
     }
-    if best.0 < 1.0 || edge >= width - 1.0 {
-        return None;
-    }
-    // Polarity of the new edge as seen along the shared normal: the grey
-    // level goes from the row to the shadow (or back) across it.
-    let (tc, sc) = (tm, edge);
-    let p_in = (
-        keep.rho * c - tc * s + dir * (sc - 2.0) * n.0,
-        keep.rho * s + tc * c + dir * (sc - 2.0) * n.1,
-    );
-    let p_out = (
-        keep.rho * c - tc * s + dir * (sc + 2.0) * n.0,
-        keep.rho * s + tc * c + dir * (sc + 2.0) * n.1,
-    );
-    let rise = g.at_bilinear(p_out.0, p_out.1)? - g.at_bilinear(p_in.0, p_in.1)?;
-    let polarity = if (rise > 0.0) == (dir > 0.0) { 1 } else { -1 };
+    Some((d, v))
+}
+
+/// An edge line parallel to `keep` at distance `d` on its `dir` side,
+/// seen over `t0..t1`, its polarity from the grey level either side of it.
+fn parallel_edge(
+    keep: &EdgeLine,
+    dir: f32,
+    d: f32,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+) -> Option<EdgeLine> {
+    let near = mean_along(keep, dir, d - 2.0, t0, t1, g)?;
+    let far = mean_along(keep, dir, d + 2.0, t0, t1, g)?;
+    // Along `keep`'s normal the grey level rises across the new edge when it
+    // rises going away from `keep` on the + side, or towards it on the -.
+    let polarity = if (far > near) == (dir > 0.0) { 1 } else { -1 };
     Some(EdgeLine {
         theta: keep.theta,
-        rho: keep.rho + dir * edge,
+        rho: keep.rho + dir * d,
         polarity,
         support: 0,
         t_min: t0,
@@ -838,6 +875,7 @@ impl RowGrouper {
             1
         };
         self.rows.extend_from_slice(&self.chosen[pick]);
+        self.complete_by_width(cfg, gray, pick == 0);
         for r in &mut self.rows {
             tighten(r, gray);
         }
@@ -857,6 +895,75 @@ impl RowGrouper {
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
         stats[pick].0
+    }
+
+    /// Rows whose second edge was never found as a line: next to a shadow,
+    /// or to ground of the panels' own grey level, the edge is too weak for
+    /// the Hough transform, but where a sure row gives the width, the
+    /// strongest grey step about one width from a long edge is looked for
+    /// and the band tested like any other.
+    fn complete_by_width(&mut self, cfg: &RowConfig, gray: &Gray, bright: bool) {
+        let Some(w_ref) = self
+            .rows
+            .iter()
+            .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
+            .map(|r| r.width_px)
+        else {
+            return;
+        };
+        let min_len = cfg.min_overlap_frac * gray.height as f32;
+        for i in 0..self.aligned.len() {
+            let l = self.aligned[i];
+            if l.coverage < 0.4 || l.length() < min_len {
+                continue;
+            }
+            let used = self
+                .rows
+                .iter()
+                .any(|r| (r.left.rho - l.rho).abs() < 2.0 || (r.right.rho - l.rho).abs() < 2.0);
+            if used {
+                continue;
+            }
+            for dir in [-1.0f32, 1.0] {
+                let (lo, hi) = if dir > 0.0 {
+                    (l.rho, l.rho + w_ref)
+                } else {
+                    (l.rho - w_ref, l.rho)
+                };
+                if self
+                    .rows
+                    .iter()
+                    .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0)
+                {
+                    continue;
+                }
+                let Some((d, step)) =
+                    strongest_step(&l, dir, 0.88 * w_ref, 1.12 * w_ref, l.t_min, l.t_max, gray)
+                else {
+                    continue;
+                };
+                if step < 2.0 {
+                    continue;
+                }
+                let Some(other) = parallel_edge(&l, dir, d, l.t_min, l.t_max, gray) else {
+                    continue;
+                };
+                let (a, b) = if dir > 0.0 { (l, other) } else { (other, l) };
+                let Some(c) = evaluate_band(a, b, cfg, gray) else {
+                    continue;
+                };
+                let row = c.row;
+                if fits_polarity(&row, bright)
+                    && row.coherence >= 0.4
+                    && row.confidence >= 0.4 * cfg.min_confidence
+                    && row.midline.angle_deg.abs() <= cfg.max_angle_deg as f64
+                    && (0.88..=1.12).contains(&(row.width_px / w_ref))
+                {
+                    self.rows.push(row);
+                    break;
+                }
+            }
+        }
     }
 
     /// Every band considered at the chosen orientation on the last frame,
