@@ -634,9 +634,7 @@ fn evaluate_band(
     if t1 - t0 < min_overlap {
         return None;
     }
-    let Some(mut st) = band_stats(&a, &b, t0, t1, gray) else {
-        return None;
-    };
+    let mut st = band_stats(&a, &b, t0, t1, gray)?;
     // A row differs in grey level from the ground on at least
     // one side (the sunlit one); the costlier texture measures
     // are only worth taking for bands that do.
@@ -709,9 +707,7 @@ fn evaluate_band(
         (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q).clamp(0.0, 1.0);
     let th = 0.5 * (a.theta + b.theta);
     let rho = 0.5 * (a.rho + b.rho);
-    let Some(midline) = line_to_midline(th, rho, gray.width as u32, gray.height as u32) else {
-        return None;
-    };
+    let midline = line_to_midline(th, rho, gray.width as u32, gray.height as u32)?;
     let row = RowInView {
         midline,
         left: a,
