@@ -198,7 +198,10 @@ fn trim_to_pattern(
     let end = end?;
     // The edge: the strongest grey-level step within a few pixels of where
     // the pattern stopped.
-    let (edge, strength) = strongest_step(keep, dir, end - 5.0, end + 3.0, t0, t1, g)?;
+    // Not within 2.5 px of the band's own far edge: that step is the
+    // shadow's outer edge, the one being cut away.
+    let hi = (end + 1.0).min(width - 2.5);
+    let (edge, strength) = strongest_step(keep, dir, end - 5.0, hi, t0, t1, g)?;
     if strength < 1.0 || edge >= width - 1.0 {
         return None;
     }
