@@ -49,7 +49,7 @@ impl Default for RowConfig {
             min_width_px: 6.0,
             min_contrast: 8.0,
             min_overlap_frac: 0.3,
-            min_confidence: 0.3,
+            min_confidence: 0.33,
             max_angle_deg: 65.0,
         }
     }
@@ -700,7 +700,7 @@ fn evaluate_band(
     }
     let nonuniform = st.halves / contrast.abs().max(1.0);
     let contrast_q = (side_min / 40.0).min(1.0);
-    let cover_q = (a.coverage * b.coverage).sqrt();
+    let cover_q = (a.coverage * b.coverage).powf(0.25);
     let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
     let uniform_q = (1.0 - 0.5 * nonuniform).clamp(0.0, 1.0);
     // PV rows show their module pattern; ground, roads and the
