@@ -4,8 +4,13 @@
 //! that renders it with exact row truth ([`camera`]), the labelled test set
 //! for the row detector built from both ([`testset`]) and the command line
 //! ([`cli`]). Dynamics and the MAVLink endpoint come next.
+//!
+//! A flight is described by a scenario file ([`scenario`]), and the GNSS
+//! error model with the position estimate the autopilot flies on is [`gnss`].
 
 pub mod camera;
 pub mod cli;
+pub mod gnss;
+pub mod scenario;
 pub mod testset;
 pub mod world;

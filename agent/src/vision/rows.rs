@@ -614,6 +614,13 @@ fn tighten(r: &mut RowInView, g: &Gray) {
     }
 }
 
+/// Whether the band `lo..hi` (offsets along the rows' normal) overlaps a
+/// row already taken; sharing an edge is not overlapping.
+fn overlaps(rows: &[RowInView], lo: f32, hi: f32) -> bool {
+    rows.iter()
+        .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0)
+}
+
 /// Whether a band belongs with the frame's bright rows (or dark ones). A row
 /// whose grey level is close to the ground's (blue panels on dark soil) but
 /// which shows the module pattern clearly goes with either: its polarity is
@@ -822,11 +829,7 @@ impl RowGrouper {
                 {
                     continue;
                 }
-                let (lo, hi) = (row.left.rho, row.right.rho);
-                let overlaps = self.chosen[k]
-                    .iter()
-                    .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0);
-                if !overlaps {
+                if !overlaps(&self.chosen[k], row.left.rho, row.right.rho) {
                     self.chosen[k].push(*row);
                     stats[k].0 += c.score;
                     stats[k].1 += c.coherence;
@@ -849,11 +852,7 @@ impl RowGrouper {
                 {
                     continue;
                 }
-                let (lo, hi) = (row.left.rho, row.right.rho);
-                let overlaps = self.chosen[k]
-                    .iter()
-                    .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0);
-                if !overlaps {
+                if !overlaps(&self.chosen[k], row.left.rho, row.right.rho) {
                     self.chosen[k].push(*row);
                 }
             }
@@ -929,11 +928,7 @@ impl RowGrouper {
                 } else {
                     (l.rho - w_ref, l.rho)
                 };
-                if self
-                    .rows
-                    .iter()
-                    .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0)
-                {
+                if overlaps(&self.rows, lo, hi) {
                     continue;
                 }
                 let Some((d, step)) =
