@@ -27,58 +27,44 @@ fn summary() -> &'static Summary {
     })
 }
 
-#[test]
-fn detector_holds_its_measured_accuracy_on_the_rendered_set() {
-    let s = summary();
+/// The set is large enough, and the detector at least this good: correct
+/// rate, false rate at most, angle error p95 (degrees) and x error p95
+/// (pixels at 640 px width) below.
+fn check(s: &Summary, correct: f64, false_rate: f64, angle_p95: f64, x_p95: f64) {
     assert!(
         s.with_row >= 300 && s.without_row >= 40,
         "set too small: {s:?}"
     );
-    // Measured 86.6% correct, 8.8% false, angle p95 0.29 deg, x p95 6.5 px.
     assert!(
-        s.correct_rate >= 0.84,
+        s.correct_rate >= correct,
         "correct on {:.1}% of frames with a row",
         100.0 * s.correct_rate
     );
     assert!(
-        s.false_rate <= 0.12,
+        s.false_rate <= false_rate,
         "false detections on {:.1}% of frames without a row",
         100.0 * s.false_rate
     );
     assert!(
-        s.angle_err_p95_deg < 0.5,
+        s.angle_err_p95_deg < angle_p95,
         "angle error p95 {:.3} deg",
         s.angle_err_p95_deg
     );
     assert!(
-        s.x_err_p95_640 < 8.0,
+        s.x_err_p95_640 < x_p95,
         "x error p95 {:.2} px at 640",
         s.x_err_p95_640
     );
 }
 
 #[test]
+fn detector_holds_its_measured_accuracy_on_the_rendered_set() {
+    // Measured 89.2% correct, 3.5% false, angle p95 0.40 deg, x p95 3.6 px.
+    check(summary(), 0.87, 0.06, 0.5, 4.5);
+}
+
+#[test]
 #[ignore = "the issue's targets: not all met yet (docs/perf.md has the numbers)"]
 fn detector_meets_the_issue_targets_on_the_rendered_set() {
-    let s = summary();
-    assert!(
-        s.correct_rate >= 0.97,
-        "correct on {:.1}% of frames with a row",
-        100.0 * s.correct_rate
-    );
-    assert!(
-        s.false_rate <= 0.03,
-        "false detections on {:.1}% of frames without a row",
-        100.0 * s.false_rate
-    );
-    assert!(
-        s.angle_err_p95_deg < 0.5,
-        "angle error p95 {:.3} deg",
-        s.angle_err_p95_deg
-    );
-    assert!(
-        s.x_err_p95_640 < 3.0,
-        "x error p95 {:.2} px at 640",
-        s.x_err_p95_640
-    );
+    check(summary(), 0.97, 0.03, 0.5, 3.0);
 }
