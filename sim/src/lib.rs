@@ -3,13 +3,17 @@
 //! So far it owns the simulated PV plant ([`world`]), the downward camera
 //! that renders it with exact row truth ([`camera`]), the labelled test set
 //! for the row detector built from both ([`testset`]) and the command line
-//! ([`cli`]). Dynamics and the MAVLink endpoint come next.
+//! ([`cli`]). The vehicle flies with the rigid-body quadrotor model of
+//! [`dynamics`] under the PX4-like cascaded autopilot of [`control`]. The
+//! MAVLink endpoint comes next.
 //!
 //! A flight is described by a scenario file ([`scenario`]), and the GNSS
 //! error model with the position estimate the autopilot flies on is [`gnss`].
 
 pub mod camera;
 pub mod cli;
+pub mod control;
+pub mod dynamics;
 pub mod gnss;
 pub mod scenario;
 pub mod testset;
