@@ -640,9 +640,16 @@ fn evaluate_band(
     let (w, h) = (gray.width as f32, gray.height as f32);
     let min_overlap = cfg.min_overlap_frac * h;
     let min_w = (cfg.min_width_frac * w).max(cfg.min_width_px);
-    let (t0, t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
+    let (mut t0, mut t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
     if t1 - t0 < min_overlap {
-        return None;
+        // A wide row crossing the frame diagonally shows one edge at the
+        // top of the frame and the other at the bottom: its band is seen
+        // over the union of the two, the image clipping the rest.
+        let (u0, u1) = (a.t_min.min(b.t_min), a.t_max.max(b.t_max));
+        if (b.rho - a.rho) < 0.25 * w || u1 - u0 < 2.0 * min_overlap {
+            return None;
+        }
+        (t0, t1) = (u0, u1);
     }
     let mut st = band_stats(&a, &b, t0, t1, gray)?;
     // A row differs in grey level from the ground on at least
