@@ -712,7 +712,9 @@ fn evaluate_band(
     if side_min < cfg.min_contrast {
         return None;
     }
-    let nonuniform = st.halves / contrast.abs().max(1.0);
+    // Relative to the contrast, but not to a vanishing one: a row of blue
+    // panels on soil of its own grey level has next to none.
+    let nonuniform = st.halves / contrast.abs().max(15.0);
     let contrast_q = (side_min / 40.0).min(1.0);
     let cover_q = (a.coverage * b.coverage).powf(0.25);
     let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
