@@ -9,6 +9,8 @@
 //!
 //! A flight is described by a scenario file ([`scenario`]), and the GNSS
 //! error model with the position estimate the autopilot flies on is [`gnss`].
+//! [`sitl`] steps all of them together in sim time (with a real-time
+//! [`sitl::Clock`]), and [`truth`] measures the flight against the true rows.
 
 pub mod camera;
 pub mod cli;
@@ -16,5 +18,7 @@ pub mod control;
 pub mod dynamics;
 pub mod gnss;
 pub mod scenario;
+pub mod sitl;
 pub mod testset;
+pub mod truth;
 pub mod world;
