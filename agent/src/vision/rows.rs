@@ -357,13 +357,34 @@ fn aligned(l: &EdgeLine, theta_ref: f32) -> EdgeLine {
     }
 }
 
+/// A line's unit normal and offset, computed once for the many samples
+/// taken across it.
+#[derive(Clone, Copy)]
+struct Normal {
+    c: f32,
+    s: f32,
+    rho: f32,
+}
+
+impl Normal {
+    fn of(l: &EdgeLine) -> Self {
+        let (s, c) = l.theta.sin_cos();
+        Self { c, s, rho: l.rho }
+    }
+
+    /// Where the normal through point `m` (direction `n`) meets the line, as
+    /// the signed distance from `m`.
+    #[inline]
+    fn cross_at(&self, m: (f32, f32), n: (f32, f32)) -> f32 {
+        (self.rho - (self.c * m.0 + self.s * m.1)) / (self.c * n.0 + self.s * n.1)
+    }
+}
+
 /// Where the normal through point `m` (direction `n`) meets line `l`, as
 /// the signed distance from `m`.
 #[inline]
 fn cross_at(l: &EdgeLine, m: (f32, f32), n: (f32, f32)) -> f32 {
-    let (c, s) = (l.theta.cos(), l.theta.sin());
-    let denom = c * n.0 + s * n.1;
-    (l.rho - (c * m.0 + s * m.1)) / denom
+    Normal::of(l).cross_at(m, n)
 }
 
 struct BandStats {
@@ -396,7 +417,8 @@ struct Coherence {
 
 #[allow(clippy::needless_range_loop)] // six profiles filled per sample
 fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coherence {
-    const N: usize = 384;
+    let (na, nb) = (Normal::of(a), Normal::of(b));
+    const N: usize = 256;
     // Band-pass: a sample against its neighbours this far along the band,
     // which keeps frame lines a few pixels wide and drops slow shading.
     const LAG: usize = 4;
@@ -415,8 +437,8 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
     for i in 0..count {
         let t = t0 + (i as f32 + 0.5) * step;
         let m = (rho * c - t * s, rho * s + t * c);
-        let sa = cross_at(a, m, n);
-        let sb = cross_at(b, m, n);
+        let sa = na.cross_at(m, n);
+        let sb = nb.cross_at(m, n);
         let w = sb - sa;
         let gap = (0.15 * w).clamp(3.0, 12.0);
         let offsets = [
@@ -439,10 +461,9 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
             hp[k][i] = prof[k][i] - 0.5 * (prof[k][i - LAG] + prof[k][i + LAG]);
         }
     }
-    let corr = |x: &[f32; N], y: &[f32; N]| -> Option<f32> {
+    let corr_in = |x: &[f32], y: &[f32]| -> Option<f32> {
         let (mut sxy, mut sxx, mut syy, mut cnt) = (0f32, 0f32, 0f32, 0usize);
-        for i in 0..count {
-            let (p, q) = (x[i], y[i]);
+        for (&p, &q) in x.iter().zip(y) {
             if p.is_nan() || q.is_nan() {
                 continue;
             }
@@ -460,6 +481,7 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
         }
         Some(sxy / (sxx * syy).sqrt())
     };
+    let corr = |x: &[f32; N], y: &[f32; N]| corr_in(&x[..count], &y[..count]);
     // The pattern must repeat along the row: correlation in each quarter of
     // the length, the second lowest of the four kept (one quarter may be
     // lost to glare). A road crossed by a track or two is coherent at those
@@ -471,10 +493,8 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
         }
         let mut c = [0f32; 4];
         for (k, ck) in c.iter_mut().enumerate() {
-            let (mut xs, mut ys) = ([f32::NAN; N], [f32::NAN; N]);
-            xs[k * q..(k + 1) * q].copy_from_slice(&x[k * q..(k + 1) * q]);
-            ys[k * q..(k + 1) * q].copy_from_slice(&y[k * q..(k + 1) * q]);
-            *ck = corr(&xs, &ys).unwrap_or(0.0);
+            let r = k * q..(k + 1) * q;
+            *ck = corr_in(&x[r.clone()], &y[r]).unwrap_or(0.0);
         }
         c.sort_by(f32::total_cmp);
         c[1]
@@ -496,6 +516,7 @@ fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coh
 /// each edge, sampled along the part of the mid-line where both edges are
 /// seen.
 fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<BandStats> {
+    let (na, nb) = (Normal::of(a), Normal::of(b));
     let th = 0.5 * (a.theta + b.theta);
     let (s, c) = th.sin_cos();
     let n = (c, s);
@@ -509,8 +530,8 @@ fn band_stats(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Option<
     for i in 0..ALONG {
         let t = t0 + (t1 - t0) * (i as f32 + 0.5) / ALONG as f32;
         let m = (rho * c - t * s, rho * s + t * c);
-        let sa = cross_at(a, m, n);
-        let sb = cross_at(b, m, n);
+        let sa = na.cross_at(m, n);
+        let sb = nb.cross_at(m, n);
         let w = sb - sa;
         if w <= 2.0 {
             continue;
