@@ -59,8 +59,8 @@ fn check(s: &Summary, correct: f64, false_rate: f64, angle_p95: f64, x_p95: f64)
 
 #[test]
 fn detector_holds_its_measured_accuracy_on_the_rendered_set() {
-    // Measured 90.1% correct, 3.5% false, angle p95 0.42 deg, x p95 3.6 px.
-    check(summary(), 0.88, 0.06, 0.5, 4.5);
+    // Measured 90.1% correct, 1.8% false, angle p95 0.42 deg, x p95 3.6 px.
+    check(summary(), 0.88, 0.04, 0.5, 4.5);
 }
 
 #[test]
