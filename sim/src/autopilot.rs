@@ -15,24 +15,38 @@
 //! MAVLink's enums (`MavCmd`, `MavResult`, ...) are used as plain types, so
 //! the answers are exactly what goes on the wire.
 //!
-//! Deliberate differences from PX4, because the Sitl cannot do otherwise:
-//! - the Sitl has no motor cut, so "disarmed" after a first arming (and a
-//!   vehicle armed on the ground before takeoff) is a descend set-point that
-//!   drives the collective thrust to its minimum, below the weight;
-//! - the controller's gains are fixed when the Sitl is built (`Sitl` hands
-//!   out `&Controller` only), so setting `MPC_TILTMAX_AIR` or
-//!   `MPC_XY_VEL_MAX` is stored and reported but does not reach the
-//!   controller (a STATUSTEXT says so);
+//! Differences from PX4, still to remove:
+//! - "disarmed" after a first arming (and a vehicle armed on the ground
+//!   before takeoff) is a descend set-point that drives the collective
+//!   thrust to its minimum, below the weight; `Sitl::set_motors_enabled`
+//!   now gives a real motor cut, not yet used here;
+//! - setting `MPC_TILTMAX_AIR` or `MPC_XY_VEL_MAX` is stored and reported
+//!   but does not reach the controller yet (a STATUSTEXT says so), although
+//!   `Sitl::controller_mut().set_limits` now allows it;
 //! - MANUAL and POSCTL have no sticks to read: both hold position.
+//!
+//! AUTO.MISSION flies the mission stored by [`crate::mission`] item by item
+//! with position set-points, as PX4's navigator does: TAKEOFF climbs
+//! vertically (then flies to the item's position if it has one), a
+//! WAYPOINT is reached within its acceptance radius (param2, else 1 m) and
+//! 0.8 m vertically (`NAV_MC_ALT_RAD`), then held for param1 seconds; a
+//! waypoint started on the ground climbs first. LAND flies to its position
+//! and descends, and the vehicle disarms as after any landing; RTL hands
+//! over to Return. Heading: param4 when finite, else towards the waypoint
+//! (PX4's `MPC_YAW_MODE` 0). MISSION_CURRENT is queued when an item starts
+//! and MISSION_ITEM_REACHED when it is reached ([`Autopilot::drain_messages`]);
+//! a mission that ends without LAND or RTL switches to Hold.
 
 use std::collections::{BTreeMap, VecDeque};
 
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavLandedState, MavModeFlag, MavResult, MavSeverity,
+    MavCmd, MavLandedState, MavMessage, MavModeFlag, MavResult, MavSeverity, MISSION_CURRENT_DATA,
+    MISSION_ITEM_REACHED_DATA,
 };
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 
 use crate::control::Setpoint;
+use crate::mission::{MissionProtocol, NavCommand, NavItem, Outgoing, Peer};
 use crate::sitl::Sitl;
 
 /// PX4 main modes (`PX4_CUSTOM_MAIN_MODE_*`).
@@ -88,6 +102,12 @@ pub const TAKEOFF_ACCEPT_M: f64 = 0.3;
 /// Horizontal distance to home at which RTL stops flying and descends.
 pub const RTL_ACCEPT_M: f64 = 1.0;
 
+/// Vertical acceptance of a mission waypoint (PX4's `NAV_MC_ALT_RAD`).
+pub const MISSION_ALT_ACCEPT_M: f64 = 0.8;
+
+/// A leg shorter than this keeps the heading instead of turning to it.
+const YAW_TO_WAYPOINT_MIN_M: f64 = 2.0;
+
 /// Battery model: minutes of hover from full, pack voltage full and empty (4S).
 const BATTERY_ENDURANCE_S: f64 = 20.0 * 60.0;
 const BATTERY_FULL_V: f64 = 16.8;
@@ -115,6 +135,8 @@ pub enum FlightMode {
     Rtl,
     /// OFFBOARD.
     Offboard,
+    /// AUTO.MISSION.
+    Mission,
 }
 
 impl FlightMode {
@@ -128,6 +150,7 @@ impl FlightMode {
             FlightMode::Land => (px4_main::AUTO, px4_auto::LAND),
             FlightMode::Rtl => (px4_main::AUTO, px4_auto::RTL),
             FlightMode::Offboard => (px4_main::OFFBOARD, 0),
+            FlightMode::Mission => (px4_main::AUTO, px4_auto::MISSION),
         }
     }
 
@@ -152,6 +175,7 @@ impl FlightMode {
             (px4_main::AUTO, px4_auto::TAKEOFF) => Some(FlightMode::Takeoff),
             (px4_main::AUTO, px4_auto::LAND) => Some(FlightMode::Land),
             (px4_main::AUTO, px4_auto::RTL) => Some(FlightMode::Rtl),
+            (px4_main::AUTO, px4_auto::MISSION) => Some(FlightMode::Mission),
             (px4_main::OFFBOARD, _) => Some(FlightMode::Offboard),
             _ => None,
         }
@@ -180,6 +204,7 @@ impl FlightMode {
             FlightMode::Land => "Land",
             FlightMode::Rtl => "Return",
             FlightMode::Offboard => "Offboard",
+            FlightMode::Mission => "Mission",
         }
     }
 }
@@ -310,6 +335,52 @@ enum RtlPhase {
     Descend,
 }
 
+/// Where AUTO.MISSION is in the current item.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum MissionPhase {
+    /// Vertically to the target's down at the start's north-east.
+    Climb,
+    /// To the target.
+    Cruise,
+    /// Landing at the target's north-east.
+    Descend,
+    /// Reached; holding the target until then (param1).
+    Holding { until_s: f64 },
+    /// The mission is over (landed after its LAND item).
+    Done,
+}
+
+/// AUTO.MISSION's progress through the stored mission.
+#[derive(Debug, Clone)]
+struct MissionExec {
+    /// The current item has been set up (targets from where the vehicle
+    /// was when it started).
+    started: bool,
+    item: Option<NavItem>,
+    phase: MissionPhase,
+    /// Where the vehicle flies in this phase, local NED.
+    target_ned_m: Vector3<f64>,
+    /// The item's final target (after a climb).
+    goal_ned_m: Vector3<f64>,
+    yaw_rad: f64,
+    /// Ran to its end; the next arming or start restarts at item 0.
+    finished: bool,
+}
+
+impl MissionExec {
+    fn new() -> Self {
+        Self {
+            started: false,
+            item: None,
+            phase: MissionPhase::Done,
+            target_ned_m: Vector3::zeros(),
+            goal_ned_m: Vector3::zeros(),
+            yaw_rad: 0.0,
+            finished: false,
+        }
+    }
+}
+
 /// The mode/arming/offboard state machine. See the module documentation.
 #[derive(Debug, Clone)]
 pub struct Autopilot {
@@ -338,6 +409,9 @@ pub struct Autopilot {
     params: Vec<(&'static str, f32)>,
     message_intervals: BTreeMap<u32, MessageInterval>,
     status_texts: Vec<StatusText>,
+    mission: MissionProtocol,
+    exec: MissionExec,
+    outgoing: Vec<MavMessage>,
     armed_time_s: f64,
     consumed_mah: f64,
     pending_s: f64,
@@ -388,6 +462,9 @@ impl Autopilot {
             params,
             message_intervals: BTreeMap::new(),
             status_texts: Vec::new(),
+            mission: MissionProtocol::new(sitl.scenario().local_frame()),
+            exec: MissionExec::new(),
+            outgoing: Vec::new(),
             armed_time_s: 0.0,
             consumed_mah: 0.0,
             pending_s: 0.0,
@@ -416,6 +493,18 @@ impl Autopilot {
                 (FlightMode::Takeoff, _) => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
                 (FlightMode::Land, _) | (FlightMode::Rtl, RtlPhase::Descend) => {
                     MavLandedState::MAV_LANDED_STATE_LANDING
+                }
+                (FlightMode::Mission, _) if self.exec.phase == MissionPhase::Descend => {
+                    MavLandedState::MAV_LANDED_STATE_LANDING
+                }
+                (FlightMode::Mission, _)
+                    if self.exec.phase == MissionPhase::Climb
+                        && self
+                            .exec
+                            .item
+                            .is_some_and(|i| i.command == NavCommand::Takeoff) =>
+                {
+                    MavLandedState::MAV_LANDED_STATE_TAKEOFF
                 }
                 _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
             }
@@ -469,6 +558,39 @@ impl Autopilot {
     /// The STATUSTEXTs queued since the last call, oldest first.
     pub fn drain_status_texts(&mut self) -> Vec<StatusText> {
         std::mem::take(&mut self.status_texts)
+    }
+
+    /// The other messages for every link queued since the last call
+    /// (MISSION_CURRENT, MISSION_ITEM_REACHED), oldest first.
+    pub fn drain_messages(&mut self) -> Vec<MavMessage> {
+        std::mem::take(&mut self.outgoing)
+    }
+
+    /// The stored mission and its protocol state.
+    pub fn mission(&self) -> &MissionProtocol {
+        &self.mission
+    }
+
+    /// MISSION_CURRENT's `seq`.
+    pub fn mission_current(&self) -> u16 {
+        self.mission.current()
+    }
+
+    /// Handles a mission-protocol message from `from` at the Sitl's time;
+    /// returns the answers (see [`MissionProtocol::handle`]).
+    pub fn mission_message(
+        &mut self,
+        sitl: &Sitl,
+        from: Peer,
+        msg: &MavMessage,
+        mission_type: u8,
+    ) -> Vec<Outgoing> {
+        self.mission.handle(from, msg, mission_type, sitl.time_s())
+    }
+
+    /// The mission protocol's timeouts at the Sitl's time.
+    pub fn mission_poll(&mut self, sitl: &Sitl) -> Vec<Outgoing> {
+        self.mission.poll(sitl.time_s())
     }
 
     /// What SET_MESSAGE_INTERVAL set for `message_id`; `None`: the default.
@@ -567,6 +689,7 @@ impl Autopilot {
                 self.takeoff(sitl, rel, yaw)
             }
             MavCmd::MAV_CMD_NAV_LAND => self.set_mode(sitl, FlightMode::Land),
+            MavCmd::MAV_CMD_MISSION_START => self.mission_start(sitl, p[0]),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.set_mode(sitl, FlightMode::Rtl),
             MavCmd::MAV_CMD_DO_SET_MODE => {
                 let base = p[0] as u8;
@@ -577,7 +700,7 @@ impl Autopilot {
                 match FlightMode::from_px4(main, sub) {
                     Some(mode) => self.set_mode(sitl, mode),
                     None if (1..=8).contains(&main) => {
-                        // PX4 has it (ALTCTL, ACRO, AUTO.MISSION, ...); the
+                        // PX4 has it (ALTCTL, ACRO, STABILIZED, ...); the
                         // SITL does not fly it yet.
                         self.say(
                             MavSeverity::MAV_SEVERITY_WARNING,
@@ -608,6 +731,41 @@ impl Autopilot {
         }
     }
 
+    /// MAV_CMD_MISSION_START, as PX4's commander: denied without a
+    /// mission, else AUTO.MISSION from item `first` (when given) and arm.
+    fn mission_start(&mut self, sitl: &Sitl, first: f32) -> MavResult {
+        let n = self.mission.nav_items().len();
+        if n == 0 {
+            self.say(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Mission start denied! No valid mission".into(),
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if first.is_finite() && first >= 0.0 {
+            if first as usize >= n {
+                return MavResult::MAV_RESULT_DENIED;
+            }
+            self.mission.set_current(first as u16);
+        } else if self.exec.finished {
+            self.mission.set_current(0);
+        }
+        self.exec.finished = false;
+        self.exec.started = false;
+        let r = self.set_mode(sitl, FlightMode::Mission);
+        if r != MavResult::MAV_RESULT_ACCEPTED {
+            return r;
+        }
+        if !self.armed && self.arm(sitl, false) != MavResult::MAV_RESULT_ACCEPTED {
+            self.say(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Mission start denied".into(),
+            );
+            return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
     fn arm(&mut self, sitl: &Sitl, force: bool) -> MavResult {
         if self.armed {
             return MavResult::MAV_RESULT_ACCEPTED;
@@ -636,6 +794,8 @@ impl Autopilot {
         if self.landed {
             self.home_ned_m = est.position_ned_m;
         }
+        // A mission starts (again) from where the vehicle is now.
+        self.exec.started = false;
         self.say(MavSeverity::MAV_SEVERITY_INFO, "Armed".into());
         MavResult::MAV_RESULT_ACCEPTED
     }
@@ -652,6 +812,7 @@ impl Autopilot {
             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
         }
         self.armed = false;
+        self.mission_after_disarm();
         self.say(MavSeverity::MAV_SEVERITY_INFO, "Disarmed".into());
         MavResult::MAV_RESULT_ACCEPTED
     }
@@ -703,6 +864,23 @@ impl Autopilot {
                 }
             }
             FlightMode::Takeoff => return self.takeoff(sitl, None, None),
+            FlightMode::Mission => {
+                if self.mission.is_empty() {
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Switching to Mission is currently not available: no mission".into(),
+                    );
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                }
+                if self.mode != FlightMode::Mission {
+                    if self.exec.finished {
+                        self.mission.set_current(0);
+                        self.exec.finished = false;
+                    }
+                    // Resumes the current item from where the vehicle is.
+                    self.exec.started = false;
+                }
+            }
             FlightMode::Rtl => {
                 if !self.armed || self.landed {
                     self.say(
@@ -763,7 +941,23 @@ impl Autopilot {
         }
         self.land_detector(sitl, now);
         self.auto_disarm(now);
+        if self.mission.take_jump().is_some() {
+            // A new mission, a clear or MISSION_SET_CURRENT.
+            self.exec.started = false;
+            self.exec.finished = false;
+            if self.mode == FlightMode::Mission && self.mission.is_empty() {
+                self.capture_hold(sitl);
+                self.mode = FlightMode::Hold;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Mission cleared: Hold".into(),
+                );
+            }
+        }
         self.transitions(sitl, now);
+        if self.mode == FlightMode::Mission && self.armed {
+            self.mission_transitions(sitl, now);
+        }
         let sp = self.setpoint(sitl);
         if let Some(sp) = sp {
             sitl.set_setpoint(sp);
@@ -810,6 +1004,7 @@ impl Autopilot {
         };
         if limit > 0.0 && now - since + TIME_EPS_S >= limit {
             self.armed = false;
+            self.mission_after_disarm();
             self.say(
                 MavSeverity::MAV_SEVERITY_INFO,
                 format!("Disarmed by auto disarm ({why})"),
@@ -869,7 +1064,9 @@ impl Autopilot {
         if !self.armed {
             return self.ever_armed.then_some(idle);
         }
-        let climbs = matches!(self.mode, FlightMode::Takeoff | FlightMode::Offboard);
+        let climbs = matches!(self.mode, FlightMode::Takeoff | FlightMode::Offboard)
+            || (self.mode == FlightMode::Mission
+                && matches!(self.exec.phase, MissionPhase::Climb | MissionPhase::Cruise));
         if self.landed && !climbs {
             return Some(idle);
         }
@@ -903,6 +1100,11 @@ impl Autopilot {
                 RtlPhase::Descend => descend(self.hold_ned_m, self.p("MPC_LAND_SPEED")),
             },
             FlightMode::Offboard => self.offboard_control(sitl, hold),
+            FlightMode::Mission => match self.exec.phase {
+                MissionPhase::Descend => descend(self.exec.target_ned_m, self.p("MPC_LAND_SPEED")),
+                MissionPhase::Done => hold,
+                _ => Setpoint::position(self.exec.target_ned_m).with_yaw(self.exec.yaw_rad),
+            },
         };
         Some(sp)
     }
@@ -959,6 +1161,197 @@ impl Autopilot {
             .is_some_and(|&t| t <= now - OFFBOARD_RATE_WINDOW_S + TIME_EPS_S)
         {
             self.offboard_times_s.pop_front();
+        }
+    }
+
+    /// After a disarm: a finished mission restarts at item 0, as PX4
+    /// resets it once landed and disarmed.
+    fn mission_after_disarm(&mut self) {
+        if self.exec.finished {
+            self.mission.set_current(0);
+            self.exec.finished = false;
+        }
+        self.exec.started = false;
+    }
+
+    /// Sets up the current mission item from where the vehicle is.
+    fn begin_item(&mut self, sitl: &Sitl, now: f64) {
+        let seq = self.mission.current();
+        let Some(item) = self.mission.nav_items().get(seq as usize).copied() else {
+            self.finish_mission(sitl, None);
+            return;
+        };
+        self.exec.started = true;
+        self.exec.item = Some(item);
+        self.outgoing
+            .push(MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA { seq }));
+        let est = sitl.estimate();
+        let here = est.position_ned_m;
+        let origin_alt = sitl.scenario().plant.origin.alt_m;
+        let goal_xy = item
+            .north_east_m
+            .map(|[n, e]| Vector2::new(n, e))
+            .unwrap_or(here.xy());
+        let goal_z = item
+            .altitude
+            .map(|a| a.down_m(self.home_ned_m.z, origin_alt))
+            .unwrap_or(here.z);
+        let current_yaw = est.attitude.euler_angles().2;
+        let leg = goal_xy - here.xy();
+        let towards = if leg.norm() > YAW_TO_WAYPOINT_MIN_M {
+            leg.y.atan2(leg.x)
+        } else {
+            current_yaw
+        };
+        self.exec.yaw_rad = item.yaw_rad.unwrap_or(towards);
+        match item.command {
+            NavCommand::Takeoff => {
+                // Never down in a takeoff.
+                let z = goal_z.min(here.z);
+                self.exec.goal_ned_m = Vector3::new(goal_xy.x, goal_xy.y, z);
+                self.exec.target_ned_m = Vector3::new(here.x, here.y, z);
+                self.exec.phase = MissionPhase::Climb;
+                self.exec.yaw_rad = item.yaw_rad.unwrap_or(current_yaw);
+            }
+            NavCommand::Waypoint => {
+                self.exec.goal_ned_m = Vector3::new(goal_xy.x, goal_xy.y, goal_z);
+                if self.landed {
+                    self.exec.target_ned_m = Vector3::new(here.x, here.y, goal_z.min(here.z));
+                    self.exec.phase = MissionPhase::Climb;
+                } else {
+                    self.exec.target_ned_m = self.exec.goal_ned_m;
+                    self.exec.phase = MissionPhase::Cruise;
+                }
+            }
+            NavCommand::Land => {
+                self.exec.goal_ned_m = Vector3::new(goal_xy.x, goal_xy.y, here.z);
+                self.exec.target_ned_m = self.exec.goal_ned_m;
+                self.exec.phase = if leg.norm() > item.acceptance_m && !self.landed {
+                    MissionPhase::Cruise
+                } else {
+                    MissionPhase::Descend
+                };
+            }
+            NavCommand::ReturnToLaunch => {
+                self.item_reached(sitl, now, item);
+                self.finish_mission(sitl, Some(item));
+                if self.set_mode(sitl, FlightMode::Rtl) != MavResult::MAV_RESULT_ACCEPTED {
+                    self.capture_hold(sitl);
+                    self.mode = FlightMode::Hold;
+                }
+            }
+        }
+    }
+
+    /// AUTO.MISSION's progress through the current item.
+    fn mission_transitions(&mut self, sitl: &Sitl, now: f64) {
+        if self.exec.finished {
+            return;
+        }
+        if !self.exec.started {
+            self.begin_item(sitl, now);
+            if self.mode != FlightMode::Mission || self.exec.finished {
+                return;
+            }
+        }
+        let Some(item) = self.exec.item else {
+            return;
+        };
+        let est = sitl.estimate().position_ned_m;
+        let target = self.exec.target_ned_m;
+        match self.exec.phase {
+            MissionPhase::Climb if (est.z - target.z).abs() < TAKEOFF_ACCEPT_M => {
+                let goal = self.exec.goal_ned_m;
+                let far = (goal.xy() - est.xy()).norm() > item.acceptance_m;
+                if item.command == NavCommand::Takeoff && !far {
+                    self.exec.target_ned_m = Vector3::new(est.x, est.y, target.z);
+                    self.item_reached(sitl, now, item);
+                } else {
+                    self.exec.target_ned_m = goal;
+                    self.exec.phase = MissionPhase::Cruise;
+                    if item.yaw_rad.is_none() {
+                        let leg = goal.xy() - est.xy();
+                        if leg.norm() > YAW_TO_WAYPOINT_MIN_M {
+                            self.exec.yaw_rad = leg.y.atan2(leg.x);
+                        }
+                    }
+                }
+            }
+            MissionPhase::Cruise => {
+                let horizontal = (target.xy() - est.xy()).norm();
+                let vertical = (target.z - est.z).abs();
+                if horizontal < item.acceptance_m && vertical < MISSION_ALT_ACCEPT_M {
+                    if item.command == NavCommand::Land {
+                        self.exec.phase = MissionPhase::Descend;
+                    } else {
+                        self.item_reached(sitl, now, item);
+                    }
+                }
+            }
+            MissionPhase::Descend if self.landed => self.item_reached(sitl, now, item),
+            MissionPhase::Holding { until_s } if now + TIME_EPS_S >= until_s => {
+                self.advance_mission(sitl, now, item);
+            }
+            _ => {}
+        }
+    }
+
+    fn item_reached(&mut self, sitl: &Sitl, now: f64, item: NavItem) {
+        self.outgoing.push(MavMessage::MISSION_ITEM_REACHED(
+            MISSION_ITEM_REACHED_DATA { seq: item.seq },
+        ));
+        if item.command == NavCommand::ReturnToLaunch {
+            return;
+        }
+        if item.hold_s > 0.0 {
+            self.exec.phase = MissionPhase::Holding {
+                until_s: now + item.hold_s,
+            };
+        } else {
+            self.advance_mission(sitl, now, item);
+        }
+    }
+
+    fn advance_mission(&mut self, sitl: &Sitl, now: f64, item: NavItem) {
+        let next = item.seq as usize + 1;
+        if next < self.mission.nav_items().len() {
+            self.mission.set_current(next as u16);
+            self.begin_item(sitl, now);
+        } else {
+            self.finish_mission(sitl, Some(item));
+        }
+    }
+
+    /// The mission is over: landed after LAND it stays (and disarms); else
+    /// Hold where it is, as PX4 loiters at the last waypoint.
+    fn finish_mission(&mut self, sitl: &Sitl, last: Option<NavItem>) {
+        self.exec.finished = true;
+        self.exec.started = true;
+        match last.map(|i| i.command) {
+            Some(NavCommand::Land) => {
+                self.exec.phase = MissionPhase::Done;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Mission finished, landed".into(),
+                );
+            }
+            Some(NavCommand::ReturnToLaunch) => {
+                self.exec.phase = MissionPhase::Done;
+            }
+            _ => {
+                self.exec.phase = MissionPhase::Done;
+                if self.landed {
+                    self.capture_hold(sitl);
+                } else {
+                    self.hold_ned_m = self.exec.target_ned_m;
+                    self.hold_yaw_rad = self.exec.yaw_rad;
+                }
+                self.mode = FlightMode::Hold;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Mission finished, loitering: Hold".into(),
+                );
+            }
         }
     }
 
@@ -1265,6 +1658,192 @@ mod tests {
         );
         let est = sitl.estimate().position_ned_m;
         assert!((est.xy() - home.xy()).norm() < 1.5);
+    }
+
+    mod mission_flight {
+        use super::*;
+        use crate::mission::Peer;
+        use mavlink::dialects::ardupilotmega::{
+            MavFrame, MavMissionResult, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+        };
+
+        const GCS: Peer = Peer {
+            system_id: 255,
+            component_id: 190,
+            link: 0,
+        };
+
+        fn item(sitl: &Sitl, seq: u16, command: MavCmd, ne: [f64; 2], alt: f32) -> MavMessage {
+            let g = sitl.scenario().local_frame().to_geo([ne[0], ne[1], 0.0]);
+            MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
+                seq,
+                command,
+                x: (g.lat_deg * 1e7).round() as i32,
+                y: (g.lon_deg * 1e7).round() as i32,
+                z: alt,
+                param4: f32::NAN,
+                frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                autocontinue: 1,
+                ..Default::default()
+            })
+        }
+
+        fn upload(ap: &mut Autopilot, sitl: &Sitl, items: &[MavMessage]) -> MavMissionResult {
+            let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                count: items.len() as u16,
+                ..Default::default()
+            });
+            ap.mission_message(sitl, GCS, &count, 0);
+            let mut last = Vec::new();
+            for it in items {
+                last = ap.mission_message(sitl, GCS, it, 0);
+            }
+            last.iter()
+                .find_map(|o| match &o.msg {
+                    MavMessage::MISSION_ACK(a) => Some(a.mavtype),
+                    _ => None,
+                })
+                .expect("ACK after the last item")
+        }
+
+        fn reached(ap: &mut Autopilot, seen: &mut Vec<u16>) {
+            for m in ap.drain_messages() {
+                if let MavMessage::MISSION_ITEM_REACHED(r) = m {
+                    seen.push(r.seq);
+                }
+            }
+        }
+
+        #[test]
+        fn mission_mode_is_refused_without_a_mission() {
+            let mut sitl = Sitl::new(&calm()).unwrap();
+            let mut ap = Autopilot::new(&sitl);
+            ap.step(&mut sitl, GNSS_CHECKS_S);
+            let mission_mode = [
+                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                px4_main::AUTO as f32,
+                px4_auto::MISSION as f32,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ];
+            assert_eq!(
+                ap.command(&sitl, MavCmd::MAV_CMD_DO_SET_MODE, mission_mode),
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            );
+            assert_eq!(
+                ap.command(&sitl, MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+                MavResult::MAV_RESULT_DENIED
+            );
+            assert_eq!(ap.mode(), FlightMode::Hold);
+            assert!(!ap.is_armed());
+            assert_eq!(FlightMode::Mission.custom_mode(), 0x0404_0000);
+            assert_eq!(
+                FlightMode::from_custom_mode(0x0404_0000),
+                Some(FlightMode::Mission)
+            );
+        }
+
+        #[test]
+        fn mission_start_flies_takeoff_waypoints_and_land_then_disarms() {
+            let mut sitl = Sitl::new(&calm()).unwrap();
+            let mut ap = Autopilot::new(&sitl);
+            let start = sitl.estimate().position_ned_m;
+            let (n0, e0) = (start.x, start.y);
+            let items = [
+                item(&sitl, 0, MavCmd::MAV_CMD_NAV_TAKEOFF, [n0, e0], 10.0),
+                item(
+                    &sitl,
+                    1,
+                    MavCmd::MAV_CMD_NAV_WAYPOINT,
+                    [n0 + 20.0, e0],
+                    10.0,
+                ),
+                item(
+                    &sitl,
+                    2,
+                    MavCmd::MAV_CMD_NAV_WAYPOINT,
+                    [n0 + 20.0, e0 + 10.0],
+                    10.0,
+                ),
+                item(
+                    &sitl,
+                    3,
+                    MavCmd::MAV_CMD_NAV_LAND,
+                    [n0 + 20.0, e0 + 10.0],
+                    0.0,
+                ),
+            ];
+            assert_eq!(
+                upload(&mut ap, &sitl, &items),
+                MavMissionResult::MAV_MISSION_ACCEPTED
+            );
+            ap.step(&mut sitl, GNSS_CHECKS_S);
+            assert_eq!(
+                ap.command(&sitl, MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            assert!(ap.is_armed(), "MISSION_START arms");
+            assert_eq!(ap.mode(), FlightMode::Mission);
+            let home = ap.home_ned_m();
+            let mut seen = Vec::new();
+            let mut top = f64::MAX;
+            let t0 = sitl.time_s();
+            let mut touchdown = None;
+            let end = run_until(&mut ap, &mut sitl, 120.0, |ap, s| {
+                top = top.min(s.estimate().position_ned_m.z);
+                if ap.is_landed() && top < home.z - 5.0 {
+                    touchdown.get_or_insert(s.estimate().position_ned_m);
+                }
+                !ap.is_armed()
+            })
+            .expect("the mission ends disarmed");
+            eprintln!("mission flown in {:.1} s of sim", end - t0);
+            reached(&mut ap, &mut seen);
+            assert_eq!(seen, [0, 1, 2, 3]);
+            assert!(ap.is_landed(), "disarmed after landing");
+            ap.step(&mut sitl, 3.0);
+            assert!(!ap.is_armed() && sitl.state().on_ground);
+            // On the estimate, as PX4 flies; the GNSS error moves the truth.
+            let p = touchdown.expect("touchdown");
+            let miss = (p.xy() - Vector2::new(n0 + 20.0, e0 + 10.0)).norm();
+            assert!(miss < 1.0, "landed {miss} m from the LAND item");
+            assert!(
+                (home.z - top - 10.0).abs() < 1.0,
+                "flew at {}",
+                home.z - top
+            );
+            assert_eq!(ap.mission_current(), 0, "reset after landing");
+        }
+
+        #[test]
+        fn a_mission_without_land_ends_in_hold_at_the_last_waypoint() {
+            let (mut ap, mut sitl) = armed_in_air(5.0);
+            let p = sitl.estimate().position_ned_m;
+            let goal = [p.x + 10.0, p.y - 5.0];
+            let items = [item(&sitl, 0, MavCmd::MAV_CMD_NAV_WAYPOINT, goal, 8.0)];
+            assert_eq!(
+                upload(&mut ap, &sitl, &items),
+                MavMissionResult::MAV_MISSION_ACCEPTED
+            );
+            assert_eq!(
+                ap.set_mode(&sitl, FlightMode::Mission),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            let mut seen = Vec::new();
+            run_until(&mut ap, &mut sitl, 40.0, |ap, _| {
+                ap.mode() == FlightMode::Hold
+            })
+            .expect("Hold at the end");
+            reached(&mut ap, &mut seen);
+            assert_eq!(seen, [0]);
+            ap.step(&mut sitl, 5.0);
+            let est = sitl.estimate().position_ned_m;
+            assert!((est.xy() - Vector2::new(goal[0], goal[1])).norm() < 1.0);
+            assert!((ap.home_ned_m().z - est.z - 8.0).abs() < 0.5);
+            assert!(ap.is_armed());
+        }
     }
 
     #[test]

@@ -1,12 +1,40 @@
 //! The `rowpilot-sim` command line: argument parsing (clap) and dispatch to
 //! the library. `main.rs` only parses and reports; everything testable is
 //! here.
+//!
+//! `run` is the SITL vehicle itself: the scenario's [`Sitl`] under the
+//! PX4-like [`Autopilot`], served over MAVLink/UDP by [`MavlinkLink`] and
+//! paced at `--speed` times real time, until Ctrl-C or `--duration-s` of sim
+//! time. Its loop is [`MavlinkLink::run`]'s (service the links, step the
+//! autopilot by [`LOOP_STEP_S`], pace) with the truth log sampled in between,
+//! which `run` has no hook for.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
 
+use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
+use crate::autopilot::Autopilot;
+use crate::mavlink_link::{Endpoint, LinkConfig, MavlinkLink, LOOP_STEP_S};
+use crate::scenario::{Scenario, ScenarioError};
+use crate::sitl::{Pacer, Sitl};
 use crate::testset::{self, MAX_COUNT};
+use crate::truth::TruthLog;
+
+/// Fastest `--speed`: past it the loop's own cost (a few hundred
+/// microseconds per 10 ms of sim time) is what limits, and the MAVLink
+/// streams would run at thousands of datagrams per wall second.
+pub const MAX_SPEED: f64 = 100.0;
+
+/// Rate of the truth log's lines, in sim time [Hz].
+pub const TRUTH_LOG_RATE_HZ: f64 = 10.0;
+
+/// Tolerance on sim-time comparisons (sums of controller periods).
+const TIME_EPS_S: f64 = 1e-9;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -23,6 +51,9 @@ pub struct Cli {
 pub enum Command {
     /// Render a labelled test set of downward camera frames over PV plants.
     RenderSet(RenderSetArgs),
+    /// Fly the SITL vehicle of a scenario, served over MAVLink/UDP like PX4
+    /// SITL, until Ctrl-C or --duration-s.
+    Run(RunArgs),
 }
 
 #[derive(Debug, Args)]
@@ -35,6 +66,110 @@ pub struct RenderSetArgs {
     pub count: u64,
     /// Output directory (created if missing).
     pub dir: PathBuf,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    /// Scenario file (TOML; see sim/scenarios/example.toml).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// Sim time per wall time, > 0 and <= 100 (20: twenty times real time).
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 1.0,
+        value_parser = parse_speed,
+        allow_negative_numbers = true
+    )]
+    pub speed: f64,
+    /// Write the ground truth as CSV to FILE, 10 lines per sim second.
+    #[arg(long, value_name = "FILE")]
+    pub truth_log: Option<PathBuf>,
+    /// Where the offboard MAVLink link listens (PX4 SITL: 14580; port 0
+    /// picks a free one).
+    #[arg(long, value_name = "ADDR", default_value = "0.0.0.0:14580")]
+    pub mavlink_bind: SocketAddr,
+    /// Where the offboard link sends until a peer speaks (where MAVSDK or
+    /// the agent listens).
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14540")]
+    pub mavlink_remote: SocketAddr,
+    /// Where the ground-station link sends (it listens on 0.0.0.0:18570,
+    /// as PX4 SITL).
+    #[arg(
+        long,
+        value_name = "ADDR",
+        default_value = "127.0.0.1:14550",
+        conflicts_with = "no_gcs"
+    )]
+    pub gcs_remote: SocketAddr,
+    /// Run without the ground-station link.
+    #[arg(long)]
+    pub no_gcs: bool,
+    /// Stop after S seconds of sim time (> 0); without it, run until Ctrl-C.
+    #[arg(
+        long,
+        value_name = "S",
+        value_parser = parse_duration,
+        allow_negative_numbers = true
+    )]
+    pub duration_s: Option<f64>,
+}
+
+fn parse_speed(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if v.is_finite() && v > 0.0 && v <= MAX_SPEED {
+        Ok(v)
+    } else {
+        Err(format!("must be > 0 and <= {MAX_SPEED} (times real time)"))
+    }
+}
+
+fn parse_duration(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err("must be a finite number of seconds > 0".into())
+    }
+}
+
+impl RunArgs {
+    /// The links asked for: PX4 SITL's with the addresses given.
+    pub fn link_config(&self) -> LinkConfig {
+        let default = LinkConfig::default();
+        LinkConfig {
+            offboard: Endpoint {
+                bind: self.mavlink_bind,
+                remote: self.mavlink_remote,
+            },
+            gcs: if self.no_gcs {
+                None
+            } else {
+                default.gcs.map(|g| Endpoint {
+                    bind: g.bind,
+                    remote: self.gcs_remote,
+                })
+            },
+            ..default
+        }
+    }
+}
+
+/// What a finished `run` did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunReport {
+    /// Sim time reached [s].
+    pub sim_s: f64,
+    /// Wall time of the loop [s].
+    pub wall_s: f64,
+    /// Sim seconds per wall second, as measured by the pacer.
+    pub real_time_factor: Option<f64>,
+    /// Times the loop fell so far behind that its schedule was moved.
+    pub slips: u64,
+    /// Records written to the truth log (header not counted).
+    pub truth_lines: u64,
+    /// The address the offboard link listened on.
+    pub offboard_addr: SocketAddr,
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -51,5 +186,212 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Command::Run(a) => {
+            let stop = Arc::new(AtomicBool::new(false));
+            let flag = stop.clone();
+            ctrlc::set_handler(move || {
+                if flag.swap(true, Ordering::Relaxed) {
+                    // A second Ctrl-C: the operator does not want to wait.
+                    std::process::exit(130);
+                }
+            })
+            .context("cannot install the Ctrl-C handler")?;
+            let r = run_sim(&a, &stop)?;
+            let rtf = r
+                .real_time_factor
+                .map_or("n/a".into(), |f| format!("{f:.2}"));
+            eprintln!(
+                "stopped at sim {:.2} s after {:.2} s wall (real-time factor {rtf}, asked {}, {} slips){}",
+                r.sim_s,
+                r.wall_s,
+                a.speed,
+                r.slips,
+                a.truth_log.as_ref().map_or(String::new(), |p| format!(
+                    "; {} truth lines in {}",
+                    r.truth_lines,
+                    p.display()
+                )),
+            );
+            if r.real_time_factor.is_some_and(|f| f < 0.95 * a.speed) {
+                eprintln!("warning: the loop ran slower than --speed {}", a.speed);
+            }
+            Ok(())
+        }
+    }
+}
+
+/// The error for the operator: its chain of contexts joined with ": ",
+/// without a backtrace, and without a cause whose text the message before
+/// it already ends with (several of the library's errors print their
+/// source in their own message and also hand it out as `source()`).
+pub fn error_message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.is_empty() {
+            out = text;
+        } else if !out.ends_with(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+    }
+    out
+}
+
+/// Reads the scenario; a refused value is reported with its field and the
+/// file, an unreadable file with its path.
+fn load_scenario(path: &std::path::Path) -> anyhow::Result<Scenario> {
+    Scenario::from_file(path).map_err(|e| match e {
+        ScenarioError::Read { .. } => anyhow::Error::new(e),
+        e => anyhow::Error::new(e).context(format!("scenario file {}", path.display())),
+    })
+}
+
+/// The `run` subcommand without its signal handler: flies `a.scenario`
+/// served over MAVLink until `stop` is set or `a.duration_s` of sim time
+/// has run, writing the truth log if asked.
+pub fn run_sim(a: &RunArgs, stop: &AtomicBool) -> anyhow::Result<RunReport> {
+    let scenario = load_scenario(&a.scenario)?;
+    let mut sitl = Sitl::new(&scenario)
+        .with_context(|| format!("cannot build the SITL of {}", a.scenario.display()))?;
+    let mut autopilot = Autopilot::new(&sitl);
+    let mut truth = a
+        .truth_log
+        .as_ref()
+        .map(TruthLog::create)
+        .transpose()
+        .context("--truth-log")?;
+    let config = a.link_config();
+    let mut link = MavlinkLink::bind(&config).context("MAVLink link")?;
+    let offboard_addr = link
+        .offboard_local_addr()
+        .context("MAVLink offboard socket")?;
+    eprintln!(
+        "rowpilot-sim: {} at {}x; MAVLink offboard on {offboard_addr} -> {}, {}{}",
+        a.scenario.display(),
+        a.speed,
+        config.offboard.remote,
+        config.gcs.map_or("no GCS link".into(), |g| format!(
+            "GCS on {} -> {}",
+            g.bind, g.remote
+        )),
+        a.duration_s.map_or("; Ctrl-C stops".into(), |d| format!(
+            "; for {d} s of sim time"
+        )),
+    );
+
+    let sample_s = 1.0 / TRUTH_LOG_RATE_HZ;
+    let mut next_sample: u64 = 0;
+    let mut truth_lines = 0;
+    let mut pacer = Pacer::new(a.speed)?;
+    let start = Instant::now();
+    loop {
+        let now = sitl.time_s();
+        if stop.load(Ordering::Relaxed) || a.duration_s.is_some_and(|d| now + TIME_EPS_S >= d) {
+            break;
+        }
+        if let Some(log) = &mut truth {
+            if now + TIME_EPS_S >= next_sample as f64 * sample_s {
+                log.write(&sitl.truth())?;
+                truth_lines += 1;
+                // Counted, not summed: the k-th line is at k / rate.
+                next_sample = (now / sample_s + 1e-6).floor() as u64 + 1;
+                if truth_lines % TRUTH_LOG_RATE_HZ as u64 == 0 {
+                    // About once a sim second, so `tail -f` follows along.
+                    log.flush()?;
+                }
+            }
+        }
+        link.service(&sitl, &mut autopilot);
+        autopilot.step(&mut sitl, LOOP_STEP_S);
+        pacer.wait_until(sitl.time_s());
+    }
+    if let Some(log) = &mut truth {
+        log.flush()?;
+    }
+    let sim_s = sitl.time_s();
+    Ok(RunReport {
+        sim_s,
+        wall_s: start.elapsed().as_secs_f64(),
+        real_time_factor: pacer.real_time_factor(sim_s),
+        slips: pacer.clock().slips(),
+        truth_lines,
+        offboard_addr,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("rowpilot-sim").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn run_defaults_are_px4_sitls() {
+        let Command::Run(a) = parse(&["run", "--scenario", "s.toml"]).unwrap().command else {
+            panic!("not run");
+        };
+        assert_eq!(a.speed, 1.0);
+        assert_eq!(a.duration_s, None);
+        assert_eq!(a.truth_log, None);
+        assert_eq!(a.link_config(), LinkConfig::default());
+        let Command::Run(a) = parse(&["run", "--scenario", "s", "--no-gcs", "--speed", "100"])
+            .unwrap()
+            .command
+        else {
+            panic!("not run");
+        };
+        assert_eq!(a.link_config().gcs, None);
+        assert_eq!(a.speed, 100.0);
+    }
+
+    #[test]
+    fn bad_run_arguments_are_refused_by_name() {
+        for (args, name) in [
+            (&["--speed", "0"][..], "--speed"),
+            (&["--speed", "101"], "--speed"),
+            (&["--speed", "nan"], "--speed"),
+            (&["--speed", "-2"], "--speed"),
+            (&["--duration-s", "-1"], "--duration-s"),
+            (&["--mavlink-bind", "nowhere"], "--mavlink-bind"),
+            (&["--no-gcs", "--gcs-remote", "127.0.0.1:1"], "--gcs-remote"),
+        ] {
+            let mut all = vec!["run", "--scenario", "s.toml"];
+            all.extend_from_slice(args);
+            let e = parse(&all).unwrap_err().to_string();
+            assert!(e.contains(name), "{args:?}: {e}");
+        }
+        assert!(parse(&["run"])
+            .unwrap_err()
+            .to_string()
+            .contains("--scenario"));
+    }
+
+    #[test]
+    fn a_bad_scenario_is_reported_with_its_field_and_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.toml");
+        std::fs::write(&path, "[plant]\nrow_width_m = -3\n").unwrap();
+        let e = format!("{:#}", load_scenario(&path).unwrap_err());
+        assert!(
+            e.contains("plant.row_width_m") && e.contains("bad.toml"),
+            "{e}"
+        );
+        let missing = dir.path().join("missing.toml");
+        let e = format!("{:#}", load_scenario(&missing).unwrap_err());
+        assert!(e.contains("missing.toml"), "{e}");
+    }
+
+    #[test]
+    fn error_messages_say_each_cause_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.toml");
+        let e = load_scenario(&missing).unwrap_err();
+        let m = error_message(&e);
+        assert_eq!(m.matches("os error").count(), 1, "{m}");
+        let e = anyhow::anyhow!("inner").context("middle").context("outer");
+        assert_eq!(error_message(&e), "outer: middle: inner");
     }
 }

@@ -428,6 +428,26 @@ impl Controller {
         self.vel_int
     }
 
+    /// Changes the tilt limit [deg] (`MPC_TILTMAX_AIR`) and the horizontal
+    /// speed limit [m/s] (`MPC_XY_VEL_MAX`) in flight, from the next update
+    /// on; the other parameters stay. Values [`ControllerParams::validate`]
+    /// refuses are refused and nothing changes.
+    pub fn set_limits(
+        &mut self,
+        tilt_max_deg: f64,
+        xy_vel_max_mps: f64,
+    ) -> Result<(), ControllerParamsError> {
+        let params = ControllerParams {
+            tilt_max_deg,
+            xy_vel_max_mps,
+            ..self.params.clone()
+        };
+        params.validate()?;
+        self.tilt_max_rad = tilt_max_deg.to_radians();
+        self.params = params;
+        Ok(())
+    }
+
     /// Forgets integrators, filters and held set-points (e.g. on arming).
     pub fn reset(&mut self) {
         self.vel_int = Vector3::zeros();

@@ -20,6 +20,7 @@ pub mod control;
 pub mod dynamics;
 pub mod gnss;
 pub mod mavlink_link;
+pub mod mission;
 pub mod scenario;
 pub mod sitl;
 pub mod testset;

@@ -24,7 +24,13 @@
 //! sleeps. Telemetry goes out at sim-time rates, so at `--speed 10` a
 //! 50 Hz ATTITUDE is 500 datagrams a wall second.
 //!
-//! Not yet: the mission protocol and AUTO.MISSION.
+//! Mission protocol: MISSION_* messages go to the autopilot's
+//! [`crate::mission::MissionProtocol`] with the peer and the link they came
+//! on, and its answers (and timeout re-requests) go back on that link;
+//! MISSION_CURRENT is streamed at 1 Hz and sent when the item changes, with
+//! MISSION_ITEM_REACHED, on every link. The dialect is built without
+//! MAVLink 2 extension fields, so the `mission_type` extension byte is read
+//! from the raw payload and written into the frame here.
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
@@ -39,15 +45,18 @@ use mavlink::dialects::ardupilotmega::{
     MavParamType, MavState, MavSysStatusSensor, MavType, MavVtolState, PositionTargetTypemask,
     ATTITUDE_DATA, BATTERY_STATUS_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA,
     GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, HOME_POSITION_DATA,
-    LOCAL_POSITION_NED_DATA, PARAM_VALUE_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
-    SYS_STATUS_DATA,
+    LOCAL_POSITION_NED_DATA, MISSION_ACK_DATA, MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA,
+    MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_REQUEST_LIST_DATA, PARAM_VALUE_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use mavlink::error::MessageReadError;
-use mavlink::{MavHeader, MavlinkReader, MessageData};
+use mavlink::{MavHeader, MavlinkReader, Message, MessageData};
 use nalgebra::Vector3;
 use thiserror::Error;
 
 use crate::autopilot::{Autopilot, MessageInterval, OffboardTarget, StatusText};
+use crate::mission::Peer;
 use crate::sitl::{ClockError, Pacer, Sitl};
 
 /// Sim time the loop advances between two services of the sockets:
@@ -108,7 +117,7 @@ pub enum LinkError {
 
 /// Telemetry streams and their default rates [Hz] of sim time, close to
 /// what PX4 streams on its onboard link.
-const STREAMS: [(u32, f64); 9] = [
+const STREAMS: [(u32, f64); 10] = [
     (HEARTBEAT_DATA::ID, 1.0),
     (SYS_STATUS_DATA::ID, 1.0),
     (ATTITUDE_DATA::ID, 50.0),
@@ -118,6 +127,7 @@ const STREAMS: [(u32, f64); 9] = [
     (HOME_POSITION_DATA::ID, 0.5),
     (EXTENDED_SYS_STATE_DATA::ID, 5.0),
     (BATTERY_STATUS_DATA::ID, 1.0),
+    (MISSION_CURRENT_DATA::ID, 1.0),
 ];
 
 struct Port {
@@ -129,6 +139,10 @@ struct Port {
 struct Incoming {
     port: usize,
     from: SocketAddr,
+    system_id: u8,
+    component_id: u8,
+    /// The `mission_type` extension of a mission message (0 when absent).
+    mission_type: u8,
     msg: MavMessage,
 }
 
@@ -220,8 +234,14 @@ impl MavlinkLink {
             self.ports[inc.port].remote = inc.from;
             self.handle(sitl, autopilot, inc);
         }
+        for out in autopilot.mission_poll(sitl) {
+            self.send_ext(out.to.link, &out.msg, out.mission_type);
+        }
         for st in autopilot.drain_status_texts() {
             self.broadcast(&statustext(&st));
+        }
+        for msg in autopilot.drain_messages() {
+            self.broadcast(&msg);
         }
         let now = sitl.time_s();
         for (k, &(id, rate_hz)) in STREAMS.iter().enumerate() {
@@ -247,6 +267,24 @@ impl MavlinkLink {
             (sys == 0 || sys == self.config.system_id)
                 && (comp == 0 || comp == self.config.component_id)
         };
+        if is_mission_message(&inc.msg) {
+            let to_us = inc
+                .msg
+                .target_system_id()
+                .zip(inc.msg.target_component_id())
+                .is_none_or(|(s, c)| for_us(s, c));
+            if to_us {
+                let from = Peer {
+                    system_id: inc.system_id,
+                    component_id: inc.component_id,
+                    link: inc.port,
+                };
+                for out in ap.mission_message(sitl, from, &inc.msg, inc.mission_type) {
+                    self.send_ext(out.to.link, &out.msg, out.mission_type);
+                }
+            }
+            return;
+        }
         match inc.msg {
             MavMessage::HEARTBEAT(_) => self.peer_heartbeat_s = Some(sitl.time_s()),
             MavMessage::COMMAND_LONG(c) if for_us(c.target_system, c.target_component) => {
@@ -320,7 +358,14 @@ impl MavlinkLink {
     }
 
     fn send(&mut self, port: usize, msg: &MavMessage) {
-        let p = &mut self.ports[port];
+        self.send_ext(port, msg, 0);
+    }
+
+    /// Sends `msg` with its `mission_type` extension byte set (0: none).
+    fn send_ext(&mut self, port: usize, msg: &MavMessage, mission_type: u8) {
+        let Some(p) = self.ports.get_mut(port) else {
+            return;
+        };
         let header = MavHeader {
             system_id: self.config.system_id as u32,
             component_id: self.config.component_id,
@@ -329,6 +374,11 @@ impl MavlinkLink {
         p.sequence = p.sequence.wrapping_add(1);
         self.buf.clear();
         if mavlink::write_v2_msg(&mut self.buf, header, msg).is_ok() {
+            if let Some(offset) =
+                mission_type_offset(msg.message_id()).filter(|_| mission_type != 0)
+            {
+                self.buf = with_extension_byte(&self.buf, offset, mission_type, msg);
+            }
             // A peer that is not listening yet is normal (PX4 keeps
             // sending too): send errors are not the vehicle's problem.
             let _ = p.socket.send_to(&self.buf, p.remote);
@@ -374,20 +424,86 @@ fn read_loop(port: usize, socket: UdpSocket, tx: Sender<Incoming>, stop: Arc<Ato
         };
         let mut reader = MavlinkReader::new(&buf[..n]);
         loop {
-            match reader.read_any_message::<MavMessage>() {
-                Ok((_, msg)) => {
-                    let inc = Incoming { port, from, msg };
+            match reader.read_any_raw_message::<MavMessage>() {
+                Ok(raw) => {
+                    let payload = raw.payload();
+                    let Ok(msg) = MavMessage::parse(raw.version(), raw.message_id(), payload)
+                    else {
+                        // A message this dialect cannot decode (e.g. an
+                        // unknown enum value): skip it, keep the rest.
+                        continue;
+                    };
+                    let mission_type = mission_type_offset(raw.message_id())
+                        .and_then(|k| payload.get(k).copied())
+                        .unwrap_or(0);
+                    let inc = Incoming {
+                        port,
+                        from,
+                        system_id: raw.system_id() as u8,
+                        component_id: raw.component_id(),
+                        mission_type,
+                        msg,
+                    };
                     if tx.send(inc).is_err() {
                         return;
                     }
                 }
-                // A message this dialect cannot decode (e.g. an unknown
-                // enum value): skip it, keep the rest of the datagram.
                 Err(MessageReadError::Parse(_)) => continue,
                 Err(_) => break,
             }
         }
     }
+}
+
+/// The messages routed to the mission protocol.
+#[allow(deprecated)]
+fn is_mission_message(msg: &MavMessage) -> bool {
+    matches!(
+        msg,
+        MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+            | MavMessage::MISSION_ITEM(_)
+            | MavMessage::MISSION_REQUEST_INT(_)
+            | MavMessage::MISSION_REQUEST(_)
+            | MavMessage::MISSION_REQUEST_LIST(_)
+            | MavMessage::MISSION_CLEAR_ALL(_)
+            | MavMessage::MISSION_ACK(_)
+            | MavMessage::MISSION_SET_CURRENT(_)
+    )
+}
+
+/// Where the `mission_type` extension byte sits in the payload of a
+/// message that has one: right after its base fields.
+#[allow(deprecated)]
+fn mission_type_offset(message_id: u32) -> Option<usize> {
+    use mavlink::dialects::ardupilotmega::{MISSION_ITEM_DATA, MISSION_REQUEST_DATA};
+    Some(match message_id {
+        MISSION_COUNT_DATA::ID => MISSION_COUNT_DATA::ENCODED_LEN,
+        MISSION_ITEM_INT_DATA::ID => MISSION_ITEM_INT_DATA::ENCODED_LEN,
+        MISSION_ITEM_DATA::ID => MISSION_ITEM_DATA::ENCODED_LEN,
+        MISSION_REQUEST_INT_DATA::ID => MISSION_REQUEST_INT_DATA::ENCODED_LEN,
+        MISSION_REQUEST_DATA::ID => MISSION_REQUEST_DATA::ENCODED_LEN,
+        MISSION_REQUEST_LIST_DATA::ID => MISSION_REQUEST_LIST_DATA::ENCODED_LEN,
+        MISSION_CLEAR_ALL_DATA::ID => MISSION_CLEAR_ALL_DATA::ENCODED_LEN,
+        MISSION_ACK_DATA::ID => MISSION_ACK_DATA::ENCODED_LEN,
+        _ => return None,
+    })
+}
+
+/// A MAVLink 2 frame (unsigned, as the link writes them) with the payload
+/// padded to `offset` and `byte` appended, length and CRC recomputed.
+fn with_extension_byte(frame: &[u8], offset: usize, byte: u8, msg: &MavMessage) -> Vec<u8> {
+    const HEADER: usize = 10;
+    let len = frame[1] as usize;
+    let mut out = Vec::with_capacity(HEADER + offset + 3);
+    out.extend_from_slice(&frame[..HEADER]);
+    out.extend_from_slice(&frame[HEADER..HEADER + len.min(offset)]);
+    out.resize(HEADER + offset, 0);
+    out.push(byte);
+    out[1] = (offset + 1) as u8;
+    let crc = mavlink::calculate_crc(&out[1..], MavMessage::extra_crc(msg.message_id()));
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
 }
 
 /// SET_POSITION_TARGET_LOCAL_NED with its type_mask applied. Each bit set
@@ -574,6 +690,9 @@ fn telemetry(id: u32, sitl: &Sitl, ap: &Autopilot) -> Option<MavMessage> {
             vtol_state: MavVtolState::MAV_VTOL_STATE_MC,
             landed_state: ap.landed_state(),
         }),
+        MISSION_CURRENT_DATA::ID => MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+            seq: ap.mission_current(),
+        }),
         BATTERY_STATUS_DATA::ID => {
             let b = ap.battery();
             let mut voltages = [u16::MAX; 10];
@@ -627,6 +746,31 @@ mod tests {
         let t = offboard_target(&s);
         assert_eq!(t.position_ned_m[0], None);
         assert_eq!(t.velocity_ned_mps[0], Some(4.0));
+    }
+
+    #[test]
+    fn mission_type_extension_is_written_and_read_back() {
+        let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: 255,
+            target_component: 190,
+            mavtype: mavlink::dialects::ardupilotmega::MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        });
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 9,
+        };
+        let mut buf = Vec::new();
+        mavlink::write_v2_msg(&mut buf, header, &ack).unwrap();
+        let offset = mission_type_offset(ack.message_id()).unwrap();
+        let frame = with_extension_byte(&buf, offset, 1, &ack);
+        // The reader checks the CRC: a bad one would not be read.
+        let mut reader = MavlinkReader::new(&frame[..]);
+        let raw = reader.read_any_raw_message::<MavMessage>().unwrap();
+        assert_eq!(raw.payload().len(), 4);
+        assert_eq!(raw.payload()[offset], 1);
+        let msg = MavMessage::parse(raw.version(), raw.message_id(), raw.payload()).unwrap();
+        assert_eq!(msg, ack);
     }
 
     #[test]

@@ -16,7 +16,8 @@
 //!    velocity, which carry the GNSS error;
 //! 2. the controller's motor commands from the estimate and the set-point
 //!    (motors off until the first set-point: nothing arms a vehicle that was
-//!    not told where to go);
+//!    not told where to go; and off while the motors are cut with
+//!    [`Sitl::set_motors_enabled`], as a disarmed vehicle's are);
 //! 3. the wind, mean plus gusts, advanced by one period;
 //! 4. the vehicle integrated over the period (RK4 with 1 ms sub-steps, in
 //!    `dynamics`);
@@ -145,6 +146,9 @@ pub struct Sitl {
     true_plant: Plant,
     map_plant: Plant,
     setpoint: Option<Setpoint>,
+    /// False while the motors are cut (disarmed): zero commands whatever the
+    /// set-point.
+    motors_enabled: bool,
     /// Controller periods run; time is counted, not summed, so an hour of
     /// flight keeps exact 4 ms ticks.
     ticks: u64,
@@ -206,6 +210,7 @@ impl Sitl {
             gnss,
             estimator,
             setpoint: None,
+            motors_enabled: true,
             ticks: 0,
             target_s: 0.0,
             last_fix,
@@ -223,6 +228,27 @@ impl Sitl {
     /// The set-point in force, `None` before the first.
     pub fn setpoint(&self) -> Option<&Setpoint> {
         self.setpoint.as_ref()
+    }
+
+    /// Cuts the motors (`false`) or lets the controller drive them again
+    /// (`true`, the state at construction). While cut, every motor command is
+    /// zero, so the thrust decays to nothing with the motors' lag and a
+    /// vehicle on the ground stays there, motors stopped, as a disarmed one
+    /// does; the controller is not run. Cutting them resets the controller
+    /// ([`Controller::reset`]): what its integrators had wound up (e.g.
+    /// against the ground) is gone when the motors start again. The
+    /// set-point is kept; motors run only when enabled and a set-point has
+    /// been given.
+    pub fn set_motors_enabled(&mut self, enabled: bool) {
+        if self.motors_enabled && !enabled {
+            self.controller.reset();
+        }
+        self.motors_enabled = enabled;
+    }
+
+    /// Whether the motors may run (see [`Sitl::set_motors_enabled`]).
+    pub fn motors_enabled(&self) -> bool {
+        self.motors_enabled
     }
 
     /// Advances the simulation by `dt_s` seconds of sim time, in whole
@@ -247,11 +273,11 @@ impl Sitl {
     fn tick(&mut self) {
         let dt = self.controller.dt_s();
         let cmds = match &self.setpoint {
-            Some(sp) => {
+            Some(sp) if self.motors_enabled => {
                 let est = self.estimate();
                 self.controller.update(&est, sp)
             }
-            None => [0.0; 4],
+            _ => [0.0; 4],
         };
         let wind = self.wind.step(dt);
         let v_before = self.vehicle.state().velocity_ned_mps;
@@ -323,6 +349,13 @@ impl Sitl {
 
     pub fn controller(&self) -> &Controller {
         &self.controller
+    }
+
+    /// The controller, to change its limits in flight
+    /// ([`Controller::set_limits`], e.g. from `MPC_TILTMAX_AIR`) or reset it.
+    /// Its period must stay the Sitl's tick, which nothing here can change.
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
     }
 
     /// The plant as it really is (what the camera sees, what truth is
@@ -487,6 +520,94 @@ mod tests {
         calm.wind.gust_m_s = 0.0;
         let mut w = WindModel::new(&calm);
         assert_eq!(w.step(0.1), w.mean_ned_mps());
+    }
+
+    fn calm(start_ned: [f64; 3]) -> Scenario {
+        let mut s = Scenario::default();
+        s.wind.mean_m_s = 0.0;
+        s.wind.gust_m_s = 0.0;
+        s.gnss.random_walk_sigma_m = 0.0;
+        s.gnss.white_sigma_m = 0.0;
+        s.vehicle.start_ned = start_ned;
+        s
+    }
+
+    #[test]
+    fn cut_motors_stop_with_their_lag_and_the_vehicle_stays_down() {
+        let mut sitl = Sitl::new(&calm([0.0, 0.0, 0.0])).unwrap();
+        assert!(sitl.motors_enabled());
+        // Armed on the ground and told to descend (what a disarm used to
+        // be): minimum thrust, and the velocity integrator winds up against
+        // the ground.
+        let idle = Setpoint::velocity(Vector3::new(0.0, 0.0, 0.7));
+        sitl.set_setpoint(idle);
+        sitl.step(3.0);
+        assert!(sitl.state().on_ground);
+        let t0 = sitl.state().total_thrust_n();
+        assert!(t0 > 1.0, "thrust before the cut {t0}");
+        assert!(sitl.controller().velocity_integrator().norm() > 0.1);
+
+        sitl.set_motors_enabled(false);
+        assert!(!sitl.motors_enabled());
+        assert_eq!(sitl.controller().velocity_integrator(), Vector3::zeros());
+        // Zero commands: each motor decays as exp(-t / tau_m).
+        let tau = sitl.vehicle().airframe().motor_time_constant_s;
+        let m0 = sitl.state().motor_thrusts_n;
+        let dt = 8.0 * sitl.controller().dt_s();
+        sitl.step(dt);
+        for (m, m0) in sitl.state().motor_thrusts_n.iter().zip(m0) {
+            let want = m0 * (-dt / tau).exp();
+            assert!((m - want).abs() < 1e-6 * m0.max(1.0), "{m} vs {want}");
+        }
+        for _ in 0..50 {
+            sitl.step(0.1);
+            assert!(sitl.state().on_ground);
+            assert_eq!(sitl.state().velocity_ned_mps, Vector3::zeros());
+        }
+        assert!(sitl.state().total_thrust_n() < 1e-9);
+        eprintln!(
+            "motor cut on the ground: {t0:.3} N before, {:.3e} N 5 s after (tau {tau} s)",
+            sitl.state().total_thrust_n()
+        );
+        assert_eq!(sitl.controller().velocity_integrator(), Vector3::zeros());
+        assert_eq!(sitl.setpoint(), Some(&idle), "the set-point is kept");
+
+        // Enabled again, the controller drives them from a clean start.
+        sitl.set_motors_enabled(true);
+        sitl.step(0.1);
+        assert!(sitl.state().total_thrust_n() > 1.0);
+    }
+
+    #[test]
+    fn a_changed_tilt_limit_changes_the_tilt_of_a_step() {
+        let max_tilt_deg = |tilt_max_deg: Option<f64>| {
+            let mut sitl = Sitl::new(&calm([0.0, 0.0, -10.0])).unwrap();
+            if let Some(t) = tilt_max_deg {
+                let v = sitl.controller().params().xy_vel_max_mps;
+                sitl.controller_mut().set_limits(t, v).unwrap();
+                assert_eq!(sitl.controller().params().tilt_max_deg, t);
+            }
+            sitl.set_setpoint(Setpoint::position(Vector3::new(30.0, 0.0, -10.0)).with_yaw(0.0));
+            let mut max = 0.0f64;
+            for _ in 0..250 {
+                sitl.step(0.02);
+                max = max.max(sitl.state().tilt_rad().to_degrees());
+            }
+            max
+        };
+        let default = max_tilt_deg(None);
+        let limited = max_tilt_deg(Some(15.0));
+        eprintln!("30 m step: max tilt {default:.2} deg (limit 35), {limited:.2} deg (limit 15)");
+        assert!(default > 30.0 && default < 36.0, "{default}");
+        assert!(limited > 13.0 && limited < 16.0, "{limited}");
+
+        // A refused limit changes nothing.
+        let mut sitl = Sitl::new(&calm([0.0, 0.0, -10.0])).unwrap();
+        let e = sitl.controller_mut().set_limits(95.0, 12.0).unwrap_err();
+        assert_eq!(e.field, "tilt_max_deg");
+        let e = sitl.controller_mut().set_limits(20.0, 0.0).unwrap_err();
+        assert_eq!(e.field, "xy_vel_max_mps");
+        assert_eq!(sitl.controller().params(), &ControllerParams::default());
     }
 
     #[test]
