@@ -5,101 +5,21 @@
 //! Every wait polls received messages against a wall-clock deadline; every
 //! time compared is the vehicle's sim time from the messages.
 
-use std::net::UdpSocket;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver};
-use std::sync::Arc;
+mod common;
+
 use std::time::{Duration, Instant};
 
+use common::{px4_main_sub, Client, Flight};
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
-use mavlink::{Connectable, MavConnection, MavHeader, UdpConfig, UdpMode};
-use rowpilot_sim::autopilot::Autopilot;
-use rowpilot_sim::mavlink_link::{Endpoint, LinkConfig, MavlinkLink};
 use rowpilot_sim::scenario::Scenario;
-use rowpilot_sim::sitl::Sitl;
 
 const SPEED: f64 = 5.0;
 
-type Conn = mavlink::Connection<MavMessage>;
-
-struct Client {
-    conn: Arc<Conn>,
-    rx: Receiver<MavMessage>,
-    /// Latest sim time seen in a timestamped message [s].
-    sim_s: f64,
-}
-
+/// What only this test asks of the client.
 impl Client {
-    /// Next message that `f` maps to `Some`, within `timeout` of wall time.
-    fn wait<T>(
-        &mut self,
-        timeout: Duration,
-        mut f: impl FnMut(&MavMessage) -> Option<T>,
-    ) -> Option<T> {
-        let end = Instant::now() + timeout;
-        while let Some(left) = end.checked_duration_since(Instant::now()) {
-            let Ok(msg) = self.rx.recv_timeout(left) else {
-                break;
-            };
-            self.note_time(&msg);
-            if let Some(t) = f(&msg) {
-                return Some(t);
-            }
-        }
-        None
-    }
-
-    fn note_time(&mut self, msg: &MavMessage) {
-        let ms = match msg {
-            MavMessage::LOCAL_POSITION_NED(m) => m.time_boot_ms,
-            MavMessage::ATTITUDE(m) => m.time_boot_ms,
-            MavMessage::GLOBAL_POSITION_INT(m) => m.time_boot_ms,
-            _ => return,
-        };
-        self.sim_s = self.sim_s.max(ms as f64 / 1000.0);
-    }
-
-    /// Reads everything queued without waiting.
-    fn pump(&mut self, mut f: impl FnMut(&MavMessage)) {
-        while let Ok(msg) = self.rx.try_recv() {
-            self.note_time(&msg);
-            f(&msg);
-        }
-    }
-
-    fn send(&self, msg: &MavMessage) {
-        let header = MavHeader {
-            system_id: 245,
-            component_id: 190,
-            sequence: 0,
-        };
-        self.conn.send(&header, msg).expect("send");
-    }
-
-    fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        }));
-        self.wait(Duration::from_secs(2), |m| match m {
-            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
-            _ => None,
-        })
-        .expect("COMMAND_ACK within 2 s")
-    }
-
     fn local_position(&mut self) -> [f32; 3] {
         self.wait(Duration::from_secs(1), |m| match m {
             MavMessage::LOCAL_POSITION_NED(p) => Some([p.x, p.y, p.z]),
@@ -136,63 +56,13 @@ impl Client {
     }
 }
 
-fn px4_main_sub(custom_mode: u32) -> (u8, u8) {
-    ((custom_mode >> 16) as u8, (custom_mode >> 24) as u8)
-}
-
 #[test]
 fn px4_like_endpoint_arms_takes_off_flies_offboard_and_fails_safe() {
     let started = Instant::now();
-    // The client listens first; the vehicle sends to it, as PX4 SITL sends
-    // to 14540, and learns the client's address from its first packet.
-    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let client_addr = sock.local_addr().unwrap();
-    let conn: Conn = UdpConfig::from_socket(sock, UdpMode::Udpin)
-        .unwrap()
-        .read_timeout(Duration::from_millis(50))
-        .connect::<MavMessage>()
-        .unwrap();
-    let conn = Arc::new(conn);
-    let stop = Arc::new(AtomicBool::new(false));
-    let (tx, rx) = mpsc::channel();
-    let reader = {
-        let (conn, stop) = (conn.clone(), stop.clone());
-        std::thread::spawn(move || {
-            while !stop.load(Ordering::Relaxed) {
-                if let Ok((_, msg)) = conn.recv() {
-                    if tx.send(msg).is_err() {
-                        return;
-                    }
-                }
-            }
-        })
-    };
-
-    let config = LinkConfig {
-        offboard: Endpoint {
-            bind: "127.0.0.1:0".parse().unwrap(),
-            remote: client_addr,
-        },
-        gcs: None,
-        ..LinkConfig::default()
-    };
     let mut scenario = Scenario::default();
     scenario.wind.gust_m_s = 0.3;
-    let vehicle = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut sitl = Sitl::new(&scenario).unwrap();
-            let mut ap = Autopilot::new(&sitl);
-            let mut link = MavlinkLink::bind(&config).unwrap();
-            link.run(&mut sitl, &mut ap, SPEED, &stop).unwrap();
-            (sitl, ap)
-        })
-    };
-    let mut c = Client {
-        conn,
-        rx,
-        sim_s: 0.0,
-    };
+    let mut flight = Flight::start(scenario, SPEED);
+    let c = &mut flight.client;
 
     // HEARTBEAT as PX4's.
     let hb = c
@@ -309,7 +179,7 @@ fn px4_like_endpoint_arms_takes_off_flies_offboard_and_fails_safe() {
             }
             hit
         };
-    stream_until(&mut c, 1.0, Box::new(|_| false));
+    stream_until(c, 1.0, Box::new(|_| false));
     let offboard = [
         MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
         6.0,
@@ -324,7 +194,7 @@ fn px4_like_endpoint_arms_takes_off_flies_offboard_and_fails_safe() {
         MavResult::MAV_RESULT_ACCEPTED
     );
     let reached = stream_until(
-        &mut c,
+        c,
         20.0,
         Box::new(move |m| match m {
             MavMessage::LOCAL_POSITION_NED(p) => {
@@ -359,9 +229,7 @@ fn px4_like_endpoint_arms_takes_off_flies_offboard_and_fails_safe() {
     eprintln!("Hold seen {after:.2} s of sim after the last set-point; texts {texts:?}");
     assert!((1.0..2.2).contains(&after), "Hold after {after} s");
 
-    stop.store(true, Ordering::Relaxed);
-    let (sitl, ap) = vehicle.join().unwrap();
-    reader.join().unwrap();
+    let (sitl, ap) = flight.finish();
     assert!(ap.is_armed());
     eprintln!(
         "sim {:.1} s in {:.1} s wall",

@@ -6,98 +6,19 @@
 //!
 //! Every wait polls received messages against a wall-clock deadline.
 
-use std::net::UdpSocket;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver};
-use std::sync::Arc;
+mod common;
+
 use std::time::{Duration, Instant};
 
+use common::{px4_main_sub, Flight};
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavFrame, MavLandedState, MavMessage, MavMissionResult, MavModeFlag, MavResult,
-    COMMAND_LONG_DATA, MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
-    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
+    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_REQUEST_LIST_DATA,
 };
-use mavlink::{Connectable, MavConnection, MavHeader, UdpConfig, UdpMode};
-use rowpilot_sim::autopilot::Autopilot;
-use rowpilot_sim::mavlink_link::{Endpoint, LinkConfig, MavlinkLink};
 use rowpilot_sim::scenario::Scenario;
-use rowpilot_sim::sitl::Sitl;
 
 const SPEED: f64 = 5.0;
-
-type Conn = mavlink::Connection<MavMessage>;
-
-struct Client {
-    conn: Arc<Conn>,
-    rx: Receiver<MavMessage>,
-    /// Latest sim time seen in a timestamped message [s].
-    sim_s: f64,
-}
-
-impl Client {
-    /// Next message that `f` maps to `Some`, within `timeout` of wall time.
-    fn wait<T>(
-        &mut self,
-        timeout: Duration,
-        mut f: impl FnMut(&MavMessage) -> Option<T>,
-    ) -> Option<T> {
-        let end = Instant::now() + timeout;
-        while let Some(left) = end.checked_duration_since(Instant::now()) {
-            let Ok(msg) = self.rx.recv_timeout(left) else {
-                break;
-            };
-            self.note_time(&msg);
-            if let Some(t) = f(&msg) {
-                return Some(t);
-            }
-        }
-        None
-    }
-
-    fn note_time(&mut self, msg: &MavMessage) {
-        let ms = match msg {
-            MavMessage::LOCAL_POSITION_NED(m) => m.time_boot_ms,
-            MavMessage::ATTITUDE(m) => m.time_boot_ms,
-            MavMessage::GLOBAL_POSITION_INT(m) => m.time_boot_ms,
-            _ => return,
-        };
-        self.sim_s = self.sim_s.max(ms as f64 / 1000.0);
-    }
-
-    fn send(&self, msg: &MavMessage) {
-        let header = MavHeader {
-            system_id: 245,
-            component_id: 190,
-            sequence: 0,
-        };
-        self.conn.send(&header, msg).expect("send");
-    }
-
-    fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        }));
-        self.wait(Duration::from_secs(2), |m| match m {
-            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
-            _ => None,
-        })
-        .expect("COMMAND_ACK within 2 s")
-    }
-}
-
-fn px4_main_sub(custom_mode: u32) -> (u8, u8) {
-    ((custom_mode >> 16) as u8, (custom_mode >> 24) as u8)
-}
 
 /// A mission item at local (north, east) of the scenario, `alt` metres
 /// above home.
@@ -128,37 +49,6 @@ fn item(
 #[test]
 fn mission_is_uploaded_downloaded_and_flown_in_auto_mission_to_a_landing() {
     let started = Instant::now();
-    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let client_addr = sock.local_addr().unwrap();
-    let conn: Conn = UdpConfig::from_socket(sock, UdpMode::Udpin)
-        .unwrap()
-        .read_timeout(Duration::from_millis(50))
-        .connect::<MavMessage>()
-        .unwrap();
-    let conn = Arc::new(conn);
-    let stop = Arc::new(AtomicBool::new(false));
-    let (tx, rx) = mpsc::channel();
-    let reader = {
-        let (conn, stop) = (conn.clone(), stop.clone());
-        std::thread::spawn(move || {
-            while !stop.load(Ordering::Relaxed) {
-                if let Ok((_, msg)) = conn.recv() {
-                    if tx.send(msg).is_err() {
-                        return;
-                    }
-                }
-            }
-        })
-    };
-
-    let config = LinkConfig {
-        offboard: Endpoint {
-            bind: "127.0.0.1:0".parse().unwrap(),
-            remote: client_addr,
-        },
-        gcs: None,
-        ..LinkConfig::default()
-    };
     let mut scenario = Scenario::default();
     scenario.wind.gust_m_s = 0.3;
     let [n0, e0, _] = scenario.vehicle.start_ned;
@@ -186,21 +76,8 @@ fn mission_is_uploaded_downloaded_and_flown_in_auto_mission_to_a_landing() {
             0.0,
         ),
     ];
-    let vehicle = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut sitl = Sitl::new(&scenario).unwrap();
-            let mut ap = Autopilot::new(&sitl);
-            let mut link = MavlinkLink::bind(&config).unwrap();
-            link.run(&mut sitl, &mut ap, SPEED, &stop).unwrap();
-            (sitl, ap)
-        })
-    };
-    let mut c = Client {
-        conn,
-        rx,
-        sim_s: 0.0,
-    };
+    let mut flight = Flight::start(scenario, SPEED);
+    let c = &mut flight.client;
     c.wait(Duration::from_secs(3), |m| match m {
         MavMessage::HEARTBEAT(_) => Some(()),
         _ => None,
@@ -348,9 +225,7 @@ fn mission_is_uploaded_downloaded_and_flown_in_auto_mission_to_a_landing() {
         );
     }
 
-    stop.store(true, Ordering::Relaxed);
-    let (sitl, ap) = vehicle.join().unwrap();
-    reader.join().unwrap();
+    let (sitl, ap) = flight.finish();
     assert!(!ap.is_armed());
     let p = sitl.estimate().position_ned_m;
     let miss = ((p.x - (n0 + 20.0)).powi(2) + (p.y - (e0 + 10.0)).powi(2)).sqrt();
