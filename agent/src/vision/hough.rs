@@ -300,7 +300,6 @@ impl Hough {
                     continue;
                 }
                 let (ti, ri) = (t as isize, r as isize);
-                let idx = t * self.n_rho + r;
                 let mut is_max = true;
                 'nb: for a in -dt..=dt {
                     for b in -dr..=dr {
@@ -316,7 +315,6 @@ impl Hough {
                         }
                     }
                 }
-                let _ = idx;
                 if !is_max {
                     continue;
                 }
@@ -346,7 +344,6 @@ impl Hough {
 /// Fit each peak to its supporting edge pixels (total least squares, two
 /// passes with a shrinking band), merge peaks that converge to the same
 /// line, and append the lines to `out`.
-#[allow(clippy::too_many_arguments)]
 pub fn refine_peaks(
     hough: &Hough,
     edges: &[EdgePx],

@@ -774,7 +774,7 @@ pub struct RowGrouper {
     pairs: Vec<Candidate>,
     chosen: [Vec<RowInView>; 2],
     best: Vec<RowInView>,
-    best_pairs: Vec<RowInView>,
+    best_pairs: Vec<Candidate>,
     pub rows: Vec<RowInView>,
 }
 
@@ -804,8 +804,8 @@ impl RowGrouper {
             if score > best_score {
                 best_score = score;
                 std::mem::swap(&mut self.best, &mut self.rows);
-                self.best_pairs.clear();
-                self.best_pairs.extend(self.pairs.iter().map(|c| c.row));
+                // Kept for `candidates`; the next orientation clears `pairs`.
+                std::mem::swap(&mut self.best_pairs, &mut self.pairs);
             }
         }
         std::mem::swap(&mut self.best, &mut self.rows);
@@ -993,7 +993,7 @@ impl RowGrouper {
     /// Every band considered at the chosen orientation on the last frame,
     /// accepted or not (for tuning and debug overlays).
     pub fn candidates(&self) -> impl Iterator<Item = &RowInView> {
-        self.best_pairs.iter()
+        self.best_pairs.iter().map(|c| &c.row)
     }
 
     /// Index of the row nearest the image centre.
