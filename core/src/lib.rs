@@ -6,13 +6,19 @@
 //! frame ([`plant`]). It does no I/O, so the agent, the SITL and the ground
 //! station can all depend on it without pulling in each other. The WGS84 <->
 //! local NED conversion about the plant's reference point is [`geodesy`].
+//! The PV-row mission is [`mission`]; every Zenoh key and payload is
+//! [`protocol`].
 
 pub mod camera;
 pub mod geodesy;
 pub mod midline;
+pub mod mission;
 pub mod plant;
+pub mod protocol;
 
 pub use camera::{CameraConfig, CameraError, CameraModel, Distortion};
 pub use geodesy::{GeoPoint, GeodesyError, LocalFrame};
 pub use midline::MidLine;
+pub use mission::{EndAction, Mission, MissionError, MissionRow};
 pub use plant::{Plant, PlantError, Row};
+pub use protocol::{Topic, VehicleId};

@@ -49,7 +49,7 @@ use crate::gnss::{
     standard_normal, EstimatorConfig, GaussMarkov, Gnss, GnssError, GnssFix, PositionEstimator,
 };
 use crate::scenario::{Scenario, ScenarioError};
-use crate::truth::Truth;
+use crate::truth::{truth_of, Truth};
 
 /// Correlation time of the gusts in seconds: a few seconds, the scale on which a
 /// multirotor's position loop feels a gust (faster ones average out in the
@@ -325,7 +325,7 @@ impl Sitl {
 
     /// The ground truth now, against the true plant.
     pub fn truth(&self) -> Truth {
-        Truth::new(
+        truth_of(
             self.time_s(),
             self.vehicle.state(),
             self.estimator.position_ned(),

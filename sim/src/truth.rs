@@ -1,8 +1,8 @@
 //! Ground truth of a SITL flight: where the vehicle really is relative to the
-//! true rows, for tests, for the flight log and (next step) for the
+//! true rows, for tests, for the flight log and for the
 //! `rowpilot/sim/truth` topic.
 //!
-//! It owns the [`Truth`] record (true and estimated position, attitude, and
+//! It computes core's [`Truth`] record (true and estimated position, attitude, and
 //! the signed cross-track and heading errors to the centre line of the
 //! nearest TRUE row: what the vision loop is meant to drive to zero, and what
 //! neither the agent nor the autopilot can see) and its CSV log
@@ -12,58 +12,30 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use rowpilot_core::protocol::Payload;
+pub use rowpilot_core::protocol::Truth;
 use rowpilot_core::{Plant, Row};
-use serde::Serialize;
 use thiserror::Error;
 
 use crate::dynamics::VehicleState;
 
-/// Version of the [`Truth`] payload (the `v` field of every wire payload).
-pub const TRUTH_VERSION: u32 = 1;
-
-/// The truth at one instant.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Truth {
-    /// Payload version, [`TRUTH_VERSION`].
-    pub v: u32,
-    /// Sim time, seconds.
-    pub time_s: f64,
-    /// True position, local NED metres.
-    pub true_ned: [f64; 3],
-    /// True roll, pitch, yaw in degrees; yaw from North, clockwise, in
-    /// (-180, 180].
-    pub true_rpy_deg: [f64; 3],
-    /// The position the autopilot believes, local NED metres.
-    pub est_ned: [f64; 3],
-    /// Id of the true row whose centre-line segment is nearest the vehicle
-    /// (horizontally); `None` on a plant without rows.
-    pub nearest_row: Option<String>,
-    /// Signed distance from that row's centre line in metres, positive to the
-    /// right of its start -> end direction (`Row::cross_track_m`).
-    pub cross_track_m: Option<f64>,
-    /// Vehicle yaw minus the row's heading in degrees, wrapped to (-90, 90]: a
-    /// row looks the same flown either way.
-    pub heading_error_deg: Option<f64>,
-}
-
-impl Truth {
-    /// The truth of `state` (with the estimate `est_ned`) at `time_s`
-    /// against `plant`, which should be the true plant.
-    pub fn new(time_s: f64, state: &VehicleState, est_ned: [f64; 3], plant: &Plant) -> Self {
-        let p = state.position_ned_m;
-        let (roll, pitch, yaw) = state.attitude.euler_angles();
-        let nearest = nearest_row(plant, p.x, p.y);
-        Self {
-            v: TRUTH_VERSION,
-            time_s,
-            true_ned: p.into(),
-            true_rpy_deg: [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
-            est_ned,
-            nearest_row: nearest.map(|r| r.id.clone()),
-            cross_track_m: nearest.map(|r| r.cross_track_m(p.x, p.y)),
-            heading_error_deg: nearest
-                .map(|r| wrap_half_turn_deg((yaw - r.heading_rad()).to_degrees())),
-        }
+/// The truth of `state` (with the estimate `est_ned`) at `time_s` against
+/// `plant`, which should be the true plant. The record is core's wire type
+/// [`Truth`], published as is on `rowpilot/sim/truth`.
+pub fn truth_of(time_s: f64, state: &VehicleState, est_ned: [f64; 3], plant: &Plant) -> Truth {
+    let p = state.position_ned_m;
+    let (roll, pitch, yaw) = state.attitude.euler_angles();
+    let nearest = nearest_row(plant, p.x, p.y);
+    Truth {
+        v: Truth::VERSION,
+        time_s,
+        true_ned: p.into(),
+        true_rpy_deg: [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
+        est_ned,
+        nearest_row: nearest.map(|r| r.id.clone()),
+        cross_track_m: nearest.map(|r| r.cross_track_m(p.x, p.y)),
+        heading_error_deg: nearest
+            .map(|r| wrap_half_turn_deg((yaw - r.heading_rad()).to_degrees())),
     }
 }
 
@@ -230,13 +202,13 @@ mod tests {
         let af = crate::dynamics::Airframe::default_quad();
         // 2 m south of row 1, i.e. to its right, heading 100 deg.
         let s = VehicleState::hovering(&af, Vector3::new(-2.0, 20.0, -10.0), 100f64.to_radians());
-        let t = Truth::new(1.5, &s, [0.0; 3], &plant);
+        let t = truth_of(1.5, &s, [0.0; 3], &plant);
         assert_eq!(t.nearest_row.as_deref(), Some("R1"));
         assert!((t.cross_track_m.unwrap() - 2.0).abs() < 1e-9);
         assert!((t.heading_error_deg.unwrap() - 10.0).abs() < 1e-9);
         // Flying the row the other way (heading -80) is the same error.
         let s = VehicleState::hovering(&af, Vector3::new(-7.0, 20.0, -10.0), -80f64.to_radians());
-        let t = Truth::new(1.5, &s, [0.0; 3], &plant);
+        let t = truth_of(1.5, &s, [0.0; 3], &plant);
         assert_eq!(t.nearest_row.as_deref(), Some("R2"));
         assert!((t.cross_track_m.unwrap() + 3.0).abs() < 1e-9);
         assert!((t.heading_error_deg.unwrap() - 10.0).abs() < 1e-9);
@@ -245,7 +217,7 @@ mod tests {
         assert_eq!(json["nearest_row"], "R2");
         assert_eq!(json["true_ned"][2], -10.0);
 
-        let none = Truth::new(0.0, &s, [0.0; 3], &Plant::default());
+        let none = truth_of(0.0, &s, [0.0; 3], &Plant::default());
         assert_eq!(none.nearest_row, None);
         assert!(serde_json::to_value(&none).unwrap()["cross_track_m"].is_null());
     }

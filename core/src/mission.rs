@@ -1,0 +1,216 @@
+//! The PV-row mission: which rows to fly, in which order and direction, at
+//! what height and speed, and what to do at the end.
+//!
+//! It owns the one mission model that the ground station's planner produces,
+//! the wire carries on `rowpilot/<vehicle>/mission`, and the agent's mission
+//! runner flies. Rows are given in the plant's local NED frame about
+//! `origin` (the plant's reference point), so the agent can place them in
+//! the autopilot's own local frame whatever its EKF origin is.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::geodesy::GeoPoint;
+use crate::plant::Row;
+
+/// Why a mission was refused; names the field at fault.
+#[derive(Debug, Error, PartialEq)]
+pub enum MissionError {
+    #[error("mission.{field}: {what}")]
+    Field { field: String, what: String },
+}
+
+fn bad(field: impl Into<String>, what: impl Into<String>) -> MissionError {
+    MissionError::Field {
+        field: field.into(),
+        what: what.into(),
+    }
+}
+
+/// What the vehicle does after the last row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EndAction {
+    /// Return to launch (fly home at the transit altitude, then land).
+    #[default]
+    Rtl,
+    /// Land where the last row ends.
+    Land,
+}
+
+/// One row as the mission flies it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissionRow {
+    /// The row as the map (the plant version the mission was planned on)
+    /// has it, in the plant's local NED frame.
+    pub row: Row,
+    /// Flown end -> start instead of start -> end (serpentine order).
+    #[serde(default)]
+    pub reverse: bool,
+}
+
+impl MissionRow {
+    /// Where the vehicle enters the row, (north, east).
+    pub fn entry(&self) -> [f64; 2] {
+        if self.reverse {
+            self.row.end
+        } else {
+            self.row.start
+        }
+    }
+
+    /// Where the vehicle leaves the row, (north, east).
+    pub fn exit(&self) -> [f64; 2] {
+        if self.reverse {
+            self.row.start
+        } else {
+            self.row.end
+        }
+    }
+
+    /// Flight direction along the row, radians from North, clockwise.
+    pub fn course_rad(&self) -> f64 {
+        let (a, b) = (self.entry(), self.exit());
+        (b[1] - a[1]).atan2(b[0] - a[0])
+    }
+}
+
+/// A mission over PV rows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mission {
+    /// Identifier, unique per ground station (the planner's mission id).
+    pub id: String,
+    /// The plant's reference point: the origin of the rows' NED frame.
+    pub origin: GeoPoint,
+    /// Rows in flight order.
+    pub rows: Vec<MissionRow>,
+    /// Flight height above the panel surface, metres.
+    pub height_m: f64,
+    /// Ground speed along the rows, m/s.
+    pub speed_m_s: f64,
+    /// Distance flown before each row's entry along its line, metres: the
+    /// vision loop settles here before the first module.
+    #[serde(default)]
+    pub run_in_m: f64,
+    /// Distance flown past each row's exit, metres.
+    #[serde(default)]
+    pub run_out_m: f64,
+    /// Height above the origin for take-off and the transit to the first row
+    /// and home, metres; `None`: the row height.
+    #[serde(default)]
+    pub transit_height_m: Option<f64>,
+    /// After the last row.
+    #[serde(default)]
+    pub end_action: EndAction,
+}
+
+impl Mission {
+    /// Check every field; the first fault is named.
+    pub fn validate(&self) -> Result<(), MissionError> {
+        if self.id.trim().is_empty() {
+            return Err(bad("id", "must not be empty"));
+        }
+        self.origin
+            .validate()
+            .map_err(|e| bad("origin", e.to_string()))?;
+        if self.rows.is_empty() {
+            return Err(bad("rows", "a mission needs at least one row"));
+        }
+        for (i, r) in self.rows.iter().enumerate() {
+            crate::plant::Plant {
+                rows: vec![r.row.clone()],
+            }
+            .validate()
+            .map_err(|e| bad(format!("rows[{i}]"), e.to_string()))?;
+        }
+        let positive = |field: &str, v: f64, max: f64| {
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be in (0, {max}], got {v}")))
+            }
+        };
+        positive("height_m", self.height_m, 500.0)?;
+        positive("speed_m_s", self.speed_m_s, 25.0)?;
+        for (field, v) in [("run_in_m", self.run_in_m), ("run_out_m", self.run_out_m)] {
+            if !(v.is_finite() && (0.0..=500.0).contains(&v)) {
+                return Err(bad(field, format!("must be in [0, 500], got {v}")));
+            }
+        }
+        if let Some(h) = self.transit_height_m {
+            positive("transit_height_m", h, 500.0)?;
+        }
+        Ok(())
+    }
+
+    /// The highest panel surface of the mission's rows, metres above ground.
+    pub fn panel_height_m(&self) -> f64 {
+        self.rows
+            .iter()
+            .map(|r| r.row.panel_height_m)
+            .fold(0.0, f64::max)
+    }
+
+    /// The transit height above the origin, metres.
+    pub fn transit_height(&self) -> f64 {
+        self.transit_height_m
+            .unwrap_or(self.height_m + self.panel_height_m())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::Plant;
+
+    pub(crate) fn example() -> Mission {
+        let plant = Plant::regular([0.0, 0.0], 30.0, 2, 80.0, 7.5, 3.0, 1.2);
+        Mission {
+            id: "m1".into(),
+            origin: GeoPoint::new(45.4642, 9.19, 120.0).unwrap(),
+            rows: plant
+                .rows
+                .into_iter()
+                .enumerate()
+                .map(|(i, row)| MissionRow {
+                    row,
+                    reverse: i % 2 == 1,
+                })
+                .collect(),
+            height_m: 12.0,
+            speed_m_s: 3.0,
+            run_in_m: 5.0,
+            run_out_m: 5.0,
+            transit_height_m: None,
+            end_action: EndAction::Rtl,
+        }
+    }
+
+    #[test]
+    fn serpentine_rows_enter_at_alternate_ends() {
+        let m = example();
+        m.validate().unwrap();
+        assert_eq!(m.rows[0].entry(), m.rows[0].row.start);
+        assert_eq!(m.rows[1].entry(), m.rows[1].row.end);
+        assert!((m.rows[0].course_rad().to_degrees() - 30.0).abs() < 1e-9);
+        assert!((m.rows[1].course_rad().to_degrees() + 150.0).abs() < 1e-9);
+        assert!((m.transit_height() - 13.2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_missions_name_the_field() {
+        let mut m = example();
+        m.speed_m_s = 0.0;
+        assert!(m.validate().unwrap_err().to_string().contains("speed_m_s"));
+        let mut m = example();
+        m.rows[1].row.width_m = -1.0;
+        let e = m.validate().unwrap_err().to_string();
+        assert!(e.contains("rows[1]") && e.contains("width_m"), "{e}");
+        let mut m = example();
+        m.rows.clear();
+        assert!(m.validate().unwrap_err().to_string().contains("rows"));
+        let mut m = example();
+        m.origin.lat_deg = 95.0;
+        assert!(m.validate().unwrap_err().to_string().contains("origin"));
+    }
+}
