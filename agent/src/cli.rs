@@ -1,6 +1,9 @@
 //! The `rowpilot-agent` command line: `detect` runs the row detector over
-//! image files and prints one JSON object per line and image.
+//! image files and prints one JSON object per line and image; `run` is the
+//! onboard agent ([`crate::run::run`]) with its configuration file, a few
+//! fields of which can be overridden by flags.
 
+use crate::config::AgentConfig;
 use crate::vision::{load, overlay, Detector, DetectorConfig};
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
@@ -8,6 +11,8 @@ use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Debug, Parser)]
@@ -21,6 +26,54 @@ pub struct Cli {
 pub enum Command {
     /// Detect the PV row in image files; one JSON line per image.
     Detect(DetectArgs),
+    /// Run the onboard agent until Ctrl-C.
+    Run(RunArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// The agent's TOML configuration (agent/agent.example.toml documents
+    /// every field); the defaults fly the SITL when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override `vehicle`.
+    #[arg(long)]
+    pub vehicle: Option<String>,
+    /// Override `mavlink.url` (udpin:HOST:PORT, udpout:HOST:PORT,
+    /// serial:DEVICE:BAUD).
+    #[arg(long)]
+    pub mavlink: Option<String>,
+    /// Override `zenoh.connect` (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long = "zenoh-connect")]
+    pub zenoh_connect: Vec<String>,
+    /// Override `zenoh.listen` (repeatable).
+    #[arg(long = "zenoh-listen")]
+    pub zenoh_listen: Vec<String>,
+}
+
+impl RunArgs {
+    /// The configuration: the file (or the defaults) with the flags over it.
+    pub fn config(&self) -> anyhow::Result<AgentConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => AgentConfig::from_file(p)?,
+            None => AgentConfig::default(),
+        };
+        if let Some(v) = &self.vehicle {
+            cfg.vehicle = v.clone();
+        }
+        if let Some(u) = &self.mavlink {
+            cfg.mavlink.url = u.clone();
+        }
+        if !self.zenoh_connect.is_empty() {
+            cfg.zenoh.connect = self.zenoh_connect.clone();
+        }
+        if !self.zenoh_listen.is_empty() {
+            cfg.zenoh.listen = self.zenoh_listen.clone();
+        }
+        cfg.validate()
+            .map_err(|e| anyhow::anyhow!("{e} (from the configuration and the flags)"))?;
+        Ok(cfg)
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -72,7 +125,30 @@ pub fn main() -> ExitCode {
                 }
             }
         }
+        Command::Run(args) => match run_agent(&args) {
+            Ok(s) => {
+                eprintln!(
+                    "rowpilot-agent: stopped; {} frames, {} set-points, {} bad messages",
+                    s.frames, s.setpoints, s.bad_messages
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("rowpilot-agent run: {e:#}");
+                ExitCode::from(2)
+            }
+        },
     }
+}
+
+/// `run` with Ctrl-C (and SIGTERM) stopping it cleanly.
+pub fn run_agent(args: &RunArgs) -> anyhow::Result<crate::run::RunSummary> {
+    let cfg = args.config()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("cannot install the Ctrl-C handler")?;
+    crate::run::run(&cfg, &stop)
 }
 
 /// Read the detector parameters from the `[detector]` table of a TOML file

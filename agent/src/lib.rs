@@ -1,7 +1,18 @@
-//! RowPilot onboard agent. [`vision`] holds the row detector; guidance, the
-//! MAVLink link, camera sources and the Zenoh bus come with the agent's own
-//! issue. [`cli`] is the command line, over library functions, so `main` is
-//! a thin wrapper and tests can call the same code.
+//! RowPilot onboard agent: it flies PV rows on vision-corrected set-points.
+//!
+//! [`vision`] is the row detector; [`guidance`] the maths from the detected
+//! line to the corrected set-point (seed, chapter 3); [`link`] the MAVLink
+//! link to PX4 or ArduPilot; [`source`] the camera sources; [`runner`] the
+//! mission state machine; [`run`] wires them with the Zenoh bus into the
+//! running agent; [`config`] is its configuration file. [`cli`] is the
+//! command line over library functions, so `main` is a thin wrapper and
+//! tests can call the same code.
 
 pub mod cli;
+pub mod config;
+pub mod guidance;
+pub mod link;
+pub mod run;
+pub mod runner;
+pub mod source;
 pub mod vision;

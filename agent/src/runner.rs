@@ -1,0 +1,1052 @@
+//! The mission runner: the state machine that flies a PV-row mission.
+//!
+//! It owns the mission's states (docs/agent.md has the diagram): Ready ->
+//! Arming -> TakingOff -> Transit -> OnRow -> (Transit -> OnRow)* ->
+//! Returning or Landing -> Done, with Paused and Suspended beside them. It
+//! is pure: the run loop feeds it the vehicle's state, the sightings, the
+//! operator's commands and decisions, and the results of the autopilot
+//! commands it asked for, and it answers with the set-point to stream (or
+//! none), the autopilot commands to issue, and the events to publish. Its
+//! clock is the vehicle's (message timestamps), so a flight in the SITL at
+//! 10x runs the same as at 1x, and its tests need no autopilot.
+//!
+//! Safety rules it enforces: it streams only while it commands; when the
+//! autopilot leaves the commanded mode (the pilot took over, or a failsafe)
+//! or its heartbeat stops, it stops streaming and waits for `resume`; every
+//! set-point is clamped into the mission's geofence; a plant-level map
+//! correction is applied only within `max_correction_m`, and in approval
+//! mode one larger than `auto_limit_m` only after the operator approved it.
+
+use rowpilot_core::geodesy::LocalFrame;
+use rowpilot_core::protocol::{
+    CommandKind, CompensatorState, Decision, Event, EventKind, MissionState, Payload, Proposal,
+};
+use rowpilot_core::{EndAction, GeoPoint, Mission};
+
+use crate::config::{AgentConfig, CorrectionMode};
+use crate::guidance::{
+    GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance, RowSighting, SightingUse,
+};
+use crate::link::{FlightMode, PositionTarget};
+
+/// An autopilot command the runner asks the run loop to issue (on a worker
+/// thread, so that the set-point stream never waits for an acknowledgement).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    SetMode(FlightMode),
+    Arm,
+    /// Take off to this height above home, metres (ArduPilot's GUIDED needs
+    /// it; PX4 climbs on the offboard set-point).
+    Takeoff(f64),
+    ReturnToLaunch,
+    Land,
+}
+
+/// What the runner needs to know of the vehicle at a tick.
+#[derive(Debug, Clone, Default)]
+pub struct VehicleNow {
+    /// Vehicle time, seconds.
+    pub time_s: f64,
+    /// Estimated local NED position (autopilot frame).
+    pub ned: Option<[f64; 3]>,
+    pub yaw_rad: f64,
+    pub mode: Option<FlightMode>,
+    pub armed: bool,
+    /// Autopilot heartbeat within its timeout.
+    pub link_ok: bool,
+    /// Home: its geodetic point and its local NED position.
+    pub home: Option<(GeoPoint, [f64; 3])>,
+    /// Whether the autopilot is ArduPilot (takes off by command in GUIDED).
+    pub ardupilot: bool,
+}
+
+/// The runner's answer to a tick.
+#[derive(Debug, Default)]
+pub struct Tick {
+    pub setpoint: Option<PositionTarget>,
+    pub actions: Vec<Action>,
+}
+
+/// A row prepared in the autopilot's frame.
+#[derive(Debug, Clone)]
+struct PreparedRow {
+    id: String,
+    /// Map row ends in the plant frame (flight direction).
+    map_entry: [f64; 2],
+    map_exit: [f64; 2],
+}
+
+/// Where the plant frame sits in the autopilot's frame.
+#[derive(Debug, Clone)]
+struct Frames {
+    plant: LocalFrame,
+    home: LocalFrame,
+    home_local: [f64; 3],
+}
+
+impl Frames {
+    /// Plant-frame (north, east, down) to autopilot local NED. The
+    /// horizontal goes through WGS84 (the EKF origin need not be the plant's
+    /// reference point); the down is taken from home, since the vehicle
+    /// takes off from the plant's ground and HOME_POSITION's altitude is
+    /// above mean sea level, not the ellipsoid the plant is surveyed on.
+    fn to_local(&self, p: [f64; 3]) -> [f64; 3] {
+        let g = self.plant.to_geo([p[0], p[1], 0.0]);
+        let h = self.home.to_ned(&g);
+        [
+            h[0] + self.home_local[0],
+            h[1] + self.home_local[1],
+            p[2] + self.home_local[2],
+        ]
+    }
+}
+
+/// A box in the frame of the first row's direction (along, across), in
+/// autopilot local NED, that no set-point leaves.
+#[derive(Debug, Clone, Copy)]
+pub struct Geofence {
+    heading_rad: f64,
+    origin: [f64; 2],
+    along: (f64, f64),
+    across: (f64, f64),
+    /// Highest set-point (most negative down).
+    min_down: f64,
+}
+
+impl Geofence {
+    fn new(points: &[[f64; 2]], heading_rad: f64, margin_m: f64, min_down: f64) -> Self {
+        let origin = points[0];
+        let (s, c) = heading_rad.sin_cos();
+        let mut along = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut across = along;
+        for p in points {
+            let (dn, de) = (p[0] - origin[0], p[1] - origin[1]);
+            let a = dn * c + de * s;
+            let x = -dn * s + de * c;
+            along = (along.0.min(a), along.1.max(a));
+            across = (across.0.min(x), across.1.max(x));
+        }
+        Self {
+            heading_rad,
+            origin,
+            along: (along.0 - margin_m, along.1 + margin_m),
+            across: (across.0 - margin_m, across.1 + margin_m),
+            min_down,
+        }
+    }
+
+    /// `p` moved to the nearest point inside; whether it had to be.
+    pub fn clamp(&self, p: [f64; 3]) -> ([f64; 3], bool) {
+        let (s, c) = self.heading_rad.sin_cos();
+        let (dn, de) = (p[0] - self.origin[0], p[1] - self.origin[1]);
+        let a = dn * c + de * s;
+        let x = -dn * s + de * c;
+        let (ac, xc) = (
+            a.clamp(self.along.0, self.along.1),
+            x.clamp(self.across.0, self.across.1),
+        );
+        let d = p[2].max(self.min_down);
+        let out = [
+            self.origin[0] + ac * c - xc * s,
+            self.origin[1] + ac * s + xc * c,
+            d,
+        ];
+        (out, ac != a || xc != x || d != p[2])
+    }
+}
+
+/// The states with their data.
+#[derive(Debug, Clone)]
+enum Phase {
+    Idle,
+    Ready,
+    /// Streaming the hold set-point before asking for the mode and arming.
+    Arming {
+        since_s: f64,
+        asked: bool,
+    },
+    TakingOff,
+    Transit {
+        row: usize,
+    },
+    OnRow {
+        row: usize,
+    },
+    Paused {
+        resume_to: Box<Phase>,
+        hold: [f64; 3],
+    },
+    Suspended {
+        resume_to: Box<Phase>,
+        /// Re-entering the commanded mode after `resume`.
+        resuming_since: Option<f64>,
+    },
+    Returning,
+    Landing,
+    Done,
+}
+
+impl Phase {
+    fn state(&self) -> MissionState {
+        match self {
+            Phase::Idle => MissionState::Idle,
+            Phase::Ready => MissionState::Ready,
+            Phase::Arming { .. } => MissionState::Arming,
+            Phase::TakingOff => MissionState::TakingOff,
+            Phase::Transit { .. } => MissionState::Transit,
+            Phase::OnRow { .. } => MissionState::OnRow,
+            Phase::Paused { .. } => MissionState::Paused,
+            Phase::Suspended { .. } => MissionState::Suspended,
+            Phase::Returning => MissionState::Returning,
+            Phase::Landing => MissionState::Landing,
+            Phase::Done => MissionState::Done,
+        }
+    }
+
+    /// Whether the runner streams set-points and expects the offboard mode.
+    fn commands(&self) -> bool {
+        matches!(
+            self,
+            Phase::TakingOff | Phase::Transit { .. } | Phase::OnRow { .. } | Phase::Paused { .. }
+        )
+    }
+}
+
+/// Seconds of set-points streamed before asking for the offboard mode: PX4
+/// refuses it without a stream above 2 Hz.
+const PRESTREAM_S: f64 = 0.6;
+/// Grace after asking for the offboard mode before a different mode counts
+/// as the pilot's (the heartbeat reporting the new mode lags the ack).
+const MODE_GRACE_S: f64 = 2.0;
+/// Vertical acceptance of take-off and run-in points, metres.
+const VERTICAL_ACCEPT_M: f64 = 0.6;
+/// Along-row spacing of the observations fed to the map fit, metres: the
+/// frames closer than this are not independent.
+const MAP_OBS_SPACING_M: f64 = 2.0;
+/// One-sigma of one map observation, metres: detector noise plus the GNSS
+/// error the estimate cannot tell apart from the map's.
+const MAP_OBS_SIGMA_M: f64 = 0.5;
+
+/// The proposal and its gate.
+#[derive(Debug, Clone)]
+struct Pending {
+    proposal: Proposal,
+    correction: MapCorrection,
+}
+
+/// The mission runner.
+pub struct Runner {
+    cfg: AgentConfig,
+    guidance_cfg: GuidanceConfig,
+    phase: Phase,
+    mission: Option<Mission>,
+    rows: Vec<PreparedRow>,
+    frames: Option<Frames>,
+    fence: Option<Geofence>,
+    guidance: Option<RowGuidance>,
+    rows_done: usize,
+    /// Height of the panel surface in local NED down (negative): the
+    /// vision's height reference.
+    panel_down: Option<f64>,
+    /// Down of the row set-points and of the transit.
+    row_down: f64,
+    transit_down: f64,
+    /// The last physical lateral shift (true minus map, NED) the in-row
+    /// loop found, carried to the next row.
+    carry_ne: [f64; 2],
+    /// The plant-level correction in force, and the proposal waiting.
+    applied: Option<MapCorrection>,
+    pending: Option<Pending>,
+    last_proposed: Option<MapCorrection>,
+    proposals_made: u64,
+    fit: MapFit,
+    last_obs_along: Option<f64>,
+    offboard_asked_s: Option<f64>,
+    line_lost: bool,
+    events: Vec<Event>,
+    now: VehicleNow,
+    /// Set-point in force (for pause and telemetry).
+    last_setpoint: Option<[f64; 3]>,
+    last_along: Option<f64>,
+    progress_dirty: bool,
+    queued: Vec<Action>,
+    new_proposal: Option<Proposal>,
+}
+
+impl Runner {
+    pub fn new(cfg: &AgentConfig) -> Self {
+        Self {
+            guidance_cfg: cfg.guidance.clone(),
+            cfg: cfg.clone(),
+            phase: Phase::Idle,
+            mission: None,
+            rows: Vec::new(),
+            frames: None,
+            fence: None,
+            guidance: None,
+            rows_done: 0,
+            panel_down: None,
+            row_down: 0.0,
+            transit_down: 0.0,
+            carry_ne: [0.0; 2],
+            applied: None,
+            pending: None,
+            last_proposed: None,
+            proposals_made: 0,
+            fit: MapFit::new(10.0, 5.0),
+            last_obs_along: None,
+            offboard_asked_s: None,
+            line_lost: false,
+            events: Vec::new(),
+            now: VehicleNow::default(),
+            last_setpoint: None,
+            last_along: None,
+            progress_dirty: true,
+            queued: Vec::new(),
+            new_proposal: None,
+        }
+    }
+
+    pub fn state(&self) -> MissionState {
+        self.phase.state()
+    }
+
+    pub fn mission(&self) -> Option<&Mission> {
+        self.mission.as_ref()
+    }
+
+    /// Index and id of the row being flown or flown to.
+    pub fn current_row(&self) -> Option<(usize, String)> {
+        let i = match &self.phase {
+            Phase::Transit { row } | Phase::OnRow { row } => *row,
+            Phase::Paused { resume_to, .. } | Phase::Suspended { resume_to, .. } => {
+                match **resume_to {
+                    Phase::Transit { row } | Phase::OnRow { row } => row,
+                    _ => return None,
+                }
+            }
+            _ => return None,
+        };
+        Some((i, self.rows.get(i)?.id.clone()))
+    }
+
+    pub fn rows_done(&self) -> usize {
+        self.rows_done
+    }
+
+    pub fn panel_down(&self) -> Option<f64> {
+        self.panel_down
+    }
+
+    pub fn guidance(&self) -> Option<&RowGuidance> {
+        self.guidance.as_ref()
+    }
+
+    pub fn compensator(&self) -> CompensatorState {
+        self.guidance
+            .as_ref()
+            .map(|g| g.compensator())
+            .unwrap_or_default()
+    }
+
+    pub fn line_lost(&self) -> bool {
+        self.line_lost
+    }
+
+    /// The plant-level correction in force.
+    pub fn applied_correction(&self) -> Option<&MapCorrection> {
+        self.applied.as_ref()
+    }
+
+    /// The proposal waiting for a decision.
+    pub fn pending_proposal(&self) -> Option<&Proposal> {
+        self.pending.as_ref().map(|p| &p.proposal)
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Whether progress changed since the last call.
+    pub fn take_progress_dirty(&mut self) -> bool {
+        std::mem::replace(&mut self.progress_dirty, false)
+    }
+
+    /// Along-row distance on the current row.
+    pub fn along_m(&self) -> Option<f64> {
+        self.guidance.as_ref().and(self.last_along)
+    }
+
+    fn event(&mut self, kind: EventKind, message: impl Into<String>, ref_id: Option<String>) {
+        self.events.push(Event {
+            v: Event::VERSION,
+            time_s: self.now.time_s,
+            kind,
+            message: message.into(),
+            ref_id,
+        });
+    }
+
+    fn set_phase(&mut self, p: Phase) {
+        self.phase = p;
+        self.progress_dirty = true;
+    }
+
+    /// A mission from the ground station: accepted when valid and the
+    /// vehicle is not flying one.
+    pub fn on_mission(&mut self, m: Mission) -> Result<(), String> {
+        let result = if let Err(e) = m.validate() {
+            Err(e.to_string())
+        } else if !matches!(self.phase, Phase::Idle | Phase::Ready | Phase::Done) {
+            Err(format!(
+                "a mission is being flown ({:?}); abort it first",
+                self.state()
+            ))
+        } else {
+            Ok(())
+        };
+        match &result {
+            Ok(()) => {
+                let id = m.id.clone();
+                self.event(
+                    EventKind::MissionAccepted,
+                    format!("mission {id}: {} rows", m.rows.len()),
+                    Some(id),
+                );
+                self.mission = Some(m);
+                self.applied = None;
+                self.pending = None;
+                self.last_proposed = None;
+                self.fit = MapFit::new(10.0, 5.0);
+                self.rows_done = 0;
+                self.set_phase(Phase::Ready);
+            }
+            Err(e) => {
+                self.event(EventKind::MissionRejected, e.clone(), Some(m.id.clone()));
+            }
+        }
+        result
+    }
+
+    /// An operator command.
+    pub fn on_command(&mut self, id: &str, kind: CommandKind) {
+        let phase = self.phase.clone();
+        let outcome: Result<&str, String> = match (kind, phase) {
+            (CommandKind::Start, Phase::Ready | Phase::Done) if self.mission.is_some() => {
+                match self.prepare() {
+                    Ok(()) => {
+                        self.set_phase(Phase::Arming {
+                            since_s: self.now.time_s,
+                            asked: false,
+                        });
+                        Ok("starting")
+                    }
+                    Err(e) => Err(e),
+                }
+            }
+            (CommandKind::Start, _) => Err(format!(
+                "start needs a mission and a vehicle not flying (state {:?})",
+                self.state()
+            )),
+            (CommandKind::Pause, p) if p.commands() && !matches!(p, Phase::Paused { .. }) => {
+                let hold = self.now.ned.or(self.last_setpoint).unwrap_or([0.0; 3]);
+                self.set_phase(Phase::Paused {
+                    resume_to: Box::new(p),
+                    hold,
+                });
+                Ok("paused: holding position")
+            }
+            (CommandKind::Pause, _) => Err(format!("nothing to pause (state {:?})", self.state())),
+            (CommandKind::Resume, Phase::Paused { resume_to, .. }) => {
+                self.set_phase(*resume_to);
+                Ok("resumed")
+            }
+            (CommandKind::Resume, Phase::Suspended { resume_to, .. }) => {
+                if !self.now.link_ok {
+                    Err("the autopilot link is down".to_string())
+                } else {
+                    self.set_phase(Phase::Suspended {
+                        resume_to,
+                        resuming_since: Some(self.now.time_s),
+                    });
+                    Ok("resuming: re-entering offboard")
+                }
+            }
+            (CommandKind::Resume, _) => {
+                Err(format!("nothing to resume (state {:?})", self.state()))
+            }
+            (CommandKind::Abort, Phase::Idle | Phase::Ready | Phase::Done) => {
+                Err("not flying".to_string())
+            }
+            (CommandKind::Abort, _) => {
+                self.finish_guidance();
+                self.set_phase(Phase::Returning);
+                self.queued.push(Action::ReturnToLaunch);
+                Ok("aborted: returning to launch")
+            }
+        };
+        match outcome {
+            Ok(msg) => self.event(EventKind::CommandAccepted, msg, Some(id.to_string())),
+            Err(e) => self.event(EventKind::CommandRejected, e, Some(id.to_string())),
+        }
+    }
+
+    /// Places the mission in the autopilot's frame: rows, heights, fence.
+    fn prepare(&mut self) -> Result<(), String> {
+        let m = self.mission.as_ref().ok_or("no mission")?;
+        let (home_geo, home_local) = self
+            .now
+            .home
+            .ok_or("no HOME_POSITION from the autopilot yet: cannot place the rows")?;
+        if !self.now.link_ok {
+            return Err("the autopilot link is down".into());
+        }
+        let frames = Frames {
+            plant: LocalFrame::new(m.origin).map_err(|e| e.to_string())?,
+            home: LocalFrame::new(home_geo).map_err(|e| e.to_string())?,
+            home_local,
+        };
+        let panel = m.panel_height_m();
+        self.panel_down = Some(frames.to_local([0.0, 0.0, -panel])[2]);
+        self.row_down = frames.to_local([0.0, 0.0, -(panel + m.height_m)])[2];
+        self.transit_down = frames.to_local([0.0, 0.0, -m.transit_height()])[2];
+        let max_up = home_local[2] - self.cfg.safety.max_height_m;
+        if self.row_down < max_up || self.transit_down < max_up {
+            return Err(format!(
+                "the mission flies higher than safety.max_height_m = {} m above home",
+                self.cfg.safety.max_height_m
+            ));
+        }
+        self.rows = m
+            .rows
+            .iter()
+            .map(|r| PreparedRow {
+                id: r.row.id.clone(),
+                map_entry: r.entry(),
+                map_exit: r.exit(),
+            })
+            .collect();
+        // The fence holds every row (run-in and run-out included, on the
+        // map and after the largest correction allowed) and home.
+        let reach = m.run_in_m.max(m.run_out_m);
+        let mut pts = vec![[home_local[0], home_local[1]]];
+        for r in &m.rows {
+            for p in [r.row.start, r.row.end] {
+                let l = frames.to_local([p[0], p[1], 0.0]);
+                pts.push([l[0], l[1]]);
+            }
+        }
+        let heading = m.rows[0].course_rad();
+        self.fence = Some(Geofence::new(
+            &pts,
+            heading,
+            self.cfg.safety.geofence_margin_m + reach + self.cfg.corrections.max_correction_m,
+            max_up,
+        ));
+        self.frames = Some(frames);
+        self.rows_done = 0;
+        self.carry_ne = [0.0; 2];
+        self.guidance = None;
+        self.offboard_asked_s = None;
+        Ok(())
+    }
+
+    /// A row's line in the autopilot frame, with the plant-level correction
+    /// in force applied to the map.
+    fn row_line(&self, i: usize) -> ([f64; 2], [f64; 2]) {
+        let r = &self.rows[i];
+        let frames = self.frames.as_ref().expect("prepared");
+        let place = |p: [f64; 2]| {
+            let p = self.applied.as_ref().map_or(p, |c| c.apply(p));
+            let l = frames.to_local([p[0], p[1], 0.0]);
+            [l[0], l[1]]
+        };
+        (place(r.map_entry), place(r.map_exit))
+    }
+
+    /// The run-in point of row `i` and its course.
+    fn run_in_point(&self, i: usize) -> ([f64; 3], f64) {
+        let (a, b) = self.row_line(i);
+        let course = (b[1] - a[1]).atan2(b[0] - a[0]);
+        let run_in = self.mission.as_ref().map_or(0.0, |m| m.run_in_m);
+        let carry = self.carry_lateral(i);
+        let (s, c) = course.sin_cos();
+        // Right of the course is (-sin, cos).
+        (
+            [
+                a[0] - run_in * c - carry * s,
+                a[1] - run_in * s + carry * c,
+                self.row_down,
+            ],
+            course,
+        )
+    }
+
+    /// The carried lateral shift projected on row `i`'s right normal.
+    fn carry_lateral(&self, i: usize) -> f64 {
+        let (a, b) = self.row_line(i);
+        let course = (b[1] - a[1]).atan2(b[0] - a[0]);
+        -self.carry_ne[0] * course.sin() + self.carry_ne[1] * course.cos()
+    }
+
+    fn start_row(&mut self, i: usize) {
+        let m = self.mission.as_ref().expect("mission");
+        let (a, b) = self.row_line(i);
+        let init = self.carry_lateral(i);
+        self.guidance = Some(RowGuidance::new(
+            &self.guidance_cfg,
+            a,
+            b,
+            self.row_down,
+            m.speed_m_s,
+            m.run_in_m,
+            m.run_out_m,
+            init,
+        ));
+        self.last_obs_along = None;
+        self.line_lost = false;
+        let id = self.rows[i].id.clone();
+        self.event(EventKind::RowStarted, format!("row {id}"), Some(id));
+        self.set_phase(Phase::OnRow { row: i });
+    }
+
+    /// Keeps what the finished row's loop learnt and drops it.
+    fn finish_guidance(&mut self) {
+        if let (Some(g), Some((i, _))) = (self.guidance.take(), self.current_row()) {
+            let (a, b) = self.row_line(i);
+            let course = (b[1] - a[1]).atan2(b[0] - a[0]);
+            let c = g.correction_m();
+            self.carry_ne = [-c * course.sin(), c * course.cos()];
+        }
+    }
+
+    /// A sighting of the row at frame time `time_s`, the vehicle then at
+    /// `vehicle_ne` (estimated, autopilot frame).
+    pub fn on_sighting(
+        &mut self,
+        time_s: f64,
+        vehicle_ne: [f64; 2],
+        s: &RowSighting,
+        confidence: f64,
+    ) -> Option<SightingUse> {
+        let Phase::OnRow { row } = self.phase else {
+            return None;
+        };
+        let g = self.guidance.as_mut()?;
+        let used = g.on_sighting(time_s, vehicle_ne, s, confidence);
+        if matches!(used, SightingUse::Accepted) {
+            if let Some(offset) = g.observed_offset_m() {
+                let along = self.last_along.unwrap_or(0.0);
+                let far_enough = self
+                    .last_obs_along
+                    .is_none_or(|l| (along - l).abs() >= MAP_OBS_SPACING_M);
+                if far_enough && along >= 0.0 {
+                    self.last_obs_along = Some(along);
+                    self.add_map_observation(row, along, offset);
+                }
+            }
+        }
+        Some(used)
+    }
+
+    /// `offset` (true row minus the row line flown, right of the flight
+    /// direction) at `along` metres into row `row`, referred back to the
+    /// uncorrected map for the fit.
+    fn add_map_observation(&mut self, row: usize, along: f64, offset: f64) {
+        let r = &self.rows[row];
+        let (a, b) = (r.map_entry, r.map_exit);
+        let course = (b[1] - a[1]).atan2(b[0] - a[0]);
+        let (s, c) = course.sin_cos();
+        let p = [a[0] + along * c, a[1] + along * s];
+        // The line flown was the corrected map: add back what the
+        // correction moved it, across the row.
+        let shift = self.applied.as_ref().map_or(0.0, |k| {
+            let q = k.apply(p);
+            -(q[0] - p[0]) * s + (q[1] - p[1]) * c
+        });
+        let id = r.id.clone();
+        self.fit.add(
+            &id,
+            MapObservation {
+                map_point_ne: p,
+                row_direction_rad: course,
+                offset_m: offset + shift,
+                sigma_m: MAP_OBS_SIGMA_M,
+            },
+        );
+    }
+
+    /// The operator's decision on a proposal.
+    pub fn on_decision(&mut self, d: &Decision) {
+        let Some(p) = self.pending.as_ref() else {
+            self.event(
+                EventKind::DecisionReceived,
+                "decision for no pending proposal: ignored",
+                Some(d.proposal_id.clone()),
+            );
+            return;
+        };
+        if p.proposal.id != d.proposal_id {
+            let msg = format!(
+                "decision for {} but {} is pending: ignored",
+                d.proposal_id, p.proposal.id
+            );
+            self.event(EventKind::DecisionReceived, msg, Some(d.proposal_id.clone()));
+            return;
+        }
+        let p = self.pending.take().expect("checked");
+        if d.approved {
+            self.event(
+                EventKind::DecisionReceived,
+                format!("approved by {}: {}", d.operator, d.comment),
+                Some(d.proposal_id.clone()),
+            );
+            self.apply_correction(p.correction, &p.proposal.id);
+        } else {
+            self.event(
+                EventKind::DecisionReceived,
+                format!("rejected by {}: {}", d.operator, d.comment),
+                Some(d.proposal_id.clone()),
+            );
+        }
+    }
+
+    /// Applies `c` to the remaining rows, scaled down to max_correction_m.
+    fn apply_correction(&mut self, c: MapCorrection, id: &str) {
+        let points = self.map_points();
+        let max = self.cfg.corrections.max_correction_m;
+        let mag = c.magnitude_m(&points);
+        let c = if mag > max {
+            let k = max / mag;
+            MapCorrection {
+                north_m: c.north_m * k,
+                east_m: c.east_m * k,
+                rotation_deg: c.rotation_deg * k,
+                ..c
+            }
+        } else {
+            c
+        };
+        let msg = format!(
+            "map correction {:.2} m N, {:.2} m E, {:.2} deg ({:.2} m at most{}) on the remaining rows",
+            c.north_m,
+            c.east_m,
+            c.rotation_deg,
+            c.magnitude_m(&points),
+            if mag > max { ", scaled down to max_correction_m" } else { "" }
+        );
+        // The in-row loop's carried shift was measured against the old
+        // line: keep the physical line the same.
+        if let Some((i, _)) = self.current_row().or(Some((self.rows_done.min(self.rows.len().saturating_sub(1)), String::new()))) {
+            let before = self.row_line(i);
+            self.applied = Some(c);
+            let after = self.row_line(i);
+            let mid = |l: ([f64; 2], [f64; 2])| [(l.0[0] + l.1[0]) / 2.0, (l.0[1] + l.1[1]) / 2.0];
+            let (m0, m1) = (mid(before), mid(after));
+            self.carry_ne = [
+                self.carry_ne[0] - (m1[0] - m0[0]),
+                self.carry_ne[1] - (m1[1] - m0[1]),
+            ];
+        }
+        self.event(EventKind::CorrectionApplied, msg, Some(id.to_string()));
+    }
+
+    fn map_points(&self) -> Vec<[f64; 2]> {
+        self.rows
+            .iter()
+            .flat_map(|r| [r.map_entry, r.map_exit])
+            .collect()
+    }
+
+    /// After a row: estimate the plant-level correction, propose it when
+    /// confident, apply it when the gate allows. Returns the proposal made.
+    fn maybe_propose(&mut self) -> Option<Proposal> {
+        let cc = self.cfg.corrections.clone();
+        if self.rows_done < cc.min_rows {
+            return None;
+        }
+        let est = self.fit.estimate()?;
+        let course = self.rows.first().map(|r| {
+            let (a, b) = (r.map_entry, r.map_exit);
+            (b[1] - a[1]).atan2(b[0] - a[0])
+        })?;
+        // The across-row sigma: only that component is observable from the
+        // rows' lateral offsets (parallel rows), see docs/guidance.md.
+        let (s, c) = course.sin_cos();
+        let sigma_across = (s * s * est.sigma_north_m.powi(2) + c * c * est.sigma_east_m.powi(2)
+            - 0.0)
+            .sqrt();
+        if sigma_across > cc.max_sigma_m || est.sigma_rotation_deg > cc.max_sigma_deg {
+            return None;
+        }
+        let points = self.map_points();
+        if let Some(last) = &self.last_proposed {
+            let moved = points
+                .iter()
+                .map(|p| {
+                    let (a, b) = (est.apply(*p), last.apply(*p));
+                    (a[0] - b[0]).hypot(a[1] - b[1])
+                })
+                .fold(0.0, f64::max);
+            if moved < cc.republish_m {
+                return None;
+            }
+        }
+        let magnitude = est.magnitude_m(&points);
+        let needs_approval = cc.mode == CorrectionMode::Approval && magnitude > cc.auto_limit_m;
+        self.proposals_made += 1;
+        let mission_id = self.mission.as_ref().map(|m| m.id.clone()).unwrap_or_default();
+        let proposal = Proposal {
+            v: Proposal::VERSION,
+            id: format!("{mission_id}-p{}", self.proposals_made),
+            time_s: self.now.time_s,
+            mission_id,
+            north_m: est.north_m,
+            east_m: est.east_m,
+            rotation_deg: est.rotation_deg,
+            sigma_north_m: est.sigma_north_m,
+            sigma_east_m: est.sigma_east_m,
+            sigma_rotation_deg: est.sigma_rotation_deg,
+            rows_used: est.rows_used,
+            magnitude_m: magnitude,
+            needs_approval,
+        };
+        self.last_proposed = Some(est.clone());
+        if needs_approval {
+            self.pending = Some(Pending {
+                proposal: proposal.clone(),
+                correction: est,
+            });
+        } else {
+            self.pending = None;
+            self.apply_correction(est, &proposal.id);
+        }
+        Some(proposal)
+    }
+
+    /// Proposals made since the last call.
+    pub fn take_proposal(&mut self) -> Option<Proposal> {
+        self.new_proposal.take()
+    }
+
+    /// The result of an action the run loop issued.
+    pub fn on_action_result(&mut self, action: Action, result: Result<(), String>) {
+        match (&result, action) {
+            (Ok(()), Action::SetMode(FlightMode::Offboard)) => {
+                self.offboard_asked_s = Some(self.now.time_s);
+            }
+            (Ok(()), _) => {}
+            (Err(e), a) => {
+                let msg = format!("{a:?} failed: {e}");
+                self.event(EventKind::Failsafe, msg.clone(), None);
+                // A start that cannot arm or take the mode falls back to
+                // Ready; in flight, stop commanding.
+                match &self.phase {
+                    Phase::Arming { .. } => self.set_phase(Phase::Ready),
+                    p if p.commands() => {
+                        let p = p.clone();
+                        self.suspend(p, "an autopilot command failed");
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    fn suspend(&mut self, from: Phase, why: &str) {
+        let resume_to = match from {
+            Phase::Paused { resume_to, .. } => resume_to,
+            p => Box::new(p),
+        };
+        self.event(
+            EventKind::ModeChange,
+            format!("{why}: not commanding until resume"),
+            None,
+        );
+        self.set_phase(Phase::Suspended {
+            resume_to,
+            resuming_since: None,
+        });
+    }
+
+    /// The vehicle's state between ticks (a command needs it to start).
+    pub fn observe(&mut self, now: VehicleNow) {
+        self.now = now;
+    }
+
+    /// One tick at the set-point rate, vehicle time `now.time_s`.
+    pub fn tick(&mut self, now: VehicleNow) -> Tick {
+        self.now = now;
+        let mut out = Tick {
+            actions: std::mem::take(&mut self.queued),
+            ..Tick::default()
+        };
+        let Some(ned) = self.now.ned else {
+            return out;
+        };
+        let t = self.now.time_s;
+
+        // Safety first: the link, then the mode.
+        if self.phase.commands() || matches!(self.phase, Phase::Arming { asked: true, .. }) {
+            if !self.now.link_ok {
+                let p = self.phase.clone();
+                self.event(EventKind::LinkLost, "autopilot heartbeat lost", None);
+                self.suspend(p, "autopilot link lost");
+                return out;
+            }
+            let in_grace = self.offboard_asked_s.is_some_and(|s| t - s < MODE_GRACE_S);
+            let offboard = self.now.mode == Some(FlightMode::Offboard);
+            if self.phase.commands() && !offboard && !in_grace {
+                let p = self.phase.clone();
+                let mode = self.now.mode.map_or("unknown".to_string(), |m| format!("{m:?}"));
+                self.suspend(p, &format!("the autopilot switched to {mode}"));
+                return out;
+            }
+        }
+
+        let hold = [ned[0], ned[1], ned[2]];
+        let sp: Option<([f64; 3], f64)> = match self.phase.clone() {
+            Phase::Idle | Phase::Ready | Phase::Done => None,
+            Phase::Returning | Phase::Landing => {
+                if !self.now.armed {
+                    self.set_phase(Phase::Done);
+                    let id = self.mission.as_ref().map(|m| m.id.clone());
+                    self.event(EventKind::Info, "mission done: landed", id);
+                }
+                None
+            }
+            Phase::Arming { since_s, asked } => {
+                if !asked && t - since_s >= PRESTREAM_S {
+                    out.actions.push(Action::SetMode(FlightMode::Offboard));
+                    out.actions.push(Action::Arm);
+                    if self.now.ardupilot {
+                        out.actions.push(Action::Takeoff(-(self.transit_down - hold[2])));
+                    }
+                    self.phase = Phase::Arming {
+                        since_s,
+                        asked: true,
+                    };
+                }
+                if self.now.armed && self.now.mode == Some(FlightMode::Offboard) {
+                    self.set_phase(Phase::TakingOff);
+                }
+                let down = if self.now.armed { self.transit_down } else { hold[2] };
+                Some(([hold[0], hold[1], down], self.now.yaw_rad))
+            }
+            Phase::TakingOff => {
+                let (home, _) = self.home_xy();
+                let target = [home[0], home[1], self.transit_down];
+                if (ned[2] - target[2]).abs() < VERTICAL_ACCEPT_M {
+                    self.set_phase(Phase::Transit { row: 0 });
+                }
+                Some((target, self.now.yaw_rad))
+            }
+            Phase::Transit { row } => {
+                let (p, course) = self.run_in_point(row);
+                let d = (p[0] - ned[0]).hypot(p[1] - ned[1]);
+                if d < self.cfg.safety.acceptance_m && (p[2] - ned[2]).abs() < VERTICAL_ACCEPT_M {
+                    self.start_row(row);
+                }
+                Some((carrot_3d(ned, p, self.cfg.safety.transit_speed_m_s), course))
+            }
+            Phase::OnRow { row } => {
+                let g = self.guidance.as_mut().expect("on a row");
+                let s = g.setpoint(t, [ned[0], ned[1]]);
+                self.last_along = Some(s.along_m);
+                if s.line_lost != self.line_lost {
+                    self.line_lost = s.line_lost;
+                    let id = self.rows[row].id.clone();
+                    if s.line_lost {
+                        self.event(
+                            EventKind::LineLost,
+                            format!("row {id}: no row seen; holding the correction"),
+                            Some(id),
+                        );
+                    } else {
+                        self.event(EventKind::LineFound, format!("row {id}: row seen again"), Some(id));
+                    }
+                }
+                if s.finished {
+                    self.finish_guidance();
+                    self.rows_done += 1;
+                    let id = self.rows[row].id.clone();
+                    self.event(EventKind::RowDone, format!("row {id} flown"), Some(id));
+                    if let Some(p) = self.maybe_propose() {
+                        self.new_proposal = Some(p);
+                    }
+                    if row + 1 < self.rows.len() {
+                        self.set_phase(Phase::Transit { row: row + 1 });
+                    } else {
+                        let end = self.mission.as_ref().map_or(EndAction::Rtl, |m| m.end_action);
+                        match end {
+                            EndAction::Rtl => {
+                                self.set_phase(Phase::Returning);
+                                out.actions.push(Action::ReturnToLaunch);
+                            }
+                            EndAction::Land => {
+                                self.set_phase(Phase::Landing);
+                                out.actions.push(Action::Land);
+                            }
+                        }
+                    }
+                }
+                Some(([s.ne[0], s.ne[1], s.down_m], s.yaw_rad))
+            }
+            Phase::Paused { hold, .. } => Some((hold, self.now.yaw_rad)),
+            Phase::Suspended {
+                resume_to,
+                resuming_since,
+            } => match resuming_since {
+                None => None,
+                Some(since) => {
+                    if t - since >= PRESTREAM_S && self.offboard_asked_s.is_none_or(|a| a < since)
+                    {
+                        out.actions.push(Action::SetMode(FlightMode::Offboard));
+                        self.offboard_asked_s = Some(t);
+                    }
+                    if self.now.mode == Some(FlightMode::Offboard) && t - since >= PRESTREAM_S {
+                        self.event(EventKind::Info, "commanding again", None);
+                        self.set_phase(*resume_to);
+                    }
+                    Some((hold, self.now.yaw_rad))
+                }
+            },
+        };
+        if let Some((p, yaw)) = sp {
+            let (p, clamped) = match &self.fence {
+                Some(f) => f.clamp(p),
+                None => (p, false),
+            };
+            if clamped && self.phase.commands() {
+                self.event(EventKind::Info, "set-point clamped to the geofence", None);
+            }
+            self.last_setpoint = Some(p);
+            out.setpoint = Some(PositionTarget {
+                ned: p,
+                yaw_rad: Some(yaw),
+                velocity_ned: None,
+            });
+        }
+        out
+    }
+
+    fn home_xy(&self) -> ([f64; 2], f64) {
+        let h = self.now.home.map_or([0.0; 3], |h| h.1);
+        ([h[0], h[1]], h[2])
+    }
+}
+
+/// A point on the straight line from `from` to `to`, `speed` seconds... one
+/// second of flight at `speed` ahead of `from` (or `to` when nearer): the
+/// autopilot flies towards it at about that speed instead of its maximum.
+fn carrot_3d(from: [f64; 3], to: [f64; 3], speed: f64) -> [f64; 3] {
+    let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let step = speed.max(0.5);
+    if n <= step {
+        return to;
+    }
+    let k = step / n;
+    [from[0] + d[0] * k, from[1] + d[1] * k, from[2] + d[2] * k]
+}

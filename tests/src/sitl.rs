@@ -1,0 +1,362 @@
+//! A whole flight in the SITL, for the closed-loop tests and `sitl-bench`.
+//!
+//! It owns the harness: the SITL (`rowpilot_sim::cli::run_sim`) and the
+//! agent (`rowpilot_agent::run::run`) each on its own thread, talking over
+//! real MAVLink/UDP and real Zenoh sessions on loopback exactly as the two
+//! processes do; and a third Zenoh session standing in for the ground
+//! station, built on core's wire types, that sends the mission over the
+//! scenario's MAP rows, starts it, optionally approves the agent's
+//! proposals, and scores the flight from the SITL's ground truth.
+//!
+//! Scoring (issue 4): over each row, after the first 5 s on it, the
+//! cross-track error to the TRUE row's centre line and the heading error;
+//! line-lost time from the agent's telemetry. The threads are in one
+//! process so that `cargo run -p rowpilot-e2e --bin sitl-bench` builds
+//! only what it needs; nothing in between is simulated.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use rowpilot_agent::config::AgentConfig;
+use rowpilot_bus::zenoh::Wait;
+use rowpilot_bus::BusConfig;
+use rowpilot_core::protocol::{
+    Command, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState, Payload, Progress,
+    Proposal, Telemetry, Topic, Truth, VehicleId, SIM_TRUTH_KEY,
+};
+use rowpilot_core::{EndAction, Mission, MissionRow};
+use rowpilot_sim::cli::RunArgs;
+use rowpilot_sim::scenario::Scenario;
+use serde::Serialize;
+
+/// What to fly and how.
+#[derive(Debug, Clone)]
+pub struct FlightOptions {
+    pub scenario: PathBuf,
+    /// Whether the agent uses its camera.
+    pub vision: bool,
+    /// Sim speed factor.
+    pub speed: f64,
+    /// Approve every proposal that needs it.
+    pub approve: bool,
+    /// Mission parameters.
+    pub height_m: f64,
+    pub speed_m_s: f64,
+    pub run_in_m: f64,
+    pub run_out_m: f64,
+    /// Give up after this much wall time.
+    pub timeout: Duration,
+    /// Rows to fly (from the first); `None`: all.
+    pub rows: Option<usize>,
+}
+
+impl FlightOptions {
+    pub fn new(scenario: impl Into<PathBuf>) -> Self {
+        Self {
+            scenario: scenario.into(),
+            vision: true,
+            speed: 5.0,
+            approve: true,
+            height_m: 12.0,
+            speed_m_s: 3.0,
+            run_in_m: 10.0,
+            run_out_m: 5.0,
+            timeout: Duration::from_secs(600),
+            rows: None,
+        }
+    }
+}
+
+/// The scores of a flight: the line `sitl-bench` prints.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FlightScore {
+    pub vision: bool,
+    pub rows: usize,
+    pub xtrack_rms_m: f64,
+    pub xtrack_p95_m: f64,
+    /// The largest |cross-track| scored.
+    pub xtrack_max_m: f64,
+    pub heading_rms_deg: f64,
+    pub line_lost_s: f64,
+    pub sim_s: f64,
+    pub wall_s: f64,
+    /// Truth samples scored.
+    pub samples: usize,
+    pub proposals: usize,
+    pub corrections_applied: usize,
+}
+
+/// Seconds on a row before its samples count.
+pub const SETTLE_S: f64 = 5.0;
+
+/// The scenario's example file.
+pub fn example_scenario() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim/scenarios/example.toml")
+}
+
+fn free_udp() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn free_tcp() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The mission over the scenario's map rows, serpentine from the first.
+pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
+    let rows = scenario.map_plant().rows;
+    let n = o.rows.unwrap_or(rows.len()).min(rows.len());
+    Mission {
+        id: "bench".into(),
+        origin: scenario.plant.origin.geo_point(),
+        rows: rows
+            .into_iter()
+            .take(n)
+            .enumerate()
+            .map(|(i, row)| MissionRow {
+                row,
+                reverse: i % 2 == 1,
+            })
+            .collect(),
+        height_m: o.height_m,
+        speed_m_s: o.speed_m_s,
+        run_in_m: o.run_in_m,
+        run_out_m: o.run_out_m,
+        transit_height_m: None,
+        end_action: EndAction::Rtl,
+    }
+}
+
+/// Flies the mission and scores it.
+pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
+    let scenario = Scenario::from_file(&o.scenario)
+        .with_context(|| format!("scenario {}", o.scenario.display()))?;
+    let mission = mission_of(&scenario, o);
+    let vehicle = VehicleId::new("bench").unwrap();
+    let (agent_port, zport) = (free_udp(), free_tcp());
+    let endpoint = format!("tcp/127.0.0.1:{zport}");
+    let stop = Arc::new(AtomicBool::new(false));
+
+    let sim_args = RunArgs {
+        scenario: o.scenario.clone(),
+        speed: o.speed,
+        truth_log: None,
+        mavlink_bind: "127.0.0.1:0".parse().unwrap(),
+        mavlink_remote: format!("127.0.0.1:{agent_port}").parse().unwrap(),
+        gcs_remote: "127.0.0.1:9".parse().unwrap(),
+        no_gcs: true,
+        duration_s: None,
+        vehicle: vehicle.clone(),
+        zenoh_listen: vec![endpoint.clone()],
+        zenoh_connect: vec![],
+        no_camera: !o.vision,
+        camera_format: None,
+    };
+    let sim: JoinHandle<anyhow::Result<()>> = {
+        let stop = stop.clone();
+        std::thread::spawn(move || rowpilot_sim::cli::run_sim(&sim_args, &stop).map(|_| ()))
+    };
+
+    let mut cfg = AgentConfig::default();
+    cfg.vehicle = vehicle.to_string();
+    cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
+    cfg.zenoh = BusConfig::peer(&[], &[&endpoint]);
+    cfg.camera.enabled = o.vision;
+    let agent: JoinHandle<anyhow::Result<()>> = {
+        let stop = stop.clone();
+        std::thread::spawn(move || rowpilot_agent::run::run(&cfg, &stop).map(|_| ()))
+    };
+
+    let result = ground_station(o, &vehicle, &endpoint, mission);
+    stop.store(true, Ordering::Relaxed);
+    let sim_r = sim.join().map_err(|_| anyhow::anyhow!("the SITL thread panicked"))?;
+    let agent_r = agent
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
+    sim_r.context("SITL")?;
+    agent_r.context("agent")?;
+    result
+}
+
+/// Per-row scoring state.
+#[derive(Default)]
+struct Scorer {
+    xtrack: Vec<f64>,
+    heading: Vec<f64>,
+    row_since: Option<(usize, f64)>,
+    lost_s: f64,
+    last_tm: Option<(f64, bool)>,
+}
+
+fn ground_station(
+    o: &FlightOptions,
+    vehicle: &VehicleId,
+    endpoint: &str,
+    mission: Mission,
+) -> anyhow::Result<FlightScore> {
+    let session = rowpilot_bus::open(&BusConfig::peer(&[], &[endpoint]))?;
+    let sub = |k: String| {
+        session
+            .declare_subscriber(k)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    };
+    let truth = sub(SIM_TRUTH_KEY.to_string())?;
+    let progress = sub(vehicle.key(Topic::Progress))?;
+    let events = sub(vehicle.key(Topic::Event))?;
+    let proposals = sub(vehicle.key(Topic::Proposal))?;
+    let telemetry = sub(vehicle.key(Topic::Telemetry))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(vehicle.key(Topic::Alive))
+        .history(true)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+
+    let start = Instant::now();
+    let deadline = start + o.timeout;
+    let left = || deadline.saturating_duration_since(Instant::now());
+    // The agent is up when its token is seen; then the mission, repeated
+    // until accepted (the first put may precede the subscription's match).
+    alive
+        .recv_timeout(left())
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .context("the agent never declared its liveliness token")?;
+    let key = |t| vehicle.key(t);
+    let msg = MissionMsg {
+        v: MissionMsg::VERSION,
+        mission: mission.clone(),
+    };
+    let mut accepted = false;
+    let mut started = false;
+    let mut last_put = Instant::now() - Duration::from_secs(10);
+    let mut sc = Scorer::default();
+    let mut state = MissionState::Idle;
+    let mut row_index: Option<usize> = None;
+    let mut sim_s = 0.0;
+    let (mut n_prop, mut n_applied) = (0, 0);
+    loop {
+        if Instant::now() > deadline {
+            bail!(
+                "the flight did not end within {:?} (state {state:?}, row {row_index:?}, sim {sim_s:.1} s)",
+                o.timeout
+            );
+        }
+        if !accepted && last_put.elapsed() > Duration::from_millis(500) {
+            rowpilot_bus::put(&session, &key(Topic::Mission), &msg)?;
+            last_put = Instant::now();
+        }
+        if accepted && !started && last_put.elapsed() > Duration::from_millis(500) {
+            let c = Command {
+                v: Command::VERSION,
+                id: "start".into(),
+                command: CommandKind::Start,
+            };
+            rowpilot_bus::put(&session, &key(Topic::Command), &c)?;
+            last_put = Instant::now();
+        }
+        while let Ok(Some(s)) = events.try_recv() {
+            let e: Event = rowpilot_bus::decode_sample(&s)?;
+            match e.kind {
+                EventKind::MissionAccepted => accepted = true,
+                EventKind::CommandAccepted if e.ref_id.as_deref() == Some("start") => {
+                    started = true
+                }
+                EventKind::CommandRejected if e.ref_id.as_deref() == Some("start") => {
+                    // Not ready yet (no home): asked again.
+                }
+                EventKind::MissionRejected => bail!("mission rejected: {}", e.message),
+                EventKind::CorrectionApplied => n_applied += 1,
+                _ => {}
+            }
+        }
+        while let Ok(Some(s)) = proposals.try_recv() {
+            let p: Proposal = rowpilot_bus::decode_sample(&s)?;
+            n_prop += 1;
+            if p.needs_approval && o.approve {
+                let d = Decision {
+                    v: Decision::VERSION,
+                    proposal_id: p.id.clone(),
+                    approved: true,
+                    comment: "bench".into(),
+                    operator: "bench".into(),
+                };
+                rowpilot_bus::put(&session, &key(Topic::Decision), &d)?;
+            }
+        }
+        while let Ok(Some(s)) = progress.try_recv() {
+            let p: Progress = rowpilot_bus::decode_sample(&s)?;
+            state = p.state;
+            let on_row = (p.state == MissionState::OnRow).then_some(p.row_index).flatten();
+            match (on_row, sc.row_since) {
+                (Some(i), Some((j, _))) if i == j => {}
+                (Some(i), _) => sc.row_since = Some((i, p.time_s)),
+                (None, _) => sc.row_since = None,
+            }
+            row_index = p.row_index;
+        }
+        while let Ok(Some(s)) = telemetry.try_recv() {
+            let t: Telemetry = rowpilot_bus::decode_sample(&s)?;
+            if let Some((t0, lost)) = sc.last_tm {
+                if lost && t.state == MissionState::OnRow && t.time_s > t0 {
+                    sc.lost_s += t.time_s - t0;
+                }
+            }
+            sc.last_tm = Some((t.time_s, t.line_lost));
+        }
+        while let Ok(Some(s)) = truth.try_recv() {
+            let t: Truth = rowpilot_bus::decode_sample(&s)?;
+            sim_s = t.time_s;
+            if let Some((_, since)) = sc.row_since {
+                if t.time_s - since >= SETTLE_S {
+                    if let (Some(x), Some(h)) = (t.cross_track_m, t.heading_error_deg) {
+                        sc.xtrack.push(x);
+                        sc.heading.push(h);
+                    }
+                }
+            }
+        }
+        let finished = started
+            && matches!(
+                state,
+                MissionState::Returning | MissionState::Landing | MissionState::Done
+            );
+        if finished {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let mut abs: Vec<f64> = sc.xtrack.iter().map(|x| x.abs()).collect();
+    abs.sort_by(f64::total_cmp);
+    let p95 = abs
+        .get(((abs.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
+        .copied()
+        .unwrap_or(f64::NAN);
+    Ok(FlightScore {
+        vision: o.vision,
+        rows: mission.rows.len(),
+        xtrack_rms_m: rms(&sc.xtrack),
+        xtrack_p95_m: p95,
+        xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
+        heading_rms_deg: rms(&sc.heading),
+        line_lost_s: sc.lost_s,
+        sim_s,
+        wall_s: start.elapsed().as_secs_f64(),
+        samples: sc.xtrack.len(),
+        proposals: n_prop,
+        corrections_applied: n_applied,
+    })
+}
