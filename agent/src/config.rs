@@ -340,7 +340,11 @@ mod tests {
         assert_eq!(c, AgentConfig::default());
         let example = include_str!("../agent.example.toml");
         let e = AgentConfig::from_toml_str(example).unwrap();
-        assert_eq!(e, AgentConfig::default(), "the example documents the defaults");
+        assert_eq!(
+            e,
+            AgentConfig::default(),
+            "the example documents the defaults"
+        );
     }
 
     #[test]
@@ -349,9 +353,15 @@ mod tests {
             ("vehicle = \"a/b\"", "vehicle"),
             ("[mavlink]\nurl = \"tcp:x\"", "mavlink"),
             ("[zenoh]\nconnect = [\"udp:1\"]", "zenoh.connect"),
-            ("[camera.intrinsics]\nwidth = 0\nheight = 480\nhfov_deg = 60.0", "camera.intrinsics"),
+            (
+                "[camera.intrinsics]\nwidth = 0\nheight = 480\nhfov_deg = 60.0",
+                "camera.intrinsics",
+            ),
             ("[camera]\nyaw_offset_deg = 45.0", "camera.yaw_offset_deg"),
-            ("[corrections]\nauto_limit_m = 50.0", "corrections.auto_limit_m"),
+            (
+                "[corrections]\nauto_limit_m = 50.0",
+                "corrections.auto_limit_m",
+            ),
             ("[publish]\njpeg_quality = 0", "publish.jpeg_quality"),
             ("[safety]\nsetpoint_hz = 2.0", "safety.setpoint_hz"),
         ];
@@ -359,7 +369,9 @@ mod tests {
             let e = AgentConfig::from_toml_str(text).unwrap_err().to_string();
             assert!(e.contains(name), "{text:?} gave {e:?}");
         }
-        let e = AgentConfig::from_toml_str("[safety]\nspeed = 3").unwrap_err().to_string();
+        let e = AgentConfig::from_toml_str("[safety]\nspeed = 3")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("unknown field") && e.contains("speed"), "{e}");
         let e = AgentConfig::from_file(Path::new("/nonexistent/agent.toml"))
             .unwrap_err()

@@ -83,8 +83,11 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
             .wait()
             .map_err(|e| anyhow::anyhow!("zenoh subscriber {}: {e}", id.key(t)))
     };
-    let (missions, commands, decisions) =
-        (sub(Topic::Mission)?, sub(Topic::Command)?, sub(Topic::Decision)?);
+    let (missions, commands, decisions) = (
+        sub(Topic::Mission)?,
+        sub(Topic::Command)?,
+        sub(Topic::Decision)?,
+    );
 
     let panel_down = Arc::new(Mutex::new(None::<f64>));
     let local_stop = Arc::new(AtomicBool::new(false));
@@ -233,7 +236,11 @@ impl Control<'_> {
         if self.link_was_ok && !now.link_ok {
             self.event(now.time_s, EventKind::LinkLost, "autopilot heartbeat lost");
         } else if !self.link_was_ok && now.link_ok {
-            self.event(now.time_s, EventKind::LinkRegained, "autopilot heartbeat received");
+            self.event(
+                now.time_s,
+                EventKind::LinkRegained,
+                "autopilot heartbeat received",
+            );
         }
         self.link_was_ok = now.link_ok;
     }
@@ -515,9 +522,8 @@ fn spawn_vision(
                 });
             }
             let due = publish.overlay_hz > 0.0
-                && last_overlay.is_none_or(|l| {
-                    time_s - l >= 1.0 / publish.overlay_hz - 1e-6 || time_s < l
-                });
+                && last_overlay
+                    .is_none_or(|l| time_s - l >= 1.0 / publish.overlay_hz - 1e-6 || time_s < l);
             if let (true, Some(p)) = (due, overlay.as_ref()) {
                 last_overlay = Some(time_s);
                 if let Some((jpeg, ow, oh)) =

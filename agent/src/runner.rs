@@ -692,7 +692,11 @@ impl Runner {
                 "decision for {} but {} is pending: ignored",
                 d.proposal_id, p.proposal.id
             );
-            self.event(EventKind::DecisionReceived, msg, Some(d.proposal_id.clone()));
+            self.event(
+                EventKind::DecisionReceived,
+                msg,
+                Some(d.proposal_id.clone()),
+            );
             return;
         }
         let p = self.pending.take().expect("checked");
@@ -738,7 +742,10 @@ impl Runner {
         );
         // The in-row loop's carried shift was measured against the old
         // line: keep the physical line the same.
-        if let Some((i, _)) = self.current_row().or(Some((self.rows_done.min(self.rows.len().saturating_sub(1)), String::new()))) {
+        if let Some((i, _)) = self.current_row().or(Some((
+            self.rows_done.min(self.rows.len().saturating_sub(1)),
+            String::new(),
+        ))) {
             let before = self.row_line(i);
             self.applied = Some(c);
             let after = self.row_line(i);
@@ -774,9 +781,8 @@ impl Runner {
         // The across-row sigma: only that component is observable from the
         // rows' lateral offsets (parallel rows), see docs/guidance.md.
         let (s, c) = course.sin_cos();
-        let sigma_across = (s * s * est.sigma_north_m.powi(2) + c * c * est.sigma_east_m.powi(2)
-            - 0.0)
-            .sqrt();
+        let sigma_across =
+            (s * s * est.sigma_north_m.powi(2) + c * c * est.sigma_east_m.powi(2) - 0.0).sqrt();
         if sigma_across > cc.max_sigma_m || est.sigma_rotation_deg > cc.max_sigma_deg {
             return None;
         }
@@ -796,7 +802,11 @@ impl Runner {
         let magnitude = est.magnitude_m(&points);
         let needs_approval = cc.mode == CorrectionMode::Approval && magnitude > cc.auto_limit_m;
         self.proposals_made += 1;
-        let mission_id = self.mission.as_ref().map(|m| m.id.clone()).unwrap_or_default();
+        let mission_id = self
+            .mission
+            .as_ref()
+            .map(|m| m.id.clone())
+            .unwrap_or_default();
         let proposal = Proposal {
             v: Proposal::VERSION,
             id: format!("{mission_id}-p{}", self.proposals_made),
@@ -899,7 +909,10 @@ impl Runner {
             let offboard = self.now.mode == Some(FlightMode::Offboard);
             if self.phase.commands() && !offboard && !in_grace {
                 let p = self.phase.clone();
-                let mode = self.now.mode.map_or("unknown".to_string(), |m| format!("{m:?}"));
+                let mode = self
+                    .now
+                    .mode
+                    .map_or("unknown".to_string(), |m| format!("{m:?}"));
                 self.suspend(p, &format!("the autopilot switched to {mode}"));
                 return out;
             }
@@ -921,7 +934,8 @@ impl Runner {
                     out.actions.push(Action::SetMode(FlightMode::Offboard));
                     out.actions.push(Action::Arm);
                     if self.now.ardupilot {
-                        out.actions.push(Action::Takeoff(-(self.transit_down - hold[2])));
+                        out.actions
+                            .push(Action::Takeoff(-(self.transit_down - hold[2])));
                     }
                     self.phase = Phase::Arming {
                         since_s,
@@ -931,7 +945,11 @@ impl Runner {
                 if self.now.armed && self.now.mode == Some(FlightMode::Offboard) {
                     self.set_phase(Phase::TakingOff);
                 }
-                let down = if self.now.armed { self.transit_down } else { hold[2] };
+                let down = if self.now.armed {
+                    self.transit_down
+                } else {
+                    hold[2]
+                };
                 Some(([hold[0], hold[1], down], self.now.yaw_rad))
             }
             Phase::TakingOff => {
@@ -964,7 +982,11 @@ impl Runner {
                             Some(id),
                         );
                     } else {
-                        self.event(EventKind::LineFound, format!("row {id}: row seen again"), Some(id));
+                        self.event(
+                            EventKind::LineFound,
+                            format!("row {id}: row seen again"),
+                            Some(id),
+                        );
                     }
                 }
                 if s.finished {
@@ -978,7 +1000,10 @@ impl Runner {
                     if row + 1 < self.rows.len() {
                         self.set_phase(Phase::Transit { row: row + 1 });
                     } else {
-                        let end = self.mission.as_ref().map_or(EndAction::Rtl, |m| m.end_action);
+                        let end = self
+                            .mission
+                            .as_ref()
+                            .map_or(EndAction::Rtl, |m| m.end_action);
                         match end {
                             EndAction::Rtl => {
                                 self.set_phase(Phase::Returning);
@@ -1000,8 +1025,7 @@ impl Runner {
             } => match resuming_since {
                 None => None,
                 Some(since) => {
-                    if t - since >= PRESTREAM_S && self.offboard_asked_s.is_none_or(|a| a < since)
-                    {
+                    if t - since >= PRESTREAM_S && self.offboard_asked_s.is_none_or(|a| a < since) {
                         out.actions.push(Action::SetMode(FlightMode::Offboard));
                         self.offboard_asked_s = Some(t);
                     }

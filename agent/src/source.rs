@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use image::{DynamicImage, GrayImage, RgbImage};
-use rowpilot_bus::zenoh::handlers::RingChannelHandler;
+use rowpilot_bus::zenoh::handlers::{RingChannel, RingChannelHandler};
 use rowpilot_bus::zenoh::pubsub::Subscriber;
 use rowpilot_bus::zenoh::sample::Sample;
 use rowpilot_bus::zenoh::{Session, Wait};
@@ -146,7 +146,7 @@ impl ZenohSource {
     pub fn new(session: &Session, vehicle: &VehicleId) -> Result<Self, SourceError> {
         let sub = session
             .declare_subscriber(vehicle.key(Topic::Camera))
-            .with(RingChannelHandler::new(ZENOH_QUEUE))
+            .with(RingChannel::new(ZENOH_QUEUE))
             .wait()
             .map_err(|e| SourceError::Bus(e.to_string()))?;
         Ok(Self {
@@ -359,7 +359,11 @@ fn read_timestamps(csv: &Path, files: &[PathBuf]) -> Result<Vec<f64>, SourceErro
             ))
         })?;
         if !t.is_finite() {
-            return Err(bad(format!("{} line {}: time not finite", csv.display(), i + 1)));
+            return Err(bad(format!(
+                "{} line {}: time not finite",
+                csv.display(),
+                i + 1
+            )));
         }
         let base = Path::new(name.trim())
             .file_name()
@@ -370,9 +374,9 @@ fn read_timestamps(csv: &Path, files: &[PathBuf]) -> Result<Vec<f64>, SourceErro
     let mut times = Vec::with_capacity(files.len());
     for f in files {
         let name = f.file_name().unwrap_or_default().to_string_lossy();
-        let t = *by_name.get(name.as_ref()).ok_or_else(|| {
-            bad(format!("{} has no time for {name}", csv.display()))
-        })?;
+        let t = *by_name
+            .get(name.as_ref())
+            .ok_or_else(|| bad(format!("{} has no time for {name}", csv.display())))?;
         if let Some(&prev) = times.last() {
             if t <= prev {
                 return Err(bad(format!(
@@ -519,7 +523,12 @@ mod tests {
         let pattern = dir.path().join("f*.png");
         let mut s = FileSource::new(&pattern, 100.0, None, true).unwrap();
         let t: Vec<f64> = (0..4)
-            .map(|_| s.next_frame(Duration::from_secs(1)).unwrap().unwrap().time_s)
+            .map(|_| {
+                s.next_frame(Duration::from_secs(1))
+                    .unwrap()
+                    .unwrap()
+                    .time_s
+            })
             .collect();
         assert_eq!(t, vec![0.0, 0.01, 0.02, 0.03]);
     }
@@ -527,7 +536,9 @@ mod tests {
     #[test]
     fn bad_file_sources_name_the_field() {
         let dir = tempfile::tempdir().unwrap();
-        let e = FileSource::new(dir.path(), 10.0, None, false).err().unwrap();
+        let e = FileSource::new(dir.path(), 10.0, None, false)
+            .err()
+            .unwrap();
         assert!(e.to_string().contains("camera.source.path"), "{e}");
         write_png(dir.path(), "a.png");
         let e = FileSource::new(dir.path(), 0.0, None, false).err().unwrap();

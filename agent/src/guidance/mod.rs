@@ -1,0 +1,39 @@
+//! Guidance: the pure maths of the vision loop (seed thesis, chapter 3), no
+//! I/O and no clock. Every time it uses comes from message timestamps, so the
+//! loop is the same at 1x and 10x simulation speed.
+//!
+//! - [`observe`]: a detected mid-line (pixels) -> the row's centre line in
+//!   metres relative to the vehicle, in NED, with roll and pitch compensated
+//!   (seed 3.2.3, 3.2.4).
+//! - [`compensator`]: the PI in the set-point path, with saturation,
+//!   back-calculation anti-windup and a rate limit (seed 3.3, 4.4).
+//! - [`row`]: following one row: gating of sightings, the compensator on
+//!   the vision cross-track, the carrot set-point and line-lost handling.
+//! - [`map_fit`]: the plant-level map correction (translation + rotation)
+//!   from the lateral offsets seen on every row flown.
+//!
+//! The theory, the frames and the tuning are in docs/guidance.md.
+
+pub mod compensator;
+pub mod map_fit;
+pub mod observe;
+pub mod row;
+
+pub use compensator::{Pi, PiConfig};
+pub use map_fit::{MapCorrection, MapFit, MapObservation};
+pub use observe::{sight_row, sight_row_small_angle, Attitude, RowSighting};
+pub use row::{GuidanceConfig, RejectReason, RowGuidance, RowSetpoint, SightingUse};
+
+use thiserror::Error;
+
+/// A guidance configuration refused; the field is named as it is written in
+/// the configuration file, `guidance.<field>`.
+#[derive(Debug, Error, PartialEq)]
+pub enum GuidanceError {
+    #[error("{field} must be {what}, got {value}")]
+    OutOfRange {
+        field: String,
+        what: &'static str,
+        value: f64,
+    },
+}

@@ -1,0 +1,908 @@
+//! Following one row: from sightings of the row's centre line to the
+//! position and yaw set-points streamed to the autopilot.
+//!
+//! [`RowGuidance`] owns everything that lives for one row: the map's row line
+//! (in the autopilot's local NED frame), the PI compensator on the lateral
+//! correction, the gating of sightings (confidence, direction, jumps to a
+//! neighbouring row), the filtered observed direction, and the line-lost
+//! clock. It never reads a clock: every time is a message timestamp.
+//!
+//! The law (docs/guidance.md, "Row following"; seed 1.2 and 3.3): the
+//! set-point line is the map row line shifted laterally by the correction
+//! `c`. Vision gives `d`, the vehicle's cross-track to the TRUE row (positive
+//! right of the flight direction), at the frame time; the compensator is
+//! driven by `e = -d`, so its integral settles where `d = 0`, i.e. where `c`
+//! equals the true row's offset from the map plus the GNSS bias across the
+//! row. The set-point is a carrot on that line `speed * lookahead_s` ahead of
+//! the vehicle's along-track projection.
+
+use rowpilot_core::protocol::CompensatorState;
+use serde::{Deserialize, Serialize};
+
+use super::compensator::{Pi, PiConfig};
+use super::observe::RowSighting;
+use super::GuidanceError;
+
+/// Tuning of the row-following loop. In a configuration file every field,
+/// the PI's included, sits flat in the `[guidance]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "GuidanceToml", into = "GuidanceToml")]
+pub struct GuidanceConfig {
+    pub pi: PiConfig,
+    /// Carrot distance = speed * lookahead_s (at least 1 m), seconds.
+    pub lookahead_s: f64,
+    /// No accepted sighting for this long (message time) => line lost, s.
+    pub line_lost_s: f64,
+    /// Detections below this confidence are ignored (0..1).
+    pub min_confidence: f64,
+    /// Align the yaw set-point with the observed row direction (filtered).
+    pub heading_from_vision: bool,
+    /// Bandwidth of the first-order filter on the observed direction, 1/s.
+    pub heading_gain: f64,
+    /// A sighting whose direction differs from the map row's by more than
+    /// this is rejected as a wrong row, degrees.
+    pub max_heading_offset_deg: f64,
+    /// A sighting whose cross-track jumps more than this from the filtered
+    /// one is rejected (a neighbouring row), metres.
+    pub max_sighting_jump_m: f64,
+}
+
+impl Default for GuidanceConfig {
+    fn default() -> Self {
+        Self {
+            pi: PiConfig::default(),
+            lookahead_s: 1.0,
+            line_lost_s: 1.0,
+            min_confidence: 0.4,
+            heading_from_vision: true,
+            heading_gain: 0.5,
+            max_heading_offset_deg: 10.0,
+            max_sighting_jump_m: 2.5,
+        }
+    }
+}
+
+/// The flat file form of [`GuidanceConfig`] (serde's `flatten` cannot be
+/// combined with `deny_unknown_fields`, so the flattening is done by hand).
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct GuidanceToml {
+    kp: f64,
+    ki: f64,
+    kaw: f64,
+    max_correction_m: f64,
+    max_rate_m_s: f64,
+    lookahead_s: f64,
+    line_lost_s: f64,
+    min_confidence: f64,
+    heading_from_vision: bool,
+    heading_gain: f64,
+    max_heading_offset_deg: f64,
+    max_sighting_jump_m: f64,
+}
+
+impl Default for GuidanceToml {
+    fn default() -> Self {
+        GuidanceConfig::default().into()
+    }
+}
+
+impl From<GuidanceToml> for GuidanceConfig {
+    fn from(t: GuidanceToml) -> Self {
+        Self {
+            pi: PiConfig {
+                kp: t.kp,
+                ki: t.ki,
+                kaw: t.kaw,
+                max_correction_m: t.max_correction_m,
+                max_rate_m_s: t.max_rate_m_s,
+            },
+            lookahead_s: t.lookahead_s,
+            line_lost_s: t.line_lost_s,
+            min_confidence: t.min_confidence,
+            heading_from_vision: t.heading_from_vision,
+            heading_gain: t.heading_gain,
+            max_heading_offset_deg: t.max_heading_offset_deg,
+            max_sighting_jump_m: t.max_sighting_jump_m,
+        }
+    }
+}
+
+impl From<GuidanceConfig> for GuidanceToml {
+    fn from(c: GuidanceConfig) -> Self {
+        Self {
+            kp: c.pi.kp,
+            ki: c.pi.ki,
+            kaw: c.pi.kaw,
+            max_correction_m: c.pi.max_correction_m,
+            max_rate_m_s: c.pi.max_rate_m_s,
+            lookahead_s: c.lookahead_s,
+            line_lost_s: c.line_lost_s,
+            min_confidence: c.min_confidence,
+            heading_from_vision: c.heading_from_vision,
+            heading_gain: c.heading_gain,
+            max_heading_offset_deg: c.max_heading_offset_deg,
+            max_sighting_jump_m: c.max_sighting_jump_m,
+        }
+    }
+}
+
+impl GuidanceConfig {
+    /// Check every field; the error names it as `guidance.<field>`.
+    pub fn validate(&self) -> Result<(), GuidanceError> {
+        self.pi.validate()?;
+        let check = |field: &'static str, v: f64, ok: bool, what: &'static str| {
+            if v.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(GuidanceError::OutOfRange {
+                    field: format!("guidance.{field}"),
+                    what,
+                    value: v,
+                })
+            }
+        };
+        let c = self;
+        check(
+            "lookahead_s",
+            c.lookahead_s,
+            c.lookahead_s > 0.0 && c.lookahead_s <= 30.0,
+            "above 0 and at most 30 s",
+        )?;
+        check(
+            "line_lost_s",
+            c.line_lost_s,
+            c.line_lost_s > 0.0 && c.line_lost_s <= 60.0,
+            "above 0 and at most 60 s",
+        )?;
+        check(
+            "min_confidence",
+            c.min_confidence,
+            (0.0..=1.0).contains(&c.min_confidence),
+            "between 0 and 1",
+        )?;
+        check(
+            "heading_gain",
+            c.heading_gain,
+            c.heading_gain > 0.0 && c.heading_gain <= 100.0,
+            "above 0 and at most 100 1/s",
+        )?;
+        check(
+            "max_heading_offset_deg",
+            c.max_heading_offset_deg,
+            c.max_heading_offset_deg > 0.0 && c.max_heading_offset_deg < 90.0,
+            "between 0 and 90 degrees (exclusive)",
+        )?;
+        check(
+            "max_sighting_jump_m",
+            c.max_sighting_jump_m,
+            c.max_sighting_jump_m > 0.0 && c.max_sighting_jump_m <= 100.0,
+            "above 0 and at most 100 m",
+        )?;
+        Ok(())
+    }
+}
+
+/// Why a sighting was not used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RejectReason {
+    /// A coordinate or the confidence was not finite.
+    NotFinite,
+    /// The detector's confidence was below `min_confidence`.
+    LowConfidence { confidence: f64 },
+    /// The line's direction is off the map row's by more than
+    /// `max_heading_offset_deg` (a road, a fence, a cross row).
+    WrongDirection { offset_deg: f64 },
+    /// The line is further from the filtered estimate than
+    /// `max_sighting_jump_m` (a neighbouring row).
+    Jump { jump_m: f64 },
+}
+
+/// What [`RowGuidance::on_sighting`] did with a sighting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SightingUse {
+    Accepted,
+    Rejected(RejectReason),
+}
+
+/// One set-point for the autopilot (local NED of the autopilot).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RowSetpoint {
+    /// The carrot: (north, east), metres.
+    pub ne: [f64; 2],
+    /// NED down of the set-point (negative up), metres.
+    pub down_m: f64,
+    /// Yaw set-point, radians from North clockwise, in (-pi, pi].
+    pub yaw_rad: f64,
+    /// The vehicle's along-track position from the entry, metres (negative
+    /// during the run-in).
+    pub along_m: f64,
+    /// The vehicle is past exit + run_out (within [`FINISH_TOLERANCE_M`]).
+    pub finished: bool,
+    pub line_lost: bool,
+    /// Lateral correction in force, metres, positive right of the flight
+    /// direction.
+    pub correction_m: f64,
+    /// The carrot's along-track position from the entry, metres.
+    pub carrot_along_m: f64,
+    /// Velocity feed-forward along the row, (north, east) m/s: `speed`
+    /// along the flight direction, ramping to zero over the last carrot
+    /// distance before exit + run_out. The runner may send it or not.
+    pub velocity_ne: [f64; 2],
+}
+
+/// The vehicle counts as past exit + run_out within this distance of it: a
+/// position loop approaches a fixed set-point only asymptotically.
+pub const FINISH_TOLERANCE_M: f64 = 0.5;
+
+/// Bandwidth of the first-order filter on the observed row offset used to
+/// gate jumps, 1/s: a few frames, enough to smooth detector noise while
+/// following the slow drift of the offset along a rotated row.
+const OFFSET_FILTER_GAIN: f64 = 2.0;
+
+/// Row following: see the module docs.
+#[derive(Debug, Clone)]
+pub struct RowGuidance {
+    cfg: GuidanceConfig,
+    entry: [f64; 2],
+    /// Unit vector along the flight direction and its right normal.
+    along: [f64; 2],
+    right: [f64; 2],
+    length_m: f64,
+    course_rad: f64,
+    down_m: f64,
+    speed_m_s: f64,
+    run_in_m: f64,
+    run_out_m: f64,
+    pi: Pi,
+    /// Time the line-lost clock starts from: the latest accepted sighting,
+    /// or the first message seen.
+    clock_from: Option<f64>,
+    last_accepted: Option<f64>,
+    line_lost: bool,
+    cross_track: Option<f64>,
+    observed_offset: Option<f64>,
+    offset_filtered: Option<f64>,
+    heading_filtered: Option<f64>,
+    last_direction: Option<f64>,
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let (s, c) = a.sin_cos();
+    s.atan2(c)
+}
+
+/// Wrap a line's direction difference into (-pi/2, pi/2]: a line has no
+/// sense.
+fn wrap_half_pi(a: f64) -> f64 {
+    let mut a = wrap_pi(a);
+    if a > std::f64::consts::FRAC_PI_2 {
+        a -= std::f64::consts::PI;
+    } else if a <= -std::f64::consts::FRAC_PI_2 {
+        a += std::f64::consts::PI;
+    }
+    a
+}
+
+impl RowGuidance {
+    /// `entry`/`exit`: the row line in the autopilot's local NED frame
+    /// (north, east), as the map has it (plus any plant-level correction the
+    /// runner applied); `down_m`: the NED down of the set-point (negative
+    /// up); `speed_m_s`; `run_in_m`/`run_out_m`: flown before entry / after
+    /// exit along the line; `initial_correction_m`: carried over from the
+    /// previous row (bumpless start of the compensator).
+    ///
+    /// The configuration is used as given: validate it first
+    /// ([`GuidanceConfig::validate`]). Entry and exit must differ.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        cfg: &GuidanceConfig,
+        entry: [f64; 2],
+        exit: [f64; 2],
+        down_m: f64,
+        speed_m_s: f64,
+        run_in_m: f64,
+        run_out_m: f64,
+        initial_correction_m: f64,
+    ) -> RowGuidance {
+        let (dn, de) = (exit[0] - entry[0], exit[1] - entry[1]);
+        let length_m = dn.hypot(de);
+        let (un, ue) = if length_m > 1e-9 {
+            (dn / length_m, de / length_m)
+        } else {
+            (1.0, 0.0)
+        };
+        let mut pi = Pi::new(cfg.pi);
+        pi.reset_to(initial_correction_m);
+        RowGuidance {
+            cfg: *cfg,
+            entry,
+            along: [un, ue],
+            right: [-ue, un],
+            length_m,
+            course_rad: ue.atan2(un),
+            down_m,
+            speed_m_s: speed_m_s.max(0.0),
+            run_in_m: run_in_m.max(0.0),
+            run_out_m: run_out_m.max(0.0),
+            pi,
+            clock_from: None,
+            last_accepted: None,
+            line_lost: false,
+            cross_track: None,
+            observed_offset: None,
+            offset_filtered: None,
+            heading_filtered: None,
+            last_direction: None,
+        }
+    }
+
+    fn along_of(&self, p: [f64; 2]) -> f64 {
+        (p[0] - self.entry[0]) * self.along[0] + (p[1] - self.entry[1]) * self.along[1]
+    }
+
+    fn right_of(&self, p: [f64; 2]) -> f64 {
+        (p[0] - self.entry[0]) * self.right[0] + (p[1] - self.entry[1]) * self.right[1]
+    }
+
+    /// Advance the line-lost clock to `time_s`.
+    fn tick(&mut self, time_s: f64) {
+        let from = *self.clock_from.get_or_insert(time_s);
+        if !self.line_lost && time_s - from > self.cfg.line_lost_s {
+            self.line_lost = true;
+            self.pi.freeze(true);
+        }
+    }
+
+    /// A sighting of the row from the frame taken at `time_s`, with
+    /// `vehicle_ne` the autopilot's estimated position at that time.
+    pub fn on_sighting(
+        &mut self,
+        time_s: f64,
+        vehicle_ne: [f64; 2],
+        s: &RowSighting,
+        confidence: f64,
+    ) -> SightingUse {
+        use RejectReason::*;
+        let finite = [
+            time_s,
+            vehicle_ne[0],
+            vehicle_ne[1],
+            s.right_m,
+            s.direction_rad,
+            s.nearest_ne[0],
+            s.nearest_ne[1],
+            confidence,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        if !finite {
+            return SightingUse::Rejected(NotFinite);
+        }
+        self.tick(time_s);
+        if confidence < self.cfg.min_confidence {
+            return SightingUse::Rejected(LowConfidence { confidence });
+        }
+        let dpsi = wrap_half_pi(s.direction_rad - self.course_rad);
+        if dpsi.abs() > self.cfg.max_heading_offset_deg.to_radians() {
+            return SightingUse::Rejected(WrongDirection {
+                offset_deg: dpsi.to_degrees(),
+            });
+        }
+        // The observed line, its sense along the flight direction.
+        let dir = self.course_rad + dpsi;
+        let (u, r) = ([dir.cos(), dir.sin()], [-dir.sin(), dir.cos()]);
+        let p = [
+            vehicle_ne[0] + s.nearest_ne[0],
+            vehicle_ne[1] + s.nearest_ne[1],
+        ];
+        // Vehicle's cross-track to the true line, right of the flight
+        // direction: the line's nearest point is on the vehicle's left when
+        // the vehicle is right of it.
+        let d = -(s.nearest_ne[0] * r[0] + s.nearest_ne[1] * r[1]);
+        // The true line's lateral offset from the map line, at the vehicle's
+        // along-track position (where the set-point acts).
+        let sv = self.along_of(vehicle_ne);
+        let t = (sv - self.along_of(p)) / (u[0] * self.along[0] + u[1] * self.along[1]);
+        let offset = self.right_of([p[0] + t * u[0], p[1] + t * u[1]]);
+        let was_lost = self.line_lost;
+        let dt = match self.last_accepted {
+            // After a loss, or a frame older than the last used, restart
+            // the integration step rather than integrate across the gap.
+            Some(l) if !was_lost && time_s > l => time_s - l,
+            _ => 0.0,
+        };
+        if let Some(f) = self.offset_filtered {
+            let jump = offset - f;
+            if jump.abs() > self.cfg.max_sighting_jump_m {
+                return SightingUse::Rejected(Jump { jump_m: jump });
+            }
+            let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
+            self.offset_filtered = Some(f + a * jump);
+        } else {
+            // The first sighting of the row is gated by direction and
+            // confidence only: the map may be off by more than the jump gate.
+            self.offset_filtered = Some(offset);
+        }
+        self.heading_filtered = Some(match self.heading_filtered {
+            Some(h) if dt > 0.0 => {
+                let a = 1.0 - (-self.cfg.heading_gain * dt).exp();
+                wrap_pi(h + a * wrap_pi(dir - h))
+            }
+            Some(h) => h,
+            None => dir,
+        });
+        if was_lost {
+            self.line_lost = false;
+            self.pi.freeze(false);
+        }
+        self.pi.update(-d, dt);
+        self.last_accepted = Some(time_s);
+        self.clock_from = Some(time_s);
+        self.cross_track = Some(d);
+        self.observed_offset = Some(offset);
+        self.last_direction = Some(dir);
+        SightingUse::Accepted
+    }
+
+    /// The set-point at `time_s` (vehicle time; call at the set-point rate,
+    /// e.g. 20 Hz) for the autopilot's estimated position `vehicle_ne`.
+    pub fn setpoint(&mut self, time_s: f64, vehicle_ne: [f64; 2]) -> RowSetpoint {
+        let c = self.pi.output();
+        let sv = self.along_of(vehicle_ne);
+        let sv = if sv.is_finite() { sv } else { -self.run_in_m };
+        // The line-lost clock starts with the first sighting or at the
+        // entry: during the run-in the row may not be in view yet.
+        if time_s.is_finite() && (self.clock_from.is_some() || sv >= 0.0) {
+            self.tick(time_s);
+        }
+        let end = self.length_m + self.run_out_m;
+        let carrot_dist = (self.speed_m_s * self.cfg.lookahead_s).max(1.0);
+        let carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
+        let ne = [
+            self.entry[0] + self.along[0] * carrot + self.right[0] * c,
+            self.entry[1] + self.along[1] * carrot + self.right[1] * c,
+        ];
+        let yaw = match self.heading_filtered {
+            Some(h) if self.cfg.heading_from_vision => {
+                let lim = self.cfg.max_heading_offset_deg.to_radians();
+                wrap_pi(self.course_rad + wrap_pi(h - self.course_rad).clamp(-lim, lim))
+            }
+            _ => self.course_rad,
+        };
+        let ramp = ((end - sv) / carrot_dist).clamp(0.0, 1.0);
+        let v = self.speed_m_s * ramp;
+        RowSetpoint {
+            ne,
+            down_m: self.down_m,
+            yaw_rad: yaw,
+            along_m: sv,
+            finished: sv >= end - FINISH_TOLERANCE_M,
+            line_lost: self.line_lost,
+            correction_m: c,
+            carrot_along_m: carrot,
+            velocity_ne: [self.along[0] * v, self.along[1] * v],
+        }
+    }
+
+    /// Lateral correction in force, metres, positive to the right of the
+    /// flight direction.
+    pub fn correction_m(&self) -> f64 {
+        self.pi.output()
+    }
+
+    /// Latest vision estimate of the vehicle's distance from the TRUE row
+    /// centre line, positive right of the flight direction; `None` before
+    /// the first accepted sighting and while the line is lost.
+    pub fn cross_track_m(&self) -> Option<f64> {
+        self.cross_track.filter(|_| !self.line_lost)
+    }
+
+    /// The yaw set-point in force minus the latest observed row direction,
+    /// degrees (the vehicle tracks its yaw set-point, so this is the
+    /// vehicle's heading error to the row); `None` as for
+    /// [`Self::cross_track_m`].
+    pub fn heading_error_deg(&self) -> Option<f64> {
+        let dir = self.last_direction.filter(|_| !self.line_lost)?;
+        let yaw = match self.heading_filtered {
+            Some(h) if self.cfg.heading_from_vision => {
+                let lim = self.cfg.max_heading_offset_deg.to_radians();
+                self.course_rad + wrap_pi(h - self.course_rad).clamp(-lim, lim)
+            }
+            _ => self.course_rad,
+        };
+        Some(wrap_pi(yaw - dir).to_degrees())
+    }
+
+    pub fn line_lost(&self) -> bool {
+        self.line_lost
+    }
+
+    pub fn compensator(&self) -> CompensatorState {
+        self.pi.state()
+    }
+
+    /// The true row's lateral displacement from the map row line (right of
+    /// the flight direction positive), metres, at the vehicle's along-track
+    /// position, from the latest accepted sighting: input to the plant-level
+    /// map fit. It is in the autopilot's frame, so it includes the GNSS
+    /// bias across the row.
+    pub fn observed_offset_m(&self) -> Option<f64> {
+        self.observed_offset
+    }
+
+    /// Length of the row line, entry to exit, metres.
+    pub fn length_m(&self) -> f64 {
+        self.length_m
+    }
+
+    /// Flight direction along the map row, radians from North clockwise.
+    pub fn course_rad(&self) -> f64 {
+        self.course_rad
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const K: f64 = 0.95;
+
+    /// A sighting of the line through `a` with direction `psi` from a
+    /// vehicle truly at `v`.
+    fn sighting(v: [f64; 2], a: [f64; 2], psi: f64) -> RowSighting {
+        let u = [psi.cos(), psi.sin()];
+        let s = (v[0] - a[0]) * u[0] + (v[1] - a[1]) * u[1];
+        let nearest = [a[0] + s * u[0] - v[0], a[1] + s * u[1] - v[1]];
+        RowSighting {
+            right_m: -nearest[0] * u[1] + nearest[1] * u[0],
+            direction_rad: psi,
+            nearest_ne: nearest,
+        }
+    }
+
+    struct Xorshift(u64);
+    impl Xorshift {
+        fn noise(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+    }
+
+    struct Trace {
+        /// (time, true cross-track to the true row, along, finished)
+        samples: Vec<(f64, f64, f64, bool)>,
+        carrot_ahead: bool,
+        finished_at: Option<f64>,
+        rejected: usize,
+        final_correction: f64,
+    }
+
+    /// Map row from (0, 0), heading 30 degrees, `length` m; the true row 3 m
+    /// to its right; GNSS bias 1 m (estimate = truth + bias). A first-order
+    /// position loop (x' = K (r - x) on the estimate), a 15 fps camera with
+    /// 0.1 s latency and +-5 cm uniform noise, set-points at 20 Hz.
+    fn fly(cfg: &GuidanceConfig, length: f64, bias: [f64; 2]) -> Trace {
+        let psi = 30f64.to_radians();
+        let (u, r) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
+        let exit = [u[0] * length, u[1] * length];
+        let true_a = [3.0 * r[0], 3.0 * r[1]];
+        let (run_in, run_out, speed) = (10.0, 10.0, 3.0);
+        let mut g = RowGuidance::new(cfg, [0.0, 0.0], exit, -16.0, speed, run_in, run_out, 0.0);
+        let mut est = [-run_in * u[0], -run_in * u[1]];
+        let mut sp = est;
+        let (h, mut t) = (0.005, 0.0);
+        let (mut next_frame, mut next_sp) = (0.0, 0.0);
+        let mut queue: Vec<(f64, f64, [f64; 2], RowSighting)> = Vec::new();
+        let mut rng = Xorshift(0x2545f4914f6cdd1d);
+        let mut trace = Trace {
+            samples: Vec::new(),
+            carrot_ahead: true,
+            finished_at: None,
+            rejected: 0,
+            final_correction: 0.0,
+        };
+        while t < 200.0 && trace.finished_at.is_none() {
+            let truth = [est[0] - bias[0], est[1] - bias[1]];
+            if t >= next_frame - 1e-9 {
+                let mut s = sighting(truth, true_a, psi);
+                let n = 0.05 * rng.noise();
+                s.nearest_ne = [s.nearest_ne[0] + n * r[0], s.nearest_ne[1] + n * r[1]];
+                s.right_m += n;
+                queue.push((t + 0.1, t, est, s));
+                next_frame += 1.0 / 15.0;
+            }
+            while !queue.is_empty() && queue[0].0 <= t + 1e-9 {
+                let (_, tf, e, s) = queue.remove(0);
+                if g.on_sighting(tf, e, &s, 0.9) != SightingUse::Accepted {
+                    trace.rejected += 1;
+                }
+            }
+            if t >= next_sp - 1e-9 {
+                let out = g.setpoint(t, est);
+                sp = out.ne;
+                if out.carrot_along_m <= out.along_m && out.carrot_along_m < length + run_out {
+                    trace.carrot_ahead = false;
+                }
+                if out.finished {
+                    trace.finished_at = Some(t);
+                }
+                let xt = (truth[0] - true_a[0]) * r[0] + (truth[1] - true_a[1]) * r[1];
+                trace.samples.push((t, xt, out.along_m, out.finished));
+                next_sp += 0.05;
+            }
+            est = [
+                est[0] + K * (sp[0] - est[0]) * h,
+                est[1] + K * (sp[1] - est[1]) * h,
+            ];
+            t += h;
+        }
+        trace.final_correction = g.correction_m();
+        trace
+    }
+
+    #[test]
+    fn closed_loop_settles_on_the_true_row() {
+        let bias = [0.0, 1.0];
+        let trace = fly(&GuidanceConfig::default(), 150.0, bias);
+        let settle = 12.0;
+        let worst_after = trace
+            .samples
+            .iter()
+            .filter(|s| s.0 > settle)
+            .map(|s| s.1.abs())
+            .fold(0.0, f64::max);
+        let time_in_10cm = trace
+            .samples
+            .iter()
+            .filter(|s| s.1.abs() > 0.1)
+            .map(|s| s.0)
+            .fold(0.0, f64::max);
+        eprintln!(
+            "row: |true cross-track| after {settle} s <= {worst_after:.3} m, within 10 cm from \
+             {time_in_10cm:.1} s, correction {:.3} m, finished at {:?} s",
+            trace.final_correction, trace.finished_at
+        );
+        assert!(
+            worst_after < 0.1,
+            "|true cross-track| after {settle} s: {worst_after:.3} m (within 10 cm from {time_in_10cm:.1} s)"
+        );
+        // Steady state: the correction is the map offset plus the GNSS bias
+        // across the row (3 m + 1 m * cos 30 deg).
+        let expect = 3.0 + bias[1] * 30f64.to_radians().cos();
+        assert!(
+            (trace.final_correction - expect).abs() < 0.1,
+            "correction {} vs {expect}",
+            trace.final_correction
+        );
+        assert!(trace.carrot_ahead, "the carrot fell behind the vehicle");
+        let done = trace.finished_at.expect("finished");
+        let last = trace.samples.last().unwrap();
+        assert!(last.3 && last.2 >= 150.0 + 10.0 - FINISH_TOLERANCE_M);
+        // ~170 m at ~2.85 m/s (first-order loop on a 3 m carrot).
+        assert!(done > 50.0 && done < 75.0, "finished at {done}");
+        assert_eq!(trace.rejected, 0);
+        // No finish before the exit + run-out.
+        assert!(trace.samples.iter().all(|s| !s.3 || s.2 >= 159.5));
+    }
+
+    fn steady_row() -> (RowGuidance, f64) {
+        let cfg = GuidanceConfig::default();
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0);
+        // The true row 2 m east of the map row (to the right going north),
+        // the vehicle on the map row.
+        let mut t = 0.0;
+        for k in 0..60 {
+            t = k as f64 / 15.0;
+            let v = [3.0 * t, 0.0];
+            let s = sighting(v, [0.0, 2.0], 0.0);
+            assert_eq!(g.on_sighting(t, v, &s, 0.9), SightingUse::Accepted);
+            g.setpoint(t, v);
+        }
+        (g, t)
+    }
+
+    #[test]
+    fn line_lost_clock_starts_at_the_entry() {
+        let cfg = GuidanceConfig::default();
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 10.0, 5.0, 0.0);
+        for k in 0..60 {
+            assert!(!g.setpoint(k as f64 * 0.05, [-8.0, 0.0]).line_lost);
+        }
+        assert!(!g.setpoint(3.0, [0.5, 0.0]).line_lost);
+        assert!(
+            !g.setpoint(3.0 + cfg.line_lost_s - 0.01, [3.0, 0.0])
+                .line_lost
+        );
+        assert!(
+            g.setpoint(3.0 + cfg.line_lost_s + 0.01, [3.0, 0.0])
+                .line_lost
+        );
+    }
+
+    #[test]
+    fn line_lost_freezes_and_is_found_again() {
+        let (mut g, t0) = steady_row();
+        let cfg = GuidanceConfig::default();
+        assert!(!g.line_lost());
+        assert!((g.cross_track_m().unwrap() + 2.0).abs() < 1e-9);
+        assert!((g.observed_offset_m().unwrap() - 2.0).abs() < 1e-9);
+        let c = g.correction_m();
+        let i = g.compensator().i_m;
+        assert!(c > 0.5, "the correction moves towards the true row: {c}");
+        // No sighting: still tracking until line_lost_s has passed.
+        let sp = g.setpoint(t0 + cfg.line_lost_s - 0.05, [3.0 * t0, 0.0]);
+        assert!(!sp.line_lost);
+        let sp = g.setpoint(t0 + cfg.line_lost_s + 0.05, [3.0 * t0, 0.0]);
+        assert!(sp.line_lost && g.line_lost());
+        assert!(g.compensator().frozen);
+        assert!(g.cross_track_m().is_none());
+        for k in 0..40 {
+            let sp = g.setpoint(t0 + 1.1 + k as f64 * 0.05, [3.0 * t0, 0.0]);
+            assert_eq!(sp.correction_m, c);
+            assert!((sp.ne[1] - c).abs() < 1e-12, "set-point on the held line");
+        }
+        assert_eq!(g.compensator().i_m, i);
+        // A low-confidence detection does not bring it back.
+        let t1 = t0 + 3.5;
+        let v = [3.0 * t1, 0.0];
+        let s = sighting(v, [0.0, 2.0], 0.0);
+        assert!(matches!(
+            g.on_sighting(t1, v, &s, 0.1),
+            SightingUse::Rejected(RejectReason::LowConfidence { .. })
+        ));
+        assert!(g.line_lost());
+        // The next accepted one does, without integrating across the gap.
+        assert_eq!(g.on_sighting(t1, v, &s, 0.9), SightingUse::Accepted);
+        assert!(!g.line_lost() && !g.compensator().frozen);
+        assert_eq!(g.compensator().i_m, i);
+    }
+
+    #[test]
+    fn neighbour_row_and_cross_lines_are_rejected() {
+        let (mut g, t0) = steady_row();
+        let c = g.correction_m();
+        let t = t0 + 1.0 / 15.0;
+        let v = [3.0 * t, 0.0];
+        // The neighbouring row, 7.5 m further right.
+        let s = sighting(v, [0.0, 9.5], 0.0);
+        match g.on_sighting(t, v, &s, 0.95) {
+            SightingUse::Rejected(RejectReason::Jump { jump_m }) => {
+                assert!((jump_m - 7.5).abs() < 0.1, "jump {jump_m}")
+            }
+            other => panic!("neighbour row {other:?}"),
+        }
+        // A line across the row (a road).
+        let s = sighting(v, [0.0, 2.0], 40f64.to_radians());
+        assert!(matches!(
+            g.on_sighting(t, v, &s, 0.95),
+            SightingUse::Rejected(RejectReason::WrongDirection { .. })
+        ));
+        let nan = RowSighting {
+            right_m: f64::NAN,
+            ..sighting(v, [0.0, 2.0], 0.0)
+        };
+        assert_eq!(
+            g.on_sighting(t, v, &nan, 0.9),
+            SightingUse::Rejected(RejectReason::NotFinite)
+        );
+        assert_eq!(g.correction_m(), c);
+        // The same row flown the other way (direction 180 deg off) is
+        // still the row: a line has no sense.
+        let s = sighting(v, [0.0, 2.0], std::f64::consts::PI);
+        assert_eq!(g.on_sighting(t, v, &s, 0.9), SightingUse::Accepted);
+    }
+
+    #[test]
+    fn carrot_yaw_and_finish() {
+        let mut cfg = GuidanceConfig::default();
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [0.0, 50.0], -15.0, 3.0, 5.0, 8.0, 1.5);
+        // Flying east; right is south. The carried-over correction is used.
+        let sp = g.setpoint(0.0, [0.0, -20.0]);
+        assert_eq!(sp.carrot_along_m, -5.0, "clamped to entry - run_in");
+        assert!((sp.ne[0] + 1.5).abs() < 1e-12 && (sp.ne[1] + 5.0).abs() < 1e-12);
+        assert!((sp.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(sp.down_m, -15.0);
+        let sp = g.setpoint(0.1, [0.0, 20.0]);
+        assert!((sp.carrot_along_m - 23.0).abs() < 1e-12, "3 m ahead");
+        assert!((sp.velocity_ne[1] - 3.0).abs() < 1e-12);
+        let sp = g.setpoint(0.2, [0.0, 57.4]);
+        assert_eq!(sp.carrot_along_m, 58.0);
+        assert!(!sp.finished && sp.velocity_ne[1] < 1.0);
+        let sp = g.setpoint(0.3, [0.0, 57.6]);
+        assert!(sp.finished);
+        // Heading from vision: the yaw set-point follows the observed
+        // direction (2 degrees off the map's), filtered.
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [0.0, 50.0], -15.0, 3.0, 5.0, 8.0, 0.0);
+        let dir = std::f64::consts::FRAC_PI_2 + 2f64.to_radians();
+        for k in 0..150 {
+            let t = k as f64 / 15.0;
+            let v = [0.0, 3.0 * t];
+            g.on_sighting(t, v, &sighting(v, [0.0, 0.0], dir), 0.9);
+        }
+        let sp = g.setpoint(10.0, [0.0, 30.0]);
+        assert!(
+            (sp.yaw_rad - dir).abs() < 0.01f64.to_radians(),
+            "yaw {}",
+            sp.yaw_rad.to_degrees()
+        );
+        assert!(g.heading_error_deg().unwrap().abs() < 0.01);
+        cfg.heading_from_vision = false;
+        let mut g2 = RowGuidance::new(&cfg, [0.0, 0.0], [0.0, 50.0], -15.0, 3.0, 5.0, 8.0, 0.0);
+        g2.on_sighting(0.0, [0.0, 0.0], &sighting([0.0, 0.0], [0.0, 0.0], dir), 0.9);
+        assert!((g2.setpoint(0.0, [0.0, 0.0]).yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!((g2.heading_error_deg().unwrap() + 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn config_is_flat_and_checked() {
+        let c: GuidanceConfig = toml::from_str("kp = 0.5\nlookahead_s = 2.0").unwrap();
+        assert_eq!(c.pi.kp, 0.5);
+        assert_eq!(c.lookahead_s, 2.0);
+        assert_eq!(c.pi.ki, PiConfig::default().ki);
+        let err = toml::from_str::<GuidanceConfig>("look_ahead = 2.0").unwrap_err();
+        assert!(err.to_string().contains("look_ahead"), "{err}");
+        let back: GuidanceConfig =
+            toml::from_str(&toml::to_string(&GuidanceConfig::default()).unwrap()).unwrap();
+        assert_eq!(back, GuidanceConfig::default());
+        GuidanceConfig::default().validate().unwrap();
+        let d = GuidanceConfig::default();
+        let bad = [
+            (
+                GuidanceConfig {
+                    lookahead_s: 0.0,
+                    ..d
+                },
+                "guidance.lookahead_s",
+            ),
+            (
+                GuidanceConfig {
+                    line_lost_s: f64::NAN,
+                    ..d
+                },
+                "guidance.line_lost_s",
+            ),
+            (
+                GuidanceConfig {
+                    min_confidence: 1.5,
+                    ..d
+                },
+                "guidance.min_confidence",
+            ),
+            (
+                GuidanceConfig {
+                    heading_gain: -1.0,
+                    ..d
+                },
+                "guidance.heading_gain",
+            ),
+            (
+                GuidanceConfig {
+                    max_heading_offset_deg: 90.0,
+                    ..d
+                },
+                "guidance.max_heading_offset_deg",
+            ),
+            (
+                GuidanceConfig {
+                    max_sighting_jump_m: 0.0,
+                    ..d
+                },
+                "guidance.max_sighting_jump_m",
+            ),
+            (
+                GuidanceConfig {
+                    pi: PiConfig { ki: -0.1, ..d.pi },
+                    ..d
+                },
+                "guidance.ki",
+            ),
+        ];
+        for (cfg, field) in bad {
+            let msg = cfg.validate().unwrap_err().to_string();
+            assert!(msg.contains(field), "{field}: {msg}");
+        }
+    }
+}
