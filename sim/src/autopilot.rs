@@ -20,9 +20,6 @@
 //!   before takeoff) is a descend set-point that drives the collective
 //!   thrust to its minimum, below the weight; `Sitl::set_motors_enabled`
 //!   now gives a real motor cut, not yet used here;
-//! - setting `MPC_TILTMAX_AIR` or `MPC_XY_VEL_MAX` is stored and reported
-//!   but does not reach the controller yet (a STATUSTEXT says so), although
-//!   `Sitl::controller_mut().set_limits` now allows it;
 //! - MANUAL and POSCTL have no sticks to read: both hold position.
 //!
 //! AUTO.MISSION flies the mission stored by [`crate::mission`] item by item
@@ -36,6 +33,11 @@
 //! (PX4's `MPC_YAW_MODE` 0). MISSION_CURRENT is queued when an item starts
 //! and MISSION_ITEM_REACHED when it is reached ([`Autopilot::drain_messages`]);
 //! a mission that ends without LAND or RTL switches to Hold.
+//!
+//! Parameters: `MPC_TILTMAX_AIR` and `MPC_XY_VEL_MAX` set by PARAM_SET reach
+//! the controller (`Controller::set_limits`) at the next update, as PX4's
+//! parameter update does within a cycle; the other parameters are read
+//! where they are used.
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -415,6 +417,9 @@ pub struct Autopilot {
     armed_time_s: f64,
     consumed_mah: f64,
     pending_s: f64,
+    /// A tilt or speed limit was set and has not reached the controller yet
+    /// (`set_param` has no Sitl; `update` has).
+    limits_changed: bool,
 }
 
 impl Autopilot {
@@ -468,6 +473,7 @@ impl Autopilot {
             armed_time_s: 0.0,
             consumed_mah: 0.0,
             pending_s: 0.0,
+            limits_changed: false,
         }
     }
 
@@ -645,13 +651,32 @@ impl Autopilot {
         }
         self.params[idx].1 = value;
         if matches!(spec.name, "MPC_TILTMAX_AIR" | "MPC_XY_VEL_MAX") {
-            // Only honest answer while Sitl exposes no &mut Controller.
-            self.say(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                format!("{} stored; SITL controller limit fixed at start", spec.name),
-            );
+            self.limits_changed = true;
         }
         Ok((idx, value))
+    }
+
+    /// Hands `MPC_TILTMAX_AIR` and `MPC_XY_VEL_MAX` to the controller. The
+    /// parameter ranges lie inside what the controller accepts, so a refusal
+    /// is a bug of the tables; it is said, and the parameters go back to
+    /// what the controller flies, so they never report a limit not in force.
+    fn apply_limits(&mut self, sitl: &mut Sitl) {
+        let (tilt, vel) = (self.p("MPC_TILTMAX_AIR"), self.p("MPC_XY_VEL_MAX"));
+        if let Err(e) = sitl.controller_mut().set_limits(tilt, vel) {
+            let cp = sitl.controller().params();
+            let (tilt, vel) = (cp.tilt_max_deg as f32, cp.xy_vel_max_mps as f32);
+            for p in &mut self.params {
+                match p.0 {
+                    "MPC_TILTMAX_AIR" => p.1 = tilt,
+                    "MPC_XY_VEL_MAX" => p.1 = vel,
+                    _ => {}
+                }
+            }
+            self.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                format!("tilt/speed limits refused by the controller: {e}"),
+            );
+        }
     }
 
     /// Records one SET_POSITION_TARGET_LOCAL_NED (in MAV_FRAME_LOCAL_NED)
@@ -932,6 +957,9 @@ impl Autopilot {
 
     /// Detectors, transitions and the set-point for the next period.
     pub fn update(&mut self, sitl: &mut Sitl) {
+        if std::mem::take(&mut self.limits_changed) {
+            self.apply_limits(sitl);
+        }
         let now = sitl.time_s();
         self.prune_offboard(now);
         if fix_fresh(sitl) {
@@ -1548,6 +1576,56 @@ mod tests {
         assert!(err < 0.5, "offboard position error {err}");
     }
 
+    /// Flies a 30 m offboard jump north from a 10 m hover with the tilt
+    /// and speed parameters set first; (peak tilt [deg], peak horizontal
+    /// speed [m/s]) of the true vehicle, and what the controller flies with.
+    fn jump_with_limits(tilt_deg: Option<f32>, vel_mps: Option<f32>) -> (f64, f64, f64, f64) {
+        let (mut ap, mut sitl) = armed_in_air(10.0);
+        if let Some(t) = tilt_deg {
+            ap.set_param("MPC_TILTMAX_AIR", t).unwrap();
+        }
+        if let Some(v) = vel_mps {
+            ap.set_param("MPC_XY_VEL_MAX", v).unwrap();
+        }
+        let start = sitl.estimate().position_ned_m;
+        let target = start + Vector3::new(30.0, 0.0, 0.0);
+        for _ in 0..20 {
+            ap.offboard_setpoint(&sitl, OffboardTarget::position(start));
+            ap.step(&mut sitl, 0.05);
+        }
+        assert_eq!(
+            ap.set_mode(&sitl, FlightMode::Offboard),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let (mut tilt, mut speed) = (0.0f64, 0.0f64);
+        for _ in 0..400 {
+            ap.offboard_setpoint(&sitl, OffboardTarget::position(target));
+            ap.step(&mut sitl, 0.05);
+            let s = sitl.state();
+            let z = s.attitude * Vector3::z();
+            tilt = tilt.max(z.z.clamp(-1.0, 1.0).acos().to_degrees());
+            speed = speed.max(s.velocity_ned_mps.xy().norm());
+        }
+        let cp = sitl.controller().params();
+        (tilt, speed, cp.tilt_max_deg, cp.xy_vel_max_mps)
+    }
+
+    #[test]
+    fn tilt_and_speed_parameters_reach_the_controller() {
+        let (tilt, speed, c_tilt, c_vel) = jump_with_limits(None, None);
+        assert_eq!((c_tilt, c_vel), (35.0, 12.0));
+        assert!(tilt > 30.0, "default: peak tilt {tilt:.2} deg");
+        let (tilt, speed_15, c_tilt, _) = jump_with_limits(Some(15.0), None);
+        assert_eq!(c_tilt, 15.0);
+        assert!(tilt <= 15.5, "MPC_TILTMAX_AIR 15: peak tilt {tilt:.2} deg");
+        let (_, slow, _, c_vel) = jump_with_limits(None, Some(3.0));
+        assert_eq!(c_vel, 3.0);
+        assert!(
+            slow <= 3.3 && slow < speed,
+            "MPC_XY_VEL_MAX 3: peak speed {slow:.2} m/s (default {speed:.2}, tilt 15: {speed_15:.2})"
+        );
+    }
+
     #[test]
     fn losing_the_stream_falls_back_to_hold_after_com_of_loss_t_not_before() {
         let (mut ap, mut sitl) = armed_in_air(10.0);
@@ -1859,7 +1937,7 @@ mod tests {
         assert!(ap.set_param("COM_OF_LOSS_T", -1.0).is_err());
         assert_eq!(ap.set_param("COM_OF_LOSS_T", 2.0), Ok((0, 2.0)));
         ap.set_param("MPC_TILTMAX_AIR", 20.0).unwrap();
-        assert!(ap.drain_status_texts()[0].text.contains("fixed"));
+        assert!(ap.drain_status_texts().is_empty());
         let p = [32.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0];
         assert_eq!(
             ap.command(&sitl, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p),
