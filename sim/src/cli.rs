@@ -7,7 +7,8 @@
 //! paced at `--speed` times real time, until Ctrl-C or `--duration-s` of sim
 //! time. Its loop is [`MavlinkLink::run`]'s (service the links, step the
 //! autopilot by [`LOOP_STEP_S`], pace) with the truth log sampled in between,
-//! which `run` has no hook for.
+//! which `run` has no hook for, and the Zenoh feed ([`SimFeed`]: camera
+//! frames and truth) observing every pass.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -18,9 +19,13 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
+use rowpilot_bus::BusConfig;
+use rowpilot_core::protocol::VehicleId;
+
 use crate::autopilot::Autopilot;
+use crate::feed::{FeedConfig, FeedReport, SimFeed, DEFAULT_VEHICLE};
 use crate::mavlink_link::{Endpoint, LinkConfig, MavlinkLink, LOOP_STEP_S};
-use crate::scenario::{Scenario, ScenarioError};
+use crate::scenario::{CameraFormat, Scenario, ScenarioError};
 use crate::sitl::{Pacer, Sitl};
 use crate::testset::{self, MAX_COUNT};
 use crate::truth::TruthLog;
@@ -32,6 +37,10 @@ pub const MAX_SPEED: f64 = 100.0;
 
 /// Rate of the truth log's lines, in sim time [Hz].
 pub const TRUTH_LOG_RATE_HZ: f64 = 10.0;
+
+/// Where the SITL's Zenoh peer listens when no `--zenoh-listen` is given:
+/// the agent's and the ground station's default `connect`.
+pub const DEFAULT_ZENOH_LISTEN: &str = "tcp/127.0.0.1:7447";
 
 /// Tolerance on sim-time comparisons (sums of controller periods).
 const TIME_EPS_S: f64 = 1e-9;
@@ -53,7 +62,8 @@ pub enum Command {
     RenderSet(RenderSetArgs),
     /// Fly the SITL vehicle of a scenario, served over MAVLink/UDP like PX4
     /// SITL, until Ctrl-C or --duration-s.
-    Run(RunArgs),
+    // Boxed: the run's flags are most of the enum's size.
+    Run(Box<RunArgs>),
 }
 
 #[derive(Debug, Args)]
@@ -113,6 +123,25 @@ pub struct RunArgs {
         allow_negative_numbers = true
     )]
     pub duration_s: Option<f64>,
+    /// Vehicle id in the Zenoh keys: frames go out on
+    /// rowpilot/<ID>/camera (letters, digits, '-', '_'; not "sim").
+    #[arg(long, value_name = "ID", default_value = DEFAULT_VEHICLE, value_parser = parse_vehicle)]
+    pub vehicle: VehicleId,
+    /// Zenoh endpoint to listen on, tcp/<host>:<port>; repeatable.
+    /// Default: tcp/127.0.0.1:7447.
+    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh endpoint (peer or router) to connect to, tcp/<host>:<port>;
+    /// repeatable.
+    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
+    pub zenoh_connect: Vec<String>,
+    /// Publish no camera frames (the truth still goes out).
+    #[arg(long)]
+    pub no_camera: bool,
+    /// Pixel layout of the frames: rgb8 or gray8 (default: the scenario's
+    /// camera.format, rgb8 unless it says otherwise).
+    #[arg(long, value_enum, value_name = "FORMAT", conflicts_with = "no_camera")]
+    pub camera_format: Option<CameraFormat>,
 }
 
 fn parse_speed(s: &str) -> Result<f64, String> {
@@ -133,7 +162,57 @@ fn parse_duration(s: &str) -> Result<f64, String> {
     }
 }
 
+fn parse_vehicle(s: &str) -> Result<VehicleId, String> {
+    VehicleId::new(s).map_err(|e| e.to_string())
+}
+
+fn parse_endpoint(s: &str) -> Result<String, String> {
+    let port_ok = s
+        .rsplit_once(':')
+        .is_some_and(|(_, port)| port.parse::<u16>().is_ok());
+    BusConfig::peer(&[s], &[])
+        .validate()
+        .map_err(|_| format!("{s:?} is not a tcp/<host>:<port> endpoint"))?;
+    if port_ok {
+        Ok(s.to_string())
+    } else {
+        Err(format!("{s:?} has no port number 0..65535"))
+    }
+}
+
 impl RunArgs {
+    /// The arguments of `run --scenario <scenario>` with every other flag
+    /// at its default, for callers in code (tests, the bench) that then
+    /// change the fields they need.
+    pub fn new(scenario: impl Into<PathBuf>) -> Self {
+        let Command::Run(mut a) =
+            Cli::parse_from(["rowpilot-sim", "run", "--scenario", "-"]).command
+        else {
+            unreachable!("`run` parses as the run command")
+        };
+        a.scenario = scenario.into();
+        *a
+    }
+
+    /// The Zenoh session and what to publish, for `scenario`.
+    pub fn feed_config(&self, scenario: &Scenario) -> FeedConfig {
+        let listen = if self.zenoh_listen.is_empty() {
+            vec![DEFAULT_ZENOH_LISTEN.to_string()]
+        } else {
+            self.zenoh_listen.clone()
+        };
+        FeedConfig {
+            vehicle: self.vehicle.clone(),
+            bus: BusConfig {
+                listen,
+                connect: self.zenoh_connect.clone(),
+                ..BusConfig::default()
+            },
+            camera: !self.no_camera,
+            format: self.camera_format.unwrap_or(scenario.camera.format),
+        }
+    }
+
     /// The links asked for: PX4 SITL's with the addresses given.
     pub fn link_config(&self) -> LinkConfig {
         let default = LinkConfig::default();
@@ -170,6 +249,9 @@ pub struct RunReport {
     pub truth_lines: u64,
     /// The address the offboard link listened on.
     pub offboard_addr: SocketAddr,
+    /// What went out on Zenoh: frames (due, dropped, published, render
+    /// times) and truth messages.
+    pub feed: FeedReport,
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -212,6 +294,27 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     p.display()
                 )),
             );
+            let f = &r.feed;
+            let ms = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{v:.1}"));
+            if a.no_camera {
+                eprintln!("zenoh: no camera; {} truth messages", f.truth_published);
+            } else {
+                eprintln!(
+                    "zenoh: {} frames due, {} published, {} dropped (renderer busy); render {} ms p50, {} ms p95; {} truth messages",
+                    f.frames_due,
+                    f.frames_published,
+                    f.frames_dropped,
+                    ms(f.render_ms_p50),
+                    ms(f.render_ms_p95),
+                    f.truth_published,
+                );
+            }
+            if let Some(e) = &f.first_error {
+                eprintln!(
+                    "warning: {} zenoh puts failed, the first: {e}",
+                    f.publish_errors
+                );
+            }
             if r.real_time_factor.is_some_and(|f| f < 0.95 * a.speed) {
                 eprintln!("warning: the loop ran slower than --speed {}", a.speed);
             }
@@ -248,13 +351,25 @@ fn load_scenario(path: &std::path::Path) -> anyhow::Result<Scenario> {
 }
 
 /// The `run` subcommand without its signal handler: flies `a.scenario`
-/// served over MAVLink until `stop` is set or `a.duration_s` of sim time
-/// has run, writing the truth log if asked.
+/// served over MAVLink and publishing on Zenoh until `stop` is set or
+/// `a.duration_s` of sim time has run, writing the truth log if asked.
 pub fn run_sim(a: &RunArgs, stop: &AtomicBool) -> anyhow::Result<RunReport> {
+    run_sim_with(a, stop, |_, _| {})
+}
+
+/// [`run_sim`], with `prepare` given the Sitl and the autopilot before the
+/// first pass: how a test or the bench arms the vehicle, or changes a
+/// parameter, in process instead of over MAVLink.
+pub fn run_sim_with(
+    a: &RunArgs,
+    stop: &AtomicBool,
+    prepare: impl FnOnce(&mut Sitl, &mut Autopilot),
+) -> anyhow::Result<RunReport> {
     let scenario = load_scenario(&a.scenario)?;
     let mut sitl = Sitl::new(&scenario)
         .with_context(|| format!("cannot build the SITL of {}", a.scenario.display()))?;
     let mut autopilot = Autopilot::new(&sitl);
+    prepare(&mut sitl, &mut autopilot);
     let mut truth = a
         .truth_log
         .as_ref()
@@ -266,6 +381,8 @@ pub fn run_sim(a: &RunArgs, stop: &AtomicBool) -> anyhow::Result<RunReport> {
     let offboard_addr = link
         .offboard_local_addr()
         .context("MAVLink offboard socket")?;
+    let feed_config = a.feed_config(&scenario);
+    let mut feed = SimFeed::start(&feed_config, &scenario).context("zenoh feed")?;
     eprintln!(
         "rowpilot-sim: {} at {}x; MAVLink offboard on {offboard_addr} -> {}, {}{}",
         a.scenario.display(),
@@ -278,6 +395,32 @@ pub fn run_sim(a: &RunArgs, stop: &AtomicBool) -> anyhow::Result<RunReport> {
         a.duration_s.map_or("; Ctrl-C stops".into(), |d| format!(
             "; for {d} s of sim time"
         )),
+    );
+    eprintln!(
+        "rowpilot-sim: zenoh peer listening on {}{}; {}; truth on {} at {} Hz",
+        feed_config.bus.listen.join(", "),
+        if feed_config.bus.connect.is_empty() {
+            String::new()
+        } else {
+            format!(", connecting to {}", feed_config.bus.connect.join(", "))
+        },
+        if feed_config.camera {
+            let c = &scenario.camera;
+            format!(
+                "camera {}x{} {:?} at {} fps on {}",
+                c.width,
+                c.height,
+                feed_config.format,
+                c.fps,
+                feed_config
+                    .vehicle
+                    .key(rowpilot_core::protocol::Topic::Camera)
+            )
+        } else {
+            "no camera".into()
+        },
+        rowpilot_core::protocol::SIM_TRUTH_KEY,
+        crate::feed::TRUTH_RATE_HZ,
     );
 
     let sample_s = 1.0 / TRUTH_LOG_RATE_HZ;
@@ -302,6 +445,7 @@ pub fn run_sim(a: &RunArgs, stop: &AtomicBool) -> anyhow::Result<RunReport> {
                 }
             }
         }
+        feed.observe(&sitl);
         link.service(&sitl, &mut autopilot);
         autopilot.step(&mut sitl, LOOP_STEP_S);
         pacer.wait_until(sitl.time_s());
@@ -310,13 +454,17 @@ pub fn run_sim(a: &RunArgs, stop: &AtomicBool) -> anyhow::Result<RunReport> {
         log.flush()?;
     }
     let sim_s = sitl.time_s();
+    let wall_s = start.elapsed().as_secs_f64();
+    let real_time_factor = pacer.real_time_factor(sim_s);
+    let feed = feed.finish();
     Ok(RunReport {
         sim_s,
-        wall_s: start.elapsed().as_secs_f64(),
-        real_time_factor: pacer.real_time_factor(sim_s),
+        wall_s,
+        real_time_factor,
         slips: pacer.clock().slips(),
         truth_lines,
         offboard_addr,
+        feed,
     })
 }
 
@@ -348,6 +496,58 @@ mod tests {
     }
 
     #[test]
+    fn zenoh_defaults_and_flags() {
+        let scenario = Scenario::default();
+        let a = RunArgs::new("s.toml");
+        assert_eq!(a.scenario, PathBuf::from("s.toml"));
+        let f = a.feed_config(&scenario);
+        assert_eq!(f.vehicle.as_str(), "sitl");
+        assert_eq!(f.bus.listen, vec![DEFAULT_ZENOH_LISTEN.to_string()]);
+        assert!(f.bus.connect.is_empty());
+        assert!(f.camera);
+        assert_eq!(f.format, CameraFormat::Rgb8);
+        let Command::Run(a) = parse(&[
+            "run",
+            "--scenario",
+            "s",
+            "--vehicle",
+            "px4_1",
+            "--zenoh-listen",
+            "tcp/0.0.0.0:7500",
+            "--zenoh-listen",
+            "tcp/127.0.0.1:7501",
+            "--zenoh-connect",
+            "tcp/10.0.0.2:7447",
+            "--camera-format",
+            "gray8",
+        ])
+        .unwrap()
+        .command
+        else {
+            panic!("not run");
+        };
+        let f = a.feed_config(&scenario);
+        assert_eq!(f.vehicle.as_str(), "px4_1");
+        assert_eq!(f.bus.listen, ["tcp/0.0.0.0:7500", "tcp/127.0.0.1:7501"]);
+        assert_eq!(f.bus.connect, ["tcp/10.0.0.2:7447"]);
+        assert_eq!(f.format, CameraFormat::Gray8);
+        let Command::Run(a) = parse(&["run", "--scenario", "s", "--no-camera"])
+            .unwrap()
+            .command
+        else {
+            panic!("not run");
+        };
+        assert!(!a.feed_config(&scenario).camera);
+        // The scenario's format unless the flag says otherwise.
+        let mut gray = Scenario::default();
+        gray.camera.format = CameraFormat::Gray8;
+        assert_eq!(
+            RunArgs::new("s").feed_config(&gray).format,
+            CameraFormat::Gray8
+        );
+    }
+
+    #[test]
     fn bad_run_arguments_are_refused_by_name() {
         for (args, name) in [
             (&["--speed", "0"][..], "--speed"),
@@ -357,6 +557,18 @@ mod tests {
             (&["--duration-s", "-1"], "--duration-s"),
             (&["--mavlink-bind", "nowhere"], "--mavlink-bind"),
             (&["--no-gcs", "--gcs-remote", "127.0.0.1:1"], "--gcs-remote"),
+            (&["--vehicle", "sim"], "--vehicle"),
+            (&["--vehicle", "a/b"], "--vehicle"),
+            (&["--vehicle", ""], "--vehicle"),
+            (&["--zenoh-listen", "udp/127.0.0.1:7447"], "--zenoh-listen"),
+            (&["--zenoh-listen", "tcp/127.0.0.1:99999"], "--zenoh-listen"),
+            (&["--zenoh-connect", "tcp/localhost"], "--zenoh-connect"),
+            (&["--zenoh-connect", "127.0.0.1:7447"], "--zenoh-connect"),
+            (&["--camera-format", "jpeg"], "--camera-format"),
+            (
+                &["--no-camera", "--camera-format", "gray8"],
+                "--camera-format",
+            ),
         ] {
             let mut all = vec!["run", "--scenario", "s.toml"];
             all.extend_from_slice(args);

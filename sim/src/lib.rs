@@ -12,12 +12,14 @@
 //! error model with the position estimate the autopilot flies on is [`gnss`].
 //! [`sitl`] steps all of them together in sim time (with a real-time
 //! [`sitl::Clock`]), and [`truth`] measures the flight against the true rows.
+//! [`feed`] publishes the camera's frames and the truth over Zenoh.
 
 pub mod autopilot;
 pub mod camera;
 pub mod cli;
 pub mod control;
 pub mod dynamics;
+pub mod feed;
 pub mod gnss;
 pub mod mavlink_link;
 pub mod mission;

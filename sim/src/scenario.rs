@@ -198,6 +198,30 @@ pub struct CameraSpec {
     pub hfov_deg: f64,
     /// Frames per second.
     pub fps: f64,
+    /// Pixel layout of the published frames: `rgb8` (what the renderer
+    /// draws) or `gray8` (its luma, as a monochrome camera gives).
+    pub format: CameraFormat,
+}
+
+/// How the SITL's camera frames are laid out on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraFormat {
+    /// Three bytes per pixel: the renderer's colour image as it is.
+    #[default]
+    Rgb8,
+    /// One byte per pixel: the colour image's luma (ITU-R 601 weights).
+    Gray8,
+}
+
+impl CameraFormat {
+    /// The wire protocol's name for this layout.
+    pub fn pixel_format(self) -> rowpilot_core::protocol::PixelFormat {
+        match self {
+            CameraFormat::Rgb8 => rowpilot_core::protocol::PixelFormat::Rgb8,
+            CameraFormat::Gray8 => rowpilot_core::protocol::PixelFormat::Gray8,
+        }
+    }
 }
 
 impl Default for CameraSpec {
@@ -207,6 +231,7 @@ impl Default for CameraSpec {
             height: 480,
             hfov_deg: 60.0,
             fps: 15.0,
+            format: CameraFormat::Rgb8,
         }
     }
 }

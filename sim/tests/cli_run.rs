@@ -116,10 +116,19 @@ fn runs_five_sim_seconds_at_20x_with_a_truth_log_and_telemetry() {
         "--mavlink-remote",
         &agent_addr,
         "--no-gcs",
+        // A free port: tests run in parallel, and 7447 is the default.
+        "--zenoh-listen",
+        "tcp/127.0.0.1:0",
+        "--no-camera",
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{:?}\n{stderr}", out.status);
     eprintln!("{stderr}wall {:.2} s", wall.as_secs_f64());
+    // 5 s at 20 Hz of sim time: the truth went out on Zenoh as well.
+    assert!(
+        stderr.contains("zenoh: no camera; 100 truth messages"),
+        "{stderr}"
+    );
     // 5 s of sim time at 20x is 0.25 s; start-up and a loaded machine get
     // some slack, but not enough to hide an unpaced or stuck loop.
     assert!(wall < Duration::from_secs(15), "{wall:?}");
@@ -184,6 +193,10 @@ fn sigint_stops_it_cleanly_with_the_log_flushed() {
         "--mavlink-remote",
         &agent_addr,
         "--no-gcs",
+        // A free port: tests run in parallel, and 7447 is the default.
+        "--zenoh-listen",
+        "tcp/127.0.0.1:0",
+        "--no-camera",
     ]);
     // Until the first lines are on disk (flushed once a sim second).
     let start = Instant::now();
@@ -218,6 +231,10 @@ fn a_bad_scenario_value_is_named() {
         "--mavlink-bind",
         "127.0.0.1:0",
         "--no-gcs",
+        // A free port: tests run in parallel, and 7447 is the default.
+        "--zenoh-listen",
+        "tcp/127.0.0.1:0",
+        "--no-camera",
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
@@ -250,6 +267,10 @@ fn a_missing_scenario_file_is_named() {
         "--mavlink-bind",
         "127.0.0.1:0",
         "--no-gcs",
+        // A free port: tests run in parallel, and 7447 is the default.
+        "--zenoh-listen",
+        "tcp/127.0.0.1:0",
+        "--no-camera",
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
