@@ -1,0 +1,862 @@
+//! The HTTP API: JSON over REST under `/api` (axum 0.8).
+//!
+//! It owns the routes, the access rules (who may call what) and the
+//! mapping of every failure to a status and a JSON body
+//! `{"error": "...", "field": "..."}`. Bodies are read as bytes and parsed
+//! here, so that a malformed or oversized body gets the same JSON error as
+//! any other bad request, not axum's plain-text rejection.
+//!
+//! The store is one SQLite connection behind a mutex: requests hold it for
+//! one short query or transaction, never across an await or a password
+//! hash.
+
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, State};
+use axum::http::header::{AUTHORIZATION, CONTENT_DISPOSITION, CONTENT_TYPE, COOKIE, SET_COOKIE};
+use axum::http::request::Parts;
+use axum::http::{HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post, put};
+use axum::{Json, Router};
+use rowpilot_core::Row;
+use serde::de::DeserializeOwned;
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use crate::auth::{self, Role};
+use crate::interchange::{self, ItemList};
+use crate::planner::{self, PlanParams};
+use crate::plants::{self, ImportOptions, RegularParams};
+use crate::store::{PlantContent, Store, StoreError, UserRow};
+
+/// Largest accepted request body (uploads included), bytes.
+pub const BODY_LIMIT: usize = 10 * 1024 * 1024;
+
+#[derive(Clone)]
+pub struct AppState {
+    pub store: Arc<Mutex<Store>>,
+}
+
+impl AppState {
+    fn db(&self) -> Result<MutexGuard<'_, Store>, ApiError> {
+        // A panic while holding the lock cannot leave SQLite inconsistent
+        // (transactions roll back), so a poisoned lock is still usable.
+        Ok(self.store.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+/// An error response: status and `{"error", "field"}`.
+#[derive(Debug)]
+pub struct ApiError {
+    pub status: StatusCode,
+    pub error: String,
+    pub field: Option<String>,
+}
+
+impl ApiError {
+    pub fn new(status: StatusCode, error: impl Into<String>) -> Self {
+        Self {
+            status,
+            error: error.into(),
+            field: None,
+        }
+    }
+
+    pub fn bad(error: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, error)
+    }
+
+    pub fn field(mut self, f: impl Into<String>) -> Self {
+        self.field = Some(f.into());
+        self
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let mut body = json!({"error": self.error});
+        if let Some(f) = self.field {
+            body["field"] = json!(f);
+        }
+        (self.status, Json(body)).into_response()
+    }
+}
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        let status = match &e {
+            StoreError::NotFound { .. } => StatusCode::NOT_FOUND,
+            StoreError::Conflict(_) => StatusCode::CONFLICT,
+            _ => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<plants::ImportError> for ApiError {
+    fn from(e: plants::ImportError) -> Self {
+        // The first word before ':' of a parameter error is the field.
+        let field = match &e {
+            plants::ImportError::Format(s) => s.split(':').next().filter(|f| !f.contains(' ')),
+            _ => None,
+        }
+        .map(str::to_string);
+        let mut err = ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string());
+        err.field = field;
+        err
+    }
+}
+
+impl From<planner::PlanError> for ApiError {
+    fn from(e: planner::PlanError) -> Self {
+        match &e {
+            planner::PlanError::Param { field, .. } => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()).field(field.clone())
+            }
+            planner::PlanError::Impossible(_) => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string())
+            }
+        }
+    }
+}
+
+impl From<interchange::InterchangeError> for ApiError {
+    fn from(e: interchange::InterchangeError) -> Self {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string())
+    }
+}
+
+type ApiResult<T> = Result<T, ApiError>;
+
+/// The body, or the JSON error for an oversized or unreadable one.
+fn body(b: Result<Bytes, BytesRejection>) -> ApiResult<Bytes> {
+    b.map_err(|r| {
+        let status = r.status();
+        let msg = if status == StatusCode::PAYLOAD_TOO_LARGE {
+            format!(
+                "request body is over the {} MiB limit",
+                BODY_LIMIT / (1024 * 1024)
+            )
+        } else {
+            r.body_text()
+        };
+        ApiError::new(status, msg)
+    })
+}
+
+/// The body as JSON of `T`; the error names the field serde stopped at.
+fn parse<T: DeserializeOwned>(b: &[u8]) -> ApiResult<T> {
+    if b.is_empty() {
+        return Err(ApiError::bad("request body is empty: expected JSON"));
+    }
+    serde_json::from_slice(b).map_err(|e| {
+        let msg = e.to_string();
+        let field = msg
+            .split('`')
+            .nth(1)
+            .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
+            .map(str::to_string);
+        let mut err = ApiError::new(
+            if e.is_syntax() || e.is_eof() {
+                StatusCode::BAD_REQUEST
+            } else {
+                StatusCode::UNPROCESSABLE_ENTITY
+            },
+            format!("invalid JSON body: {msg}"),
+        );
+        err.field = field;
+        err
+    })
+}
+
+fn text(b: &[u8]) -> ApiResult<&str> {
+    std::str::from_utf8(b).map_err(|e| ApiError::bad(format!("body is not UTF-8 text: {e}")))
+}
+
+/// The caller, from the session cookie or a bearer token.
+pub struct Caller {
+    pub user: UserRow,
+    pub role: Role,
+}
+
+impl Caller {
+    fn require(&self, role: Role) -> ApiResult<()> {
+        if self.role >= role {
+            Ok(())
+        } else {
+            Err(ApiError::new(
+                StatusCode::FORBIDDEN,
+                format!(
+                    "user {} is {}: this needs the {} role",
+                    self.user.name,
+                    self.role.as_str(),
+                    role.as_str()
+                ),
+            ))
+        }
+    }
+}
+
+fn token_of(headers: &HeaderMap) -> Option<String> {
+    if let Some(v) = headers.get(AUTHORIZATION).and_then(|v| v.to_str().ok()) {
+        if let Some(t) = v.strip_prefix("Bearer ") {
+            return Some(t.trim().to_string());
+        }
+    }
+    headers
+        .get_all(COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .find_map(|kv| {
+            let (k, v) = kv.trim().split_once('=')?;
+            (k == auth::COOKIE).then(|| v.to_string())
+        })
+}
+
+impl FromRequestParts<AppState> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> ApiResult<Self> {
+        let unauth = || {
+            ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                "log in first: POST /api/login, then send the cookie or an \
+                 Authorization: Bearer token",
+            )
+        };
+        let token = token_of(&parts.headers).ok_or_else(unauth)?;
+        let user = state
+            .db()?
+            .user_by_token(&auth::token_digest(&token))?
+            .ok_or_else(unauth)?;
+        let role = Role::parse(&user.role).unwrap_or(Role::Viewer);
+        Ok(Caller { user, role })
+    }
+}
+
+pub fn router(state: AppState) -> Router {
+    Router::new()
+        .route("/api/health", get(|| async { Json(json!({"ok": true})) }))
+        .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
+        .route("/api/me", get(me))
+        .route("/api/plants", get(list_plants).post(create_plant))
+        .route("/api/plants/import", post(import_plant))
+        .route("/api/plants/{id}", get(get_plant))
+        .route("/api/plants/{id}/versions", get(plant_versions))
+        .route("/api/plants/{id}/versions/{version}", get(plant_version))
+        .route("/api/plants/{id}/geojson", get(plant_geojson))
+        .route("/api/plants/{id}/rows/{row_id}", put(edit_row))
+        .route("/api/plan", post(preview_plan))
+        .route("/api/missions", get(list_missions).post(create_mission))
+        .route("/api/missions/import", post(import_mission))
+        .route("/api/missions/{id}", get(get_mission))
+        .route("/api/missions/{id}/{format}", get(export_mission))
+        .route("/api/vehicles", get(vehicles))
+        .route("/api/flights", get(flights))
+        .route("/api/flights/{id}/track", get(track))
+        .route("/api/proposals", get(proposals))
+        .route("/api/proposals/{id}", get(proposal))
+        .route("/api/proposals/{id}/decision", post(decide))
+        .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such route under /api") })
+        .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .with_state(state)
+}
+
+// ---- access ----
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Login {
+    user: String,
+    password: String,
+}
+
+async fn login(
+    State(st): State<AppState>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<Response> {
+    let l: Login = parse(&body(b)?)?;
+    let user = st.db()?.user_by_name(&l.user)?;
+    // Hash even for an unknown user, so that timing does not tell which
+    // names exist.
+    let hash = user
+        .as_ref()
+        .map(|u| u.password_hash.clone())
+        .unwrap_or_else(|| "$argon2id$v=19$m=19456,t=2,p=1$c2FsdHNhbHQ$".to_string());
+    let password = l.password.clone();
+    let ok = tokio::task::spawn_blocking(move || auth::verify_password(&hash, &password))
+        .await
+        .unwrap_or(false);
+    let Some(user) = user.filter(|_| ok) else {
+        return Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "unknown user or wrong password",
+        ));
+    };
+    let token = auth::new_token();
+    st.db()?.add_token(
+        &auth::token_digest(&token),
+        user.id,
+        "session",
+        auth::TOKEN_TTL_S,
+    )?;
+    let cookie = format!(
+        "{}={token}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}",
+        auth::COOKIE,
+        auth::TOKEN_TTL_S
+    );
+    let mut resp = Json(json!({"token": token, "user": user.name, "role": user.role,
+                               "expires_in_s": auth::TOKEN_TTL_S}))
+    .into_response();
+    resp.headers_mut().insert(
+        SET_COOKIE,
+        HeaderValue::from_str(&cookie).expect("token is hex"),
+    );
+    Ok(resp)
+}
+
+async fn logout(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Response> {
+    if let Some(t) = token_of(&headers) {
+        st.db()?.delete_token(&auth::token_digest(&t))?;
+    }
+    let mut resp = Json(json!({"ok": true})).into_response();
+    resp.headers_mut().insert(
+        SET_COOKIE,
+        HeaderValue::from_str(&format!(
+            "{}=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0",
+            auth::COOKIE
+        ))
+        .expect("ascii"),
+    );
+    Ok(resp)
+}
+
+async fn me(c: Caller) -> Json<Value> {
+    Json(json!({"user": c.user.name, "role": c.role}))
+}
+
+// ---- plants ----
+
+async fn list_plants(_: Caller, State(st): State<AppState>) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.list_plants()?)))
+}
+
+async fn create_plant(
+    c: Caller,
+    State(st): State<AppState>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<(StatusCode, Json<Value>)> {
+    c.require(Role::Operator)?;
+    let p: RegularParams = parse(&body(b)?)?;
+    let content = plants::regular(&p)?;
+    let v = st.db()?.create_plant(
+        p.name.trim(),
+        &content,
+        &format!("regular: {} rows, heading {} deg", p.rows, p.heading_deg),
+        &c.user.name,
+    )?;
+    Ok((StatusCode::CREATED, Json(json!(v))))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ImportQuery {
+    name: Option<String>,
+    /// Add a version to this plant instead of creating a new one.
+    plant_id: Option<i64>,
+    width_m: Option<f64>,
+    panel_height_m: Option<f64>,
+    origin_alt_m: Option<f64>,
+}
+
+async fn import_plant(
+    c: Caller,
+    State(st): State<AppState>,
+    q: Result<Query<ImportQuery>, axum::extract::rejection::QueryRejection>,
+    headers: HeaderMap,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<(StatusCode, Json<Value>)> {
+    c.require(Role::Operator)?;
+    let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
+    let b = body(b)?;
+    let t = text(&b)?;
+    let opts = ImportOptions {
+        width_m: q.width_m,
+        panel_height_m: q.panel_height_m,
+        origin_alt_m: q.origin_alt_m,
+    };
+    let ct = headers
+        .get(CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let imported = if ct.contains("geo+json") || ct.contains("application/json") {
+        plants::import_geojson(t, &opts)?
+    } else if ct.contains("kml") {
+        plants::import_kml(t, &opts)?
+    } else {
+        plants::import_any(t, &opts)?
+    };
+    let name = q
+        .name
+        .or(imported.name.clone())
+        .unwrap_or_else(|| "imported plant".into());
+    let mut db = st.db()?;
+    let v = match q.plant_id {
+        Some(pid) => db.add_plant_version(pid, &imported.content, "import", &c.user.name)?,
+        None => db.create_plant(&name, &imported.content, "import", &c.user.name)?,
+    };
+    Ok((
+        StatusCode::CREATED,
+        Json(json!({"version": v, "warnings": imported.warnings})),
+    ))
+}
+
+async fn get_plant(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.latest_plant_version(id)?)))
+}
+
+async fn plant_versions(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    let vs = st.db()?.plant_versions(id)?;
+    Ok(Json(json!(vs
+        .iter()
+        .map(|v| json!({"id": v.id, "version": v.version, "note": v.note,
+                        "created_by": v.created_by, "created_at": v.created_at,
+                        "rows": v.content.rows.len()}))
+        .collect::<Vec<_>>())))
+}
+
+async fn plant_version(
+    _: Caller,
+    State(st): State<AppState>,
+    Path((id, version)): Path<(i64, i64)>,
+) -> ApiResult<Json<Value>> {
+    let vs = st.db()?.plant_versions(id)?;
+    let v = vs
+        .into_iter()
+        .find(|v| v.version == version)
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                format!("plant {id} has no version {version}"),
+            )
+        })?;
+    Ok(Json(json!(v)))
+}
+
+async fn plant_geojson(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    let v = st.db()?.latest_plant_version(id)?;
+    Ok(Json(plants::to_geojson(&v.content)))
+}
+
+/// A change to one row; what is absent stays.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RowEdit {
+    #[serde(default)]
+    start: Option<[f64; 2]>,
+    #[serde(default)]
+    end: Option<[f64; 2]>,
+    #[serde(default)]
+    width_m: Option<f64>,
+    #[serde(default)]
+    panel_height_m: Option<f64>,
+    /// Remove the row.
+    #[serde(default)]
+    delete: bool,
+    #[serde(default)]
+    note: Option<String>,
+}
+
+async fn edit_row(
+    c: Caller,
+    State(st): State<AppState>,
+    Path((id, row_id)): Path<(i64, String)>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<Json<Value>> {
+    c.require(Role::Operator)?;
+    let e: RowEdit = parse(&body(b)?)?;
+    let mut db = st.db()?;
+    let latest = db.latest_plant_version(id)?;
+    let mut content = latest.content.clone();
+    let i = content
+        .rows
+        .iter()
+        .position(|r| r.id == row_id)
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                format!("plant {id} has no row {row_id:?}"),
+            )
+        })?;
+    if e.delete {
+        content.rows.remove(i);
+    } else {
+        let r: &mut Row = &mut content.rows[i];
+        if let Some(s) = e.start {
+            r.start = s;
+        }
+        if let Some(s) = e.end {
+            r.end = s;
+        }
+        if let Some(w) = e.width_m {
+            r.width_m = w;
+        }
+        if let Some(h) = e.panel_height_m {
+            r.panel_height_m = h;
+        }
+    }
+    plants::check(&content)?;
+    let note = e.note.unwrap_or_else(|| format!("edit of row {row_id}"));
+    let v = db.add_plant_version(id, &content, &note, &c.user.name)?;
+    Ok(Json(json!(v)))
+}
+
+// ---- planning and missions ----
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlanRequest {
+    /// The plant version to plan on (its own id), or...
+    #[serde(default)]
+    plant_version_id: Option<i64>,
+    /// ...the latest version of this plant.
+    #[serde(default)]
+    plant_id: Option<i64>,
+    #[serde(default)]
+    name: Option<String>,
+    params: PlanParams,
+}
+
+fn version_for(db: &Store, r: &PlanRequest) -> ApiResult<crate::store::PlantVersion> {
+    match (r.plant_version_id, r.plant_id) {
+        (Some(v), None) => Ok(db.plant_version(v)?),
+        (None, Some(p)) => Ok(db.latest_plant_version(p)?),
+        _ => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "give exactly one of plant_version_id and plant_id",
+        )
+        .field("plant_version_id")),
+    }
+}
+
+async fn preview_plan(
+    c: Caller,
+    State(st): State<AppState>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<Json<Value>> {
+    c.require(Role::Operator)?;
+    let r: PlanRequest = parse(&body(b)?)?;
+    let v = version_for(&*st.db()?, &r)?;
+    let plan = planner::plan(&v.content, &r.params, "preview")?;
+    Ok(Json(json!({"plant_version_id": v.id, "plan": plan})))
+}
+
+async fn create_mission(
+    c: Caller,
+    State(st): State<AppState>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<(StatusCode, Json<Value>)> {
+    c.require(Role::Operator)?;
+    let r: PlanRequest = parse(&body(b)?)?;
+    let mut db = st.db()?;
+    let v = version_for(&db, &r)?;
+    // Plan once to refuse an impossible plan before anything is written;
+    // then store it under the id the store gives ("m<id>", what the agent
+    // sees). The planner is deterministic: the second plan differs from
+    // the first only by that id.
+    let checked = planner::plan(&v.content, &r.params, "m")?;
+    let params = serde_json::to_value(&r.params).map_err(|e| ApiError::bad(e.to_string()))?;
+    let name = r.name.clone().unwrap_or_else(|| "mission".into());
+    let id = db.insert_mission_with(
+        &name,
+        "planner",
+        Some(v.id),
+        Some(&params),
+        &c.user.name,
+        |id| {
+            let plan = planner::plan(&v.content, &r.params, &format!("m{id}")).unwrap_or(checked);
+            json!({"kind": "planned", "plan": plan})
+        },
+    )?;
+    let m = db.mission(id)?;
+    Ok((StatusCode::CREATED, Json(json!(m))))
+}
+
+async fn list_missions(_: Caller, State(st): State<AppState>) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.list_missions()?)))
+}
+
+async fn get_mission(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.mission(id)?)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ImportMissionQuery {
+    name: Option<String>,
+}
+
+async fn import_mission(
+    c: Caller,
+    State(st): State<AppState>,
+    q: Result<Query<ImportMissionQuery>, axum::extract::rejection::QueryRejection>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<(StatusCode, Json<Value>)> {
+    c.require(Role::Operator)?;
+    let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
+    let b = body(b)?;
+    let (list, source) = interchange::import_any(text(&b)?)?;
+    let name = q.name.unwrap_or_else(|| "imported mission".into());
+    let mut db = st.db()?;
+    let plan = json!({"kind": "imported", "items": list});
+    let id = db.insert_mission_with(&name, source, None, None, &c.user.name, |_| plan)?;
+    Ok((StatusCode::CREATED, Json(json!(db.mission(id)?))))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExportQuery {
+    /// 1-based sortie of a planned mission; default 1.
+    sortie: Option<usize>,
+}
+
+/// The item list of a stored mission (one sortie of a planned one).
+fn items_of(plan: &Value, sortie: usize) -> ApiResult<ItemList> {
+    let v = match plan.get("kind").and_then(Value::as_str) {
+        Some("imported") => plan.get("items").cloned(),
+        _ => {
+            let sorties = plan["plan"]["sorties"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default();
+            if sortie == 0 || sortie > sorties.len() {
+                return Err(ApiError::new(
+                    StatusCode::NOT_FOUND,
+                    format!(
+                        "the mission has sorties 1..={}, not {sortie}",
+                        sorties.len()
+                    ),
+                )
+                .field("sortie"));
+            }
+            sorties[sortie - 1].get("items").cloned()
+        }
+    };
+    let v = v.ok_or_else(|| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "stored mission has no items",
+        )
+    })?;
+    serde_json::from_value(v).map_err(|e| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("stored mission: {e}"),
+        )
+    })
+}
+
+async fn export_mission(
+    _: Caller,
+    State(st): State<AppState>,
+    Path((id, format)): Path<(i64, String)>,
+    q: Result<Query<ExportQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<Response> {
+    let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
+    let m = st.db()?.mission(id)?;
+    let sortie = q.sortie.unwrap_or(1);
+    let list = items_of(&m.plan, sortie)?;
+    let stem = format!("mission-{id}-{sortie}");
+    let (ct, ext, body) = match format.as_str() {
+        "plan" => (
+            "application/json",
+            "plan",
+            serde_json::to_string_pretty(&interchange::to_qgc_plan(&list)).unwrap_or_default(),
+        ),
+        "waypoints" => (
+            "text/plain; charset=utf-8",
+            "waypoints",
+            interchange::to_wpl(&list),
+        ),
+        "kml" => (
+            "application/vnd.google-earth.kml+xml",
+            "kml",
+            interchange::to_kml(&m.name, &list),
+        ),
+        "geojson" => (
+            "application/geo+json",
+            "geojson",
+            interchange::to_geojson(&list).to_string(),
+        ),
+        other => {
+            return Err(ApiError::new(
+                StatusCode::NOT_FOUND,
+                format!("unknown export format {other:?}: plan, waypoints, kml or geojson"),
+            )
+            .field("format"))
+        }
+    };
+    let mut resp = body.into_response();
+    let h = resp.headers_mut();
+    h.insert(CONTENT_TYPE, HeaderValue::from_static(ct));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{stem}.{ext}\"")) {
+        h.insert(CONTENT_DISPOSITION, v);
+    }
+    Ok(resp)
+}
+
+// ---- vehicles, flights, proposals ----
+
+async fn vehicles(_: Caller, State(st): State<AppState>) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.vehicles()?)))
+}
+
+async fn flights(_: Caller, State(st): State<AppState>) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.flights()?)))
+}
+
+async fn track(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.track(id)?)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProposalQuery {
+    status: Option<String>,
+}
+
+async fn proposals(
+    _: Caller,
+    State(st): State<AppState>,
+    q: Result<Query<ProposalQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<Json<Value>> {
+    let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
+    if let Some(s) = q.status.as_deref() {
+        if !["pending", "approved", "rejected"].contains(&s) {
+            return Err(
+                ApiError::bad(format!("status {s:?}: pending, approved or rejected"))
+                    .field("status"),
+            );
+        }
+    }
+    Ok(Json(json!(st.db()?.proposals(q.status.as_deref())?)))
+}
+
+async fn proposal(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    Ok(Json(json!(st.db()?.proposal(id)?)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DecisionBody {
+    approved: bool,
+    #[serde(default)]
+    comment: String,
+}
+
+/// The plant the proposal's mission was planned on, corrected by it.
+fn corrected_plant(
+    db: &Store,
+    proposal: &rowpilot_core::protocol::Proposal,
+) -> Option<(i64, PlantContent)> {
+    // Mission ids are "m<id>" or "m<id>-s<sortie>".
+    let id: i64 = proposal
+        .mission_id
+        .strip_prefix('m')?
+        .split('-')
+        .next()?
+        .parse()
+        .ok()?;
+    let m = db.mission(id).ok()?;
+    let v = db.plant_version(m.plant_version_id?).ok()?;
+    Some((v.plant_id, apply_correction(&v.content, proposal)))
+}
+
+/// Rotates the rows by `rotation_deg` (clockwise seen from above) about the
+/// plant's reference point, then moves them by (north, east).
+pub fn apply_correction(c: &PlantContent, p: &rowpilot_core::protocol::Proposal) -> PlantContent {
+    let (s, co) = p.rotation_deg.to_radians().sin_cos();
+    let f = |q: [f64; 2]| {
+        [
+            q[0] * co - q[1] * s + p.north_m,
+            q[0] * s + q[1] * co + p.east_m,
+        ]
+    };
+    PlantContent {
+        origin: c.origin,
+        rows: c
+            .rows
+            .iter()
+            .map(|r| Row {
+                start: f(r.start),
+                end: f(r.end),
+                ..r.clone()
+            })
+            .collect(),
+    }
+}
+
+async fn decide(
+    c: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<Json<Value>> {
+    c.require(Role::Operator)?;
+    let d: DecisionBody = parse(&body(b)?)?;
+    if d.comment.len() > 2000 {
+        return Err(ApiError::bad("comment is over 2000 characters").field("comment"));
+    }
+    let mut db = st.db()?;
+    let p = db.proposal(id)?;
+    let proposal: rowpilot_core::protocol::Proposal = serde_json::from_value(p.proposal.clone())
+        .map_err(|e| {
+            ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("stored proposal: {e}"),
+            )
+        })?;
+    let corrected = if d.approved {
+        corrected_plant(&db, &proposal)
+    } else {
+        None
+    };
+    // Stored (and synced) before this returns, and before any publishing.
+    let decision = db.decide(
+        id,
+        d.approved,
+        &d.comment,
+        &c.user.name,
+        corrected.as_ref().map(|(pid, content)| (*pid, content)),
+    )?;
+    Ok(Json(json!(decision)))
+}

@@ -1,0 +1,95 @@
+//! RowPilot ground station (`rowpilot-gcs`): the operator's side.
+//!
+//! [`run`] is the whole server; `main` only parses the command line. The
+//! modules: [`store`] (the SQLite file and its migrations), [`plants`]
+//! (GeoJSON/KML import, regular plants), [`planner`] (PV-row missions, pure
+//! and deterministic), [`interchange`] (QGroundControl `.plan`, WPL 110,
+//! KML/GeoJSON paths), [`auth`] (roles, passwords, tokens) and [`api`] (the
+//! HTTP routes).
+
+pub mod api;
+pub mod auth;
+pub mod interchange;
+pub mod planner;
+pub mod plants;
+pub mod store;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use axum::Router;
+
+/// What `rowpilot-gcs serve` runs with.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub db: PathBuf,
+    pub listen: SocketAddr,
+    /// The browser UI's built files, served at `/` when the directory exists.
+    pub web: Option<PathBuf>,
+}
+
+/// The default database file: `<data dir>/rowpilot/gcs.db`
+/// (`$XDG_DATA_HOME`, else `~/.local/share`, on Linux).
+pub fn default_db_path() -> PathBuf {
+    dirs::data_dir()
+        .unwrap_or_else(|| PathBuf::from("."))
+        .join("rowpilot")
+        .join("gcs.db")
+}
+
+/// Opens the store (creating its directory and running migrations).
+pub fn open_store(path: &std::path::Path) -> anyhow::Result<store::Store> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the database directory {}", dir.display()))?;
+    }
+    store::Store::open(path).with_context(|| format!("opening the database {}", path.display()))
+}
+
+/// The whole application: the API, and the web UI's files when present.
+pub fn app(config: &Config, store: store::Store) -> Router {
+    let api = api::router(api::AppState {
+        store: Arc::new(Mutex::new(store)),
+    });
+    match config.web.as_ref().filter(|d| d.is_dir()) {
+        Some(dir) => api.fallback_service(
+            tower_http::services::ServeDir::new(dir)
+                .fallback(tower_http::services::ServeFile::new(dir.join("index.html"))),
+        ),
+        None => api,
+    }
+}
+
+/// A server bound and running: its address and its task.
+pub struct Running {
+    pub addr: SocketAddr,
+    pub task: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+/// Binds and starts serving in the background (port 0 picks a free one).
+pub async fn start(config: Config) -> anyhow::Result<Running> {
+    let store = open_store(&config.db)?;
+    let listener = tokio::net::TcpListener::bind(config.listen)
+        .await
+        .with_context(|| format!("binding {}", config.listen))?;
+    let addr = listener.local_addr()?;
+    let app = app(&config, store);
+    let task = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async {
+                let _ = tokio::signal::ctrl_c().await;
+            })
+            .await
+    });
+    Ok(Running { addr, task })
+}
+
+/// Runs the server until Ctrl-C.
+pub async fn run(config: Config) -> anyhow::Result<()> {
+    let r = start(config).await?;
+    eprintln!("rowpilot-gcs: listening on http://{}", r.addr);
+    r.task.await.context("server task")?.context("serving")?;
+    Ok(())
+}

@@ -1,0 +1,109 @@
+//! `rowpilot-gcs`: the command line over the library's [`rowpilot_gcs::run`].
+
+use std::io::Read;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand};
+use rowpilot_gcs::auth::{self, Role};
+
+#[derive(Parser)]
+#[command(name = "rowpilot-gcs", version, about = "RowPilot ground station")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Serve the HTTP API (and the web UI).
+    Serve {
+        /// SQLite file; default <data dir>/rowpilot/gcs.db.
+        #[arg(long)]
+        db: Option<PathBuf>,
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: SocketAddr,
+        /// Built web UI to serve at / (skipped when absent).
+        #[arg(long, default_value = "web/dist")]
+        web: PathBuf,
+    },
+    /// Manage users.
+    User {
+        #[command(subcommand)]
+        cmd: UserCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum UserCmd {
+    /// Add a user; the password comes from --password or standard input.
+    Add {
+        name: String,
+        /// viewer, operator or admin.
+        #[arg(long)]
+        role: String,
+        #[arg(long, conflicts_with = "password_stdin")]
+        password: Option<String>,
+        /// Read the password from standard input (the default without
+        /// --password).
+        #[arg(long)]
+        password_stdin: bool,
+        #[arg(long)]
+        db: Option<PathBuf>,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Serve { db, listen, web } => {
+            let config = rowpilot_gcs::Config {
+                db: db.unwrap_or_else(rowpilot_gcs::default_db_path),
+                listen,
+                web: Some(web),
+            };
+            tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+                .context("starting the async runtime")?
+                .block_on(rowpilot_gcs::run(config))
+        }
+        Cmd::User {
+            cmd:
+                UserCmd::Add {
+                    name,
+                    role,
+                    password,
+                    password_stdin: _,
+                    db,
+                },
+        } => {
+            let Some(role) = Role::parse(&role) else {
+                bail!("--role {role:?}: expected viewer, operator or admin");
+            };
+            let password = match password {
+                Some(p) => p,
+                None => {
+                    let mut s = String::new();
+                    std::io::stdin()
+                        .read_to_string(&mut s)
+                        .context("reading the password from standard input")?;
+                    s.lines().next().unwrap_or("").to_string()
+                }
+            };
+            auth::check_new_user(&name, &password).map_err(anyhow::Error::msg)?;
+            let path = db.unwrap_or_else(rowpilot_gcs::default_db_path);
+            let mut store = rowpilot_gcs::open_store(&path)?;
+            store
+                .add_user(&name, role.as_str(), &auth::hash_password(&password))
+                .with_context(|| format!("adding user {name:?}"))?;
+            eprintln!(
+                "user {name} ({}) added to {}",
+                role.as_str(),
+                path.display()
+            );
+            Ok(())
+        }
+    }
+}

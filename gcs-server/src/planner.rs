@@ -1,0 +1,971 @@
+//! The PV-row mission planner: pure and deterministic (same plant and
+//! parameters, same plan, to the bit), so it is tested without a server.
+//!
+//! From a plant version and the operator's parameters it produces one core
+//! [`Mission`] per sortie (what the agent flies, sent on Zenoh), the same
+//! path as MAVLink mission items (what QGroundControl and the autopilot
+//! read), and the statistics the operator decides on. docs/gcs.md gives
+//! the maths; in short:
+//!
+//! - GSD = h * pitch / f with pitch = sensor width / image width (square
+//!   pixels), so h = GSD * f / pitch; the camera looks down with image-up
+//!   along the flight direction, so the footprint across the row is
+//!   `width_px * GSD` and along it `height_px * GSD`.
+//! - The widest row plus `margin_m` on each side must fit across the
+//!   footprint, else the plan is refused with the height that would fit.
+//! - With a front overlap `o` and a capture interval `t`, ground speed is
+//!   capped at `along * (1 - o) / t`.
+//! - Serpentine: rows are sorted across their mean direction and flown
+//!   alternately forward and back, starting at the chosen corner.
+//! - A battery budget closes a sortie before the row that would make its
+//!   estimated flight time exceed the budget less the reserve.
+
+use rowpilot_core::{
+    CameraConfig, CameraModel, EndAction, GeoPoint, LocalFrame, Mission, MissionRow, Row,
+};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::interchange::{
+    ItemList, MissionItem, FRAME_GLOBAL_RELATIVE_ALT, FRAME_MISSION, MAV_CMD_NAV_LAND,
+    MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
+};
+use crate::store::PlantContent;
+
+#[derive(Debug, Error, PartialEq)]
+pub enum PlanError {
+    /// A parameter is out of range or inconsistent; names it.
+    #[error("{field}: {what}")]
+    Param { field: String, what: String },
+    /// The parameters are fine but the plant cannot be flown with them.
+    #[error("{0}")]
+    Impossible(String),
+}
+
+fn param(field: &str, what: impl Into<String>) -> PlanError {
+    PlanError::Param {
+        field: field.into(),
+        what: what.into(),
+    }
+}
+
+/// The camera, as a datasheet gives it.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraParams {
+    /// Sensor width, millimetres (the side along the image's x axis).
+    pub sensor_width_mm: f64,
+    pub focal_mm: f64,
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+/// Where a serpentine starts.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Corner {
+    /// The row end nearest the home position.
+    #[default]
+    NearestHome,
+    NorthWest,
+    NorthEast,
+    SouthWest,
+    SouthEast,
+}
+
+/// One row of an explicit order: its id, or its id and direction.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum RowRef {
+    Id(String),
+    Directed {
+        id: String,
+        #[serde(default)]
+        reverse: bool,
+    },
+}
+
+/// Row order.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Order {
+    Serpentine {
+        #[serde(default)]
+        start_corner: Corner,
+    },
+    /// Exactly these rows, in this order (start -> end unless `reverse`).
+    List { rows: Vec<RowRef> },
+}
+
+impl Default for Order {
+    fn default() -> Self {
+        Order::Serpentine {
+            start_corner: Corner::NearestHome,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Battery {
+    /// Flight time of a full battery, seconds.
+    pub flight_time_s: f64,
+    /// Fraction kept in reserve (not planned on).
+    #[serde(default = "default_reserve")]
+    pub reserve_fraction: f64,
+}
+
+fn default_reserve() -> f64 {
+    0.2
+}
+
+/// The operator's planning parameters (`POST /api/missions` and `/api/plan`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlanParams {
+    pub camera: CameraParams,
+    /// Target ground sample distance on the panels, centimetres per pixel;
+    /// give this or `height_m`.
+    #[serde(default)]
+    pub gsd_cm: Option<f64>,
+    /// Flight height above the panel surface, metres.
+    #[serde(default)]
+    pub height_m: Option<f64>,
+    /// Free ground on each side of the widest row that must still be in the
+    /// image (GNSS and map error), metres.
+    #[serde(default = "default_margin")]
+    pub margin_m: f64,
+    /// Ground speed along the rows, m/s (capped by overlap and interval).
+    #[serde(default)]
+    pub speed_m_s: Option<f64>,
+    /// Fraction of an image that the next one overlaps, in [0, 0.95].
+    #[serde(default)]
+    pub front_overlap: Option<f64>,
+    /// Time between two captures, seconds.
+    #[serde(default)]
+    pub capture_interval_s: Option<f64>,
+    #[serde(default = "default_run_in")]
+    pub run_in_m: f64,
+    #[serde(default = "default_run_out")]
+    pub run_out_m: f64,
+    /// Height above home of take-off, transit and return; default the row
+    /// height.
+    #[serde(default)]
+    pub transit_height_m: Option<f64>,
+    #[serde(default = "default_transit_speed")]
+    pub transit_speed_m_s: f64,
+    #[serde(default = "default_climb")]
+    pub climb_rate_m_s: f64,
+    #[serde(default = "default_descent")]
+    pub descent_rate_m_s: f64,
+    /// Time to turn and settle between two rows, seconds.
+    #[serde(default = "default_turn")]
+    pub turn_time_s: f64,
+    #[serde(default)]
+    pub end_action: EndAction,
+    #[serde(default)]
+    pub order: Order,
+    /// Take-off and landing point; default the plant's reference point.
+    #[serde(default)]
+    pub home: Option<GeoPoint>,
+    #[serde(default)]
+    pub battery: Option<Battery>,
+}
+
+fn default_margin() -> f64 {
+    1.0
+}
+fn default_run_in() -> f64 {
+    10.0
+}
+fn default_run_out() -> f64 {
+    5.0
+}
+fn default_transit_speed() -> f64 {
+    8.0
+}
+fn default_climb() -> f64 {
+    2.5
+}
+fn default_descent() -> f64 {
+    1.5
+}
+fn default_turn() -> f64 {
+    4.0
+}
+/// Row speed when none is given, m/s: what the vision loop follows well.
+pub const DEFAULT_SPEED_M_S: f64 = 3.0;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SortieStats {
+    pub rows: usize,
+    pub row_ids: Vec<String>,
+    /// Horizontal path length, home to home (or to the landing point), m.
+    pub length_m: f64,
+    /// Estimated flight time, seconds.
+    pub flight_time_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Sortie {
+    pub mission: Mission,
+    pub items: ItemList,
+    pub stats: SortieStats,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct PlanStats {
+    /// Flight height above the panels, metres.
+    pub height_m: f64,
+    pub gsd_cm: f64,
+    /// Ground footprint across and along the flight direction, metres.
+    pub footprint_across_m: f64,
+    pub footprint_along_m: f64,
+    pub speed_m_s: f64,
+    /// The cap from overlap and capture interval, when both were given.
+    pub speed_cap_m_s: Option<f64>,
+    pub transit_height_m: f64,
+    pub rows: usize,
+    pub length_m: f64,
+    pub flight_time_s: f64,
+    pub sorties: usize,
+    pub rows_per_sortie: Vec<usize>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Plan {
+    pub stats: PlanStats,
+    pub sorties: Vec<Sortie>,
+    /// What the planner changed or assumed (speed capped, ...).
+    pub notes: Vec<String>,
+}
+
+/// Plans `plant` with `p`; the missions are named `{mission_id}` (one
+/// sortie) or `{mission_id}-s1`, `-s2`, ...
+pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Plan, PlanError> {
+    let mut notes = Vec::new();
+    let c = &p.camera;
+    if !(c.sensor_width_mm.is_finite() && c.sensor_width_mm > 0.0 && c.sensor_width_mm < 100.0) {
+        return Err(param(
+            "camera.sensor_width_mm",
+            format!("must be in (0, 100) mm, got {}", c.sensor_width_mm),
+        ));
+    }
+    let pitch_um = c.sensor_width_mm * 1000.0 / c.width_px.max(1) as f64;
+    let cam = CameraModel::from_config(&CameraConfig {
+        width: c.width_px,
+        height: c.height_px,
+        focal_px: None,
+        focal_mm: Some(c.focal_mm),
+        hfov_deg: None,
+        pixel_pitch_um: pitch_um,
+        principal_px: None,
+        k1: 0.0,
+        k2: 0.0,
+    })
+    .map_err(|e| param("camera", e.to_string()))?;
+    let gsd_per_m = cam.gsd_m(1.0);
+    let height = match (p.gsd_cm, p.height_m) {
+        (Some(g), None) => {
+            if !(g.is_finite() && g > 0.0) {
+                return Err(param("gsd_cm", format!("must be positive, got {g}")));
+            }
+            g / 100.0 / gsd_per_m
+        }
+        (None, Some(h)) => {
+            if !(h.is_finite() && h > 0.0) {
+                return Err(param("height_m", format!("must be positive, got {h}")));
+            }
+            h
+        }
+        _ => {
+            return Err(param(
+                "gsd_cm",
+                "give exactly one of gsd_cm and height_m (one gives the other)",
+            ))
+        }
+    };
+    if height > 120.0 {
+        return Err(param(
+            "height_m",
+            format!(
+                "{height:.1} m above the panels is over the 120 m limit of open-category flight"
+            ),
+        ));
+    }
+    let gsd = cam.gsd_m(height);
+    let (across, along) = cam.footprint_m(height);
+    if !(p.margin_m.is_finite() && p.margin_m >= 0.0) {
+        return Err(param(
+            "margin_m",
+            format!("must be zero or positive, got {}", p.margin_m),
+        ));
+    }
+
+    let rows = order_rows(plant, p)?;
+    // The footprint check, on the widest row flown.
+    let widest = rows
+        .iter()
+        .max_by(|a, b| a.row.width_m.total_cmp(&b.row.width_m))
+        .expect("order_rows returns at least one row");
+    let need = widest.row.width_m + 2.0 * p.margin_m;
+    if need > across {
+        let h_need = need / c.width_px as f64 / gsd_per_m;
+        return Err(PlanError::Impossible(format!(
+            "row {} is {} m wide: with {} m margin on each side it needs {need:.2} m across the \
+             image, but at {height:.1} m the footprint is {across:.2} m across; fly at least \
+             {h_need:.1} m above the panels (GSD {:.2} cm) or reduce margin_m",
+            widest.row.id,
+            widest.row.width_m,
+            p.margin_m,
+            h_need * gsd_per_m * 100.0
+        )));
+    }
+
+    // Speed: requested (or default), capped by overlap and interval.
+    let mut speed = p.speed_m_s.unwrap_or(DEFAULT_SPEED_M_S);
+    if !(speed.is_finite() && speed > 0.0 && speed <= 25.0) {
+        return Err(param(
+            "speed_m_s",
+            format!("must be in (0, 25], got {speed}"),
+        ));
+    }
+    let cap = match (p.front_overlap, p.capture_interval_s) {
+        (Some(o), Some(t)) => {
+            if !(o.is_finite() && (0.0..=0.95).contains(&o)) {
+                return Err(param(
+                    "front_overlap",
+                    format!("must be in [0, 0.95], got {o}"),
+                ));
+            }
+            if !(t.is_finite() && t > 0.0) {
+                return Err(param(
+                    "capture_interval_s",
+                    format!("must be positive, got {t}"),
+                ));
+            }
+            Some(along * (1.0 - o) / t)
+        }
+        (None, None) => None,
+        (Some(_), None) => {
+            return Err(param(
+                "capture_interval_s",
+                "front_overlap needs capture_interval_s to cap the speed",
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(param(
+                "front_overlap",
+                "capture_interval_s needs front_overlap to cap the speed",
+            ))
+        }
+    };
+    if let Some(cap) = cap {
+        if speed > cap {
+            notes.push(format!(
+                "speed {speed} m/s capped to {cap:.2} m/s by {:.0}% front overlap at one \
+                 capture every {} s",
+                p.front_overlap.unwrap_or(0.0) * 100.0,
+                p.capture_interval_s.unwrap_or(0.0)
+            ));
+            speed = cap;
+        }
+    }
+    for (field, v) in [
+        ("transit_speed_m_s", p.transit_speed_m_s),
+        ("climb_rate_m_s", p.climb_rate_m_s),
+        ("descent_rate_m_s", p.descent_rate_m_s),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= 25.0) {
+            return Err(param(field, format!("must be in (0, 25], got {v}")));
+        }
+    }
+    if !(p.turn_time_s.is_finite() && p.turn_time_s >= 0.0) {
+        return Err(param("turn_time_s", "must be zero or positive"));
+    }
+
+    let home = p.home.unwrap_or(plant.origin);
+    home.validate().map_err(|e| param("home", e.to_string()))?;
+    let frame = LocalFrame::new(plant.origin).map_err(|e| param("origin", e.to_string()))?;
+    let h_ned = frame.to_ned(&home);
+    let home_ne = [h_ned[0], h_ned[1]];
+
+    let template = Mission {
+        id: mission_id.to_string(),
+        origin: plant.origin,
+        rows: rows.clone(),
+        height_m: height,
+        speed_m_s: speed,
+        run_in_m: p.run_in_m,
+        run_out_m: p.run_out_m,
+        transit_height_m: p.transit_height_m,
+        end_action: p.end_action,
+    };
+    template
+        .validate()
+        .map_err(|e| param(&field_of(&e), e.to_string()))?;
+    let transit = template.transit_height();
+    let ctx = Ctx {
+        p,
+        speed,
+        height,
+        transit,
+        home_ne,
+    };
+
+    // Sorties: greedy on the battery budget, in flight order.
+    let budget = match &p.battery {
+        Some(b) => {
+            if !(b.flight_time_s.is_finite() && b.flight_time_s > 0.0) {
+                return Err(param("battery.flight_time_s", "must be positive"));
+            }
+            if !(b.reserve_fraction.is_finite() && (0.0..0.9).contains(&b.reserve_fraction)) {
+                return Err(param("battery.reserve_fraction", "must be in [0, 0.9)"));
+            }
+            Some(b.flight_time_s * (1.0 - b.reserve_fraction))
+        }
+        None => None,
+    };
+    let mut groups: Vec<Vec<MissionRow>> = Vec::new();
+    let mut current: Vec<MissionRow> = Vec::new();
+    for r in rows {
+        let mut trial = current.clone();
+        trial.push(r.clone());
+        let fits = match budget {
+            Some(b) => ctx.stats(&trial, EndAction::Rtl).1 <= b,
+            None => true,
+        };
+        if fits {
+            current = trial;
+            continue;
+        }
+        if current.is_empty() {
+            let t = ctx.stats(&trial, EndAction::Rtl).1;
+            return Err(PlanError::Impossible(format!(
+                "row {} alone needs {t:.0} s of flight, more than the battery budget of {:.0} s \
+                 (flight time less reserve)",
+                r.row.id,
+                budget.unwrap_or(0.0)
+            )));
+        }
+        groups.push(std::mem::replace(&mut current, vec![r]));
+    }
+    groups.push(current);
+
+    let n = groups.len();
+    let mut sorties = Vec::with_capacity(n);
+    for (k, group) in groups.into_iter().enumerate() {
+        let last = k + 1 == n;
+        // Only the last sortie may end elsewhere than home.
+        let end = if last { p.end_action } else { EndAction::Rtl };
+        let (length_m, flight_time_s) = ctx.stats(&group, end);
+        let mission = Mission {
+            id: if n == 1 {
+                mission_id.to_string()
+            } else {
+                format!("{mission_id}-s{}", k + 1)
+            },
+            rows: group.clone(),
+            end_action: end,
+            ..template.clone()
+        };
+        let items = ctx.items(&frame, home, &group, end);
+        sorties.push(Sortie {
+            stats: SortieStats {
+                rows: group.len(),
+                row_ids: group.iter().map(|r| r.row.id.clone()).collect(),
+                length_m,
+                flight_time_s,
+            },
+            mission,
+            items,
+        });
+    }
+    let stats = PlanStats {
+        height_m: height,
+        gsd_cm: gsd * 100.0,
+        footprint_across_m: across,
+        footprint_along_m: along,
+        speed_m_s: speed,
+        speed_cap_m_s: cap,
+        transit_height_m: transit,
+        rows: sorties.iter().map(|s| s.stats.rows).sum(),
+        length_m: sorties.iter().map(|s| s.stats.length_m).sum(),
+        flight_time_s: sorties.iter().map(|s| s.stats.flight_time_s).sum(),
+        sorties: sorties.len(),
+        rows_per_sortie: sorties.iter().map(|s| s.stats.rows).collect(),
+    };
+    Ok(Plan {
+        stats,
+        sorties,
+        notes,
+    })
+}
+
+/// `mission.speed_m_s: ...` -> `speed_m_s`.
+fn field_of(e: &rowpilot_core::MissionError) -> String {
+    let rowpilot_core::MissionError::Field { field, .. } = e;
+    field.clone()
+}
+
+struct Ctx<'a> {
+    p: &'a PlanParams,
+    speed: f64,
+    height: f64,
+    transit: f64,
+    home_ne: [f64; 2],
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (b[0] - a[0]).hypot(b[1] - a[1])
+}
+
+impl Ctx<'_> {
+    /// Where a row's run-in starts and its run-out ends, (north, east).
+    fn ends(&self, r: &MissionRow) -> ([f64; 2], [f64; 2]) {
+        let c = r.course_rad();
+        let u = [c.cos(), c.sin()];
+        let (a, b) = (r.entry(), r.exit());
+        (
+            [a[0] - u[0] * self.p.run_in_m, a[1] - u[1] * self.p.run_in_m],
+            [
+                b[0] + u[0] * self.p.run_out_m,
+                b[1] + u[1] * self.p.run_out_m,
+            ],
+        )
+    }
+
+    /// Height of a row's line above home (flat ground: home and the plant's
+    /// reference point on the same level).
+    fn row_alt(&self, r: &MissionRow) -> f64 {
+        self.height + r.row.panel_height_m
+    }
+
+    /// (horizontal length m, flight time s) of a sortie over `rows`.
+    fn stats(&self, rows: &[MissionRow], end: EndAction) -> (f64, f64) {
+        let p = self.p;
+        let (first, last) = (&rows[0], &rows[rows.len() - 1]);
+        let (a0, _) = self.ends(first);
+        let mut len = dist(self.home_ne, a0);
+        let mut t = self.transit / p.climb_rate_m_s
+            + len / p.transit_speed_m_s
+            + (self.transit - self.row_alt(first)).abs() / p.descent_rate_m_s;
+        for (i, r) in rows.iter().enumerate() {
+            let (a, b) = self.ends(r);
+            let l = dist(a, b);
+            len += l;
+            t += l / self.speed;
+            if let Some(next) = rows.get(i + 1) {
+                let hop = dist(b, self.ends(next).0);
+                len += hop;
+                t += hop / self.speed + p.turn_time_s;
+            }
+        }
+        let (_, b_last) = self.ends(last);
+        let alt = self.row_alt(last);
+        match end {
+            EndAction::Rtl => {
+                let back = dist(b_last, self.home_ne);
+                len += back;
+                t += (self.transit - alt).max(0.0) / p.climb_rate_m_s
+                    + back / p.transit_speed_m_s
+                    + self.transit.max(alt) / p.descent_rate_m_s;
+            }
+            EndAction::Land => t += alt / p.descent_rate_m_s,
+        }
+        (len, t)
+    }
+
+    /// The sortie as MAVLink mission items, altitudes relative to home.
+    fn items(
+        &self,
+        frame: &LocalFrame,
+        home: GeoPoint,
+        rows: &[MissionRow],
+        end: EndAction,
+    ) -> ItemList {
+        let geo = |ne: [f64; 2]| {
+            let g = frame.to_geo([ne[0], ne[1], 0.0]);
+            (g.lat_deg, g.lon_deg)
+        };
+        let wp = |ne: [f64; 2], alt: f64, yaw_deg: f64| {
+            let (lat, lon) = geo(ne);
+            MissionItem::at(
+                MAV_CMD_NAV_WAYPOINT,
+                FRAME_GLOBAL_RELATIVE_ALT,
+                [Some(0.0), Some(0.0), Some(0.0), Some(yaw_deg)],
+                lat,
+                lon,
+                alt,
+            )
+        };
+        let mut items = vec![MissionItem::at(
+            MAV_CMD_NAV_TAKEOFF,
+            FRAME_GLOBAL_RELATIVE_ALT,
+            [Some(0.0), Some(0.0), Some(0.0), None],
+            home.lat_deg,
+            home.lon_deg,
+            self.transit,
+        )];
+        for (i, r) in rows.iter().enumerate() {
+            let yaw = r.course_rad().to_degrees().rem_euclid(360.0);
+            let (a, b) = self.ends(r);
+            let alt = self.row_alt(r);
+            if i == 0 && (self.transit - alt).abs() > 0.01 {
+                // Arrive above the run-in at the transit height, then descend.
+                items.push(wp(a, self.transit, yaw));
+            }
+            items.push(wp(a, alt, yaw));
+            items.push(wp(b, alt, yaw));
+        }
+        match end {
+            EndAction::Rtl => items.push(MissionItem {
+                command: MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                frame: FRAME_MISSION,
+                params: [Some(0.0); 7],
+                auto_continue: true,
+            }),
+            EndAction::Land => {
+                let (_, b) = self.ends(&rows[rows.len() - 1]);
+                let (lat, lon) = geo(b);
+                items.push(MissionItem::at(
+                    MAV_CMD_NAV_LAND,
+                    FRAME_GLOBAL_RELATIVE_ALT,
+                    [Some(0.0), Some(0.0), Some(0.0), None],
+                    lat,
+                    lon,
+                    0.0,
+                ));
+            }
+        }
+        ItemList {
+            home: [home.lat_deg, home.lon_deg, home.alt_m],
+            items,
+            cruise_speed_m_s: Some(self.p.transit_speed_m_s),
+            hover_speed_m_s: Some(self.speed),
+        }
+    }
+}
+
+/// The rows in flight order with their directions.
+fn order_rows(plant: &PlantContent, p: &PlanParams) -> Result<Vec<MissionRow>, PlanError> {
+    if plant.rows.is_empty() {
+        return Err(PlanError::Impossible(
+            "the plant version has no rows".into(),
+        ));
+    }
+    match &p.order {
+        Order::List { rows } => {
+            if rows.is_empty() {
+                return Err(param("order.rows", "must name at least one row"));
+            }
+            let mut out: Vec<MissionRow> = Vec::new();
+            for (i, r) in rows.iter().enumerate() {
+                let (id, reverse) = match r {
+                    RowRef::Id(id) => (id, false),
+                    RowRef::Directed { id, reverse } => (id, *reverse),
+                };
+                let row = plant.rows.iter().find(|x| &x.id == id).ok_or_else(|| {
+                    param(
+                        &format!("order.rows[{i}]"),
+                        format!("no row {id:?} in this plant version"),
+                    )
+                })?;
+                if out.iter().any(|m| &m.row.id == id) {
+                    return Err(param(
+                        &format!("order.rows[{i}]"),
+                        format!("row {id:?} is listed twice"),
+                    ));
+                }
+                out.push(MissionRow {
+                    row: row.clone(),
+                    reverse,
+                });
+            }
+            Ok(out)
+        }
+        Order::Serpentine { start_corner } => Ok(serpentine(plant, p, *start_corner)),
+    }
+}
+
+fn serpentine(plant: &PlantContent, p: &PlanParams, corner: Corner) -> Vec<MissionRow> {
+    // Mean axis of the rows: average of doubled headings, so that a row
+    // drawn end -> start counts the same as one drawn start -> end.
+    let (s, c) = plant.rows.iter().fold((0.0, 0.0), |(s, c), r| {
+        let h = 2.0 * r.heading_rad();
+        (s + h.sin(), c + h.cos())
+    });
+    let theta = s.atan2(c) / 2.0;
+    let u = [theta.cos(), theta.sin()];
+    let v = [-u[1], u[0]];
+    let dot = |a: [f64; 2], b: [f64; 2]| a[0] * b[0] + a[1] * b[1];
+    let centre = |r: &Row| [(r.start[0] + r.end[0]) / 2.0, (r.start[1] + r.end[1]) / 2.0];
+    let mut sorted: Vec<&Row> = plant.rows.iter().collect();
+    sorted.sort_by(|a, b| {
+        dot(centre(a), v)
+            .total_cmp(&dot(centre(b), v))
+            .then_with(|| a.id.cmp(&b.id))
+    });
+    let n = sorted.len() as f64;
+    let mid = plant.rows.iter().fold([0.0, 0.0], |m, r| {
+        let c = centre(r);
+        [m[0] + c[0] / n, m[1] + c[1] / n]
+    });
+    let build = |ascending: bool, first_forward: bool| -> Vec<MissionRow> {
+        let order: Vec<&Row> = if ascending {
+            sorted.clone()
+        } else {
+            sorted.iter().rev().copied().collect()
+        };
+        order
+            .into_iter()
+            .enumerate()
+            .map(|(k, r)| {
+                let along_u = (k % 2 == 0) == first_forward;
+                let drawn_along_u = dot([r.end[0] - r.start[0], r.end[1] - r.start[1]], u) >= 0.0;
+                MissionRow {
+                    row: r.clone(),
+                    reverse: along_u != drawn_along_u,
+                }
+            })
+            .collect()
+    };
+    let home = p.home.unwrap_or(plant.origin);
+    let home_ne = LocalFrame::new(plant.origin)
+        .map(|f| {
+            let h = f.to_ned(&home);
+            [h[0], h[1]]
+        })
+        .unwrap_or([0.0, 0.0]);
+    let score = |rows: &[MissionRow]| -> f64 {
+        let e = rows[0].entry();
+        match corner {
+            Corner::NearestHome => -dist(e, home_ne),
+            Corner::NorthWest => (e[0] - mid[0]) - (e[1] - mid[1]),
+            Corner::NorthEast => (e[0] - mid[0]) + (e[1] - mid[1]),
+            Corner::SouthWest => -(e[0] - mid[0]) - (e[1] - mid[1]),
+            Corner::SouthEast => -(e[0] - mid[0]) + (e[1] - mid[1]),
+        }
+    };
+    let mut best: Option<(f64, Vec<MissionRow>)> = None;
+    for (asc, fwd) in [(true, true), (true, false), (false, true), (false, false)] {
+        let rows = build(asc, fwd);
+        let s = score(&rows);
+        // Strictly better only (1 mm): ties keep the first candidate, so the
+        // plan does not flip on float noise.
+        if best.as_ref().is_none_or(|(b, _)| s > b + 1e-3) {
+            best = Some((s, rows));
+        }
+    }
+    best.expect("four candidates").1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rowpilot_core::Plant;
+
+    /// A 1-inch-type camera: 13.2 mm wide, 8.8 mm focal, 5472 x 3648 px
+    /// (2.41 um pixels): the footprint is 1.5 h across and h along.
+    fn params() -> PlanParams {
+        serde_json::from_value(serde_json::json!({
+            "camera": {"sensor_width_mm": 13.2, "focal_mm": 8.8, "width_px": 5472, "height_px": 3648},
+            "height_m": 12.0,
+        }))
+        .unwrap()
+    }
+
+    /// Four rows heading north, 6 m apart eastwards, 100 m long, 2 m wide.
+    fn plant() -> PlantContent {
+        PlantContent {
+            origin: GeoPoint::new(45.0, 9.0, 100.0).unwrap(),
+            rows: Plant::regular([0.0, 0.0], 0.0, 4, 100.0, 6.0, 2.0, 1.0).rows,
+        }
+    }
+
+    #[test]
+    fn gsd_and_altitude_give_each_other() {
+        let pc = plant();
+        let mut p = params();
+        let a = plan(&pc, &p, "m").unwrap().stats;
+        let gsd_per_m = 13.2e-3 / 5472.0 / 8.8e-3;
+        assert!((a.gsd_cm - 12.0 * gsd_per_m * 100.0).abs() < 1e-12);
+        assert!((a.footprint_across_m - 12.0 * gsd_per_m * 5472.0).abs() < 1e-9);
+        assert!((a.footprint_across_m - 18.0).abs() < 1e-9); // 12 * 13.2 / 8.8
+        assert!((a.footprint_along_m - 12.0).abs() < 1e-9);
+        p.height_m = None;
+        p.gsd_cm = Some(a.gsd_cm);
+        let b = plan(&pc, &p, "m").unwrap().stats;
+        assert!((b.height_m - 12.0).abs() < 1e-9, "{}", b.height_m);
+        p.height_m = Some(12.0);
+        let e = plan(&pc, &p, "m").unwrap_err();
+        assert!(e.to_string().starts_with("gsd_cm: give exactly one"), "{e}");
+    }
+
+    #[test]
+    fn a_row_wider_than_the_footprint_is_refused_with_the_height_that_fits() {
+        let pc = plant();
+        let mut p = params();
+        // Footprint across = 1.5 h; 2 m row + 2 x 1 m margin = 4 m -> 2.67 m.
+        p.height_m = Some(2.0);
+        let e = plan(&pc, &p, "m").unwrap_err().to_string();
+        assert!(e.contains("needs 4.00 m across"), "{e}");
+        assert!(e.contains("footprint is 3.00 m across"), "{e}");
+        assert!(e.contains("at least 2.7 m above the panels"), "{e}");
+        p.height_m = Some(2.7);
+        plan(&pc, &p, "m").unwrap();
+    }
+
+    #[test]
+    fn speed_is_capped_by_front_overlap_and_interval() {
+        let mut p = params();
+        // Along-track footprint 12 m; 80 % overlap -> 2.4 m per image; one
+        // image every 2 s -> 1.2 m/s.
+        p.speed_m_s = Some(5.0);
+        p.front_overlap = Some(0.8);
+        p.capture_interval_s = Some(2.0);
+        let r = plan(&plant(), &p, "m").unwrap();
+        assert!((r.stats.speed_m_s - 1.2).abs() < 1e-9);
+        assert_eq!(
+            r.stats.speed_cap_m_s.map(|c| (c * 1e9).round()),
+            Some(1.2e9)
+        );
+        assert!(r.notes[0].contains("capped"), "{:?}", r.notes);
+        p.speed_m_s = Some(1.0);
+        assert_eq!(plan(&plant(), &p, "m").unwrap().stats.speed_m_s, 1.0);
+        p.capture_interval_s = None;
+        let e = plan(&plant(), &p, "m").unwrap_err();
+        assert!(e.to_string().starts_with("capture_interval_s"), "{e}");
+    }
+
+    #[test]
+    fn serpentine_starts_at_the_chosen_corner_and_alternates() {
+        let pc = plant();
+        let mut p = params();
+        // Rows R1..R4 from west (east = 0) to east (east = 18), south ends at
+        // north = 0.
+        let ids = |r: &Plan| -> Vec<(String, bool)> {
+            r.sorties[0]
+                .mission
+                .rows
+                .iter()
+                .map(|m| (m.row.id.clone(), m.reverse))
+                .collect()
+        };
+        p.order = Order::Serpentine {
+            start_corner: Corner::SouthWest,
+        };
+        let r = plan(&pc, &p, "m").unwrap();
+        let west_first: Vec<String> = ids(&r).into_iter().map(|x| x.0).collect();
+        assert_eq!(west_first, ["R1", "R2", "R3", "R4"]);
+        let first = &r.sorties[0].mission.rows[0];
+        assert!(
+            first.entry()[0] < 1.0 && first.entry()[1] < 1.0,
+            "{:?}",
+            first.entry()
+        );
+        let m = &r.sorties[0].mission.rows;
+        for w in m.windows(2) {
+            // Alternate directions: courses differ by 180 degrees.
+            let d = (w[0].course_rad() - w[1].course_rad()).abs().to_degrees();
+            assert!((d - 180.0).abs() < 1e-6, "{d}");
+            // Adjacent rows: 6 m apart.
+            assert!((dist(w[0].exit(), w[1].entry()) - 6.0).abs() < 1e-6);
+        }
+        p.order = Order::Serpentine {
+            start_corner: Corner::NorthEast,
+        };
+        let r2 = plan(&pc, &p, "m").unwrap();
+        let e = r2.sorties[0].mission.rows[0].entry();
+        assert!(
+            (e[0] - 100.0).abs() < 1e-6 && (e[1] - 18.0).abs() < 1e-6,
+            "{e:?}"
+        );
+        let east_first: Vec<String> = ids(&r2).into_iter().map(|x| x.0).collect();
+        assert_eq!(east_first, ["R4", "R3", "R2", "R1"]);
+        // Deterministic: the same input gives the same plan.
+        assert_eq!(plan(&pc, &p, "m").unwrap(), r2);
+    }
+
+    #[test]
+    fn a_given_order_is_kept_and_bad_ids_are_named() {
+        let mut p = params();
+        p.order = serde_json::from_value(serde_json::json!(
+            {"kind": "list", "rows": ["R3", {"id": "R1", "reverse": true}]}))
+        .unwrap();
+        let r = plan(&plant(), &p, "m").unwrap();
+        let m = &r.sorties[0].mission.rows;
+        assert_eq!((m[0].row.id.as_str(), m[0].reverse), ("R3", false));
+        assert_eq!((m[1].row.id.as_str(), m[1].reverse), ("R1", true));
+        p.order = Order::List {
+            rows: vec![RowRef::Id("R9".into())],
+        };
+        let e = plan(&plant(), &p, "m").unwrap_err().to_string();
+        assert_eq!(e, "order.rows[0]: no row \"R9\" in this plant version");
+    }
+
+    #[test]
+    fn the_battery_splits_rows_into_sorties() {
+        let mut p = params();
+        p.speed_m_s = Some(5.0);
+        p.transit_height_m = Some(20.0);
+        p.order = Order::Serpentine {
+            start_corner: Corner::SouthWest,
+        };
+        let whole = plan(&plant(), &p, "m").unwrap();
+        assert_eq!(whole.stats.sorties, 1);
+        // A row is 115 m at 5 m/s = 23 s; take-off 8 s, descend 4.67 s,
+        // return climb 2.8 s + landing 13.3 s: two rows with a 6 m hop and a
+        // 4 s turn take about 85 s; four rows about 146 s.
+        let t = whole.stats.flight_time_s;
+        assert!(t > 100.0 && t < 200.0, "{t}");
+        p.battery = Some(Battery {
+            flight_time_s: 110.0,
+            reserve_fraction: 0.1,
+        });
+        let split = plan(&plant(), &p, "m").unwrap();
+        assert_eq!(split.stats.rows_per_sortie, vec![2, 2]);
+        for s in &split.sorties {
+            assert!(s.stats.flight_time_s <= 99.0, "{}", s.stats.flight_time_s);
+            assert_eq!(s.mission.end_action, EndAction::Rtl);
+            s.mission.validate().unwrap();
+        }
+        assert_eq!(split.sorties[1].mission.id, "m-s2");
+        p.battery = Some(Battery {
+            flight_time_s: 30.0,
+            reserve_fraction: 0.0,
+        });
+        let e = plan(&plant(), &p, "m").unwrap_err().to_string();
+        assert!(e.contains("alone needs"), "{e}");
+    }
+
+    #[test]
+    fn items_take_off_fly_each_row_along_its_course_and_end_as_asked() {
+        let mut p = params();
+        p.transit_height_m = Some(25.0);
+        p.end_action = EndAction::Land;
+        p.order = Order::Serpentine {
+            start_corner: Corner::SouthWest,
+        };
+        let r = plan(&plant(), &p, "m").unwrap();
+        let items = &r.sorties[0].items.items;
+        let cmds: Vec<u16> = items.iter().map(|i| i.command).collect();
+        // take-off, transit above run-in, then 2 per row, then land.
+        assert_eq!(cmds.len(), 1 + 1 + 8 + 1);
+        assert_eq!(cmds[0], MAV_CMD_NAV_TAKEOFF);
+        assert_eq!(*cmds.last().unwrap(), MAV_CMD_NAV_LAND);
+        assert_eq!(items[1].params[6], Some(25.0));
+        assert_eq!(items[2].params[6], Some(13.0)); // 12 m above 1 m panels
+                                                    // First row flown north (yaw 0), second south (180).
+        assert_eq!(items[2].params[3], Some(0.0));
+        assert_eq!(items[4].params[3], Some(180.0));
+        // Run-in: 10 m before the row's south end.
+        let f = LocalFrame::new(plant().origin).unwrap();
+        let (lat, lon, _) = items[2].position().unwrap();
+        let ned = f.to_ned(&GeoPoint::new(lat, lon, 100.0).unwrap());
+        assert!(
+            (ned[0] + 10.0).abs() < 1e-3 && ned[1].abs() < 1e-3,
+            "{ned:?}"
+        );
+    }
+}

@@ -1,0 +1,877 @@
+//! PV plants from files and parameters: GeoJSON and KML import, the regular
+//! plant generator, and the checks every plant passes before it is stored.
+//!
+//! Imported rows are WGS84 geometry; a plant version keeps them as core's
+//! [`Row`]s in the local NED frame about a reference point (the mean of all
+//! row end points, on the ellipsoid at the given altitude), because that is
+//! what the planner and the agent work in. A file is read whole and checked
+//! whole before anything is stored: the first fault is returned, naming the
+//! feature (by index and id) and what is wrong with it.
+
+use rowpilot_core::{GeoPoint, LocalFrame, Plant, Row};
+use serde::Deserialize;
+use serde_json::Value;
+use thiserror::Error;
+
+use crate::store::PlantContent;
+
+#[derive(Debug, Error, PartialEq)]
+pub enum ImportError {
+    #[error("not valid JSON: {0}")]
+    Json(String),
+    #[error("not valid XML: {0}")]
+    Xml(String),
+    #[error("{0}")]
+    Format(String),
+    #[error("feature {index}{id}: {what}")]
+    Feature {
+        index: usize,
+        id: String,
+        what: String,
+    },
+    #[error("the file holds no rows (LineString or Polygon features)")]
+    Empty,
+}
+
+/// Defaults for what a file may leave out.
+#[derive(Debug, Clone, Deserialize, Default)]
+pub struct ImportOptions {
+    /// Width of rows given as centre lines without a `width_m` property.
+    pub width_m: Option<f64>,
+    /// Panel height of rows without a `panel_height_m` property.
+    pub panel_height_m: Option<f64>,
+    /// Altitude of the reference point above the ellipsoid; default 0.
+    pub origin_alt_m: Option<f64>,
+}
+
+/// What an import produced: the plant and notes on what was skipped.
+#[derive(Debug, Clone)]
+pub struct Imported {
+    pub name: Option<String>,
+    pub content: PlantContent,
+    pub warnings: Vec<String>,
+}
+
+/// One row as read from a file, before it is placed in the local frame.
+struct RawRow {
+    index: usize,
+    id: Option<String>,
+    geometry: RawGeometry,
+    width_m: Option<f64>,
+    panel_height_m: Option<f64>,
+}
+
+enum RawGeometry {
+    /// (lon, lat) points of a centre line.
+    Line(Vec<[f64; 2]>),
+    /// The outer ring of a footprint, (lon, lat).
+    Polygon(Vec<[f64; 2]>),
+}
+
+/// Largest distance of a centre line's inner points from the straight line
+/// between its ends: rows are straight, a bent line is a mistake.
+const MAX_BEND_M: f64 = 0.5;
+
+/// Reads GeoJSON or KML, told apart by its first non-blank character.
+pub fn import_any(text: &str, opts: &ImportOptions) -> Result<Imported, ImportError> {
+    match text.trim_start().chars().next() {
+        Some('{') => import_geojson(text, opts),
+        Some('<') => import_kml(text, opts),
+        _ => Err(ImportError::Format(
+            "neither GeoJSON (starts with '{') nor KML (starts with '<')".into(),
+        )),
+    }
+}
+
+pub fn import_geojson(text: &str, opts: &ImportOptions) -> Result<Imported, ImportError> {
+    let v: Value = serde_json::from_str(text).map_err(|e| ImportError::Json(e.to_string()))?;
+    let features: Vec<Value> = match v.get("type").and_then(Value::as_str) {
+        Some("FeatureCollection") => v
+            .get("features")
+            .and_then(Value::as_array)
+            .cloned()
+            .ok_or_else(|| ImportError::Format("FeatureCollection has no features array".into()))?,
+        Some("Feature") => vec![v.clone()],
+        Some(t) => {
+            return Err(ImportError::Format(format!(
+                "GeoJSON type {t:?}: expected FeatureCollection or Feature"
+            )))
+        }
+        None => return Err(ImportError::Format("GeoJSON has no \"type\"".into())),
+    };
+    let name = v.get("name").and_then(Value::as_str).map(str::to_string);
+    let mut raws = Vec::new();
+    let mut warnings = Vec::new();
+    for (index, f) in features.iter().enumerate() {
+        let props = f.get("properties").cloned().unwrap_or(Value::Null);
+        let id = ["id", "name"]
+            .iter()
+            .find_map(|k| match props.get(*k) {
+                Some(Value::String(s)) if !s.trim().is_empty() => Some(s.trim().to_string()),
+                Some(Value::Number(n)) => Some(n.to_string()),
+                _ => None,
+            })
+            .or_else(|| match f.get("id") {
+                Some(Value::String(s)) => Some(s.clone()),
+                Some(Value::Number(n)) => Some(n.to_string()),
+                _ => None,
+            });
+        let bad = |what: String| ImportError::Feature {
+            index,
+            id: id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default(),
+            what,
+        };
+        let number = |key: &str| -> Result<Option<f64>, ImportError> {
+            match props.get(key) {
+                None | Some(Value::Null) => Ok(None),
+                Some(Value::Number(n)) => Ok(n.as_f64()),
+                Some(other) => Err(bad(format!(
+                    "properties.{key} must be a number, got {other}"
+                ))),
+            }
+        };
+        let width_m = number("width_m")?;
+        let panel_height_m = number("panel_height_m")?;
+        let geom = f
+            .get("geometry")
+            .filter(|g| !g.is_null())
+            .ok_or_else(|| bad("has no geometry".into()))?;
+        let gtype = geom.get("type").and_then(Value::as_str).unwrap_or("");
+        let coords = geom.get("coordinates");
+        let geometry = match gtype {
+            "LineString" => RawGeometry::Line(positions(coords, "coordinates").map_err(bad)?),
+            "Polygon" => {
+                let rings = coords
+                    .and_then(Value::as_array)
+                    .filter(|r| !r.is_empty())
+                    .ok_or_else(|| bad("Polygon has no coordinates".into()))?;
+                if rings.len() > 1 {
+                    return Err(bad("Polygon with holes is not a row footprint".into()));
+                }
+                RawGeometry::Polygon(positions(Some(&rings[0]), "coordinates[0]").map_err(bad)?)
+            }
+            "Point" | "MultiPoint" => {
+                warnings.push(format!("feature {index}: {gtype} skipped (not a row)"));
+                continue;
+            }
+            "" => return Err(bad("geometry has no type".into())),
+            other => {
+                return Err(bad(format!(
+                    "geometry {other} is not supported: give each row as a LineString or a Polygon"
+                )))
+            }
+        };
+        raws.push(RawRow {
+            index,
+            id,
+            geometry,
+            width_m,
+            panel_height_m,
+        });
+    }
+    let content = build(raws, opts)?;
+    Ok(Imported {
+        name,
+        content,
+        warnings,
+    })
+}
+
+/// (lon, lat) positions of a GeoJSON coordinate array.
+fn positions(coords: Option<&Value>, what: &str) -> Result<Vec<[f64; 2]>, String> {
+    let arr = coords
+        .and_then(Value::as_array)
+        .ok_or_else(|| format!("missing {what}"))?;
+    arr.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let p = p
+                .as_array()
+                .filter(|p| p.len() >= 2)
+                .ok_or_else(|| format!("{what}[{i}] is not a [lon, lat] position"))?;
+            let lon = p[0]
+                .as_f64()
+                .ok_or_else(|| format!("{what}[{i}][0] is not a number"))?;
+            let lat = p[1]
+                .as_f64()
+                .ok_or_else(|| format!("{what}[{i}][1] is not a number"))?;
+            check_lon_lat(lon, lat).map_err(|e| format!("{what}[{i}]: {e}"))?;
+            Ok([lon, lat])
+        })
+        .collect()
+}
+
+fn check_lon_lat(lon: f64, lat: f64) -> Result<(), String> {
+    if !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
+        return Err(format!("longitude {lon} is out of range [-180, 180]"));
+    }
+    if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
+        return Err(format!("latitude {lat} is out of range [-90, 90]"));
+    }
+    Ok(())
+}
+
+/// KML as Google Earth writes it: Placemarks (at any depth of Document and
+/// Folder) with a LineString or a Polygon; `ExtendedData/Data` named
+/// `width_m` or `panel_height_m` give those values.
+pub fn import_kml(text: &str, opts: &ImportOptions) -> Result<Imported, ImportError> {
+    let doc = roxmltree::Document::parse(text).map_err(|e| ImportError::Xml(e.to_string()))?;
+    if doc.root_element().tag_name().name() != "kml" {
+        return Err(ImportError::Format(format!(
+            "root element is <{}>, expected <kml>",
+            doc.root_element().tag_name().name()
+        )));
+    }
+    let name = doc
+        .descendants()
+        .find(|n| n.tag_name().name() == "Document")
+        .and_then(|d| child(d, "name"))
+        .and_then(|n| n.text())
+        .map(|s| s.trim().to_string());
+    let mut raws = Vec::new();
+    let mut warnings = Vec::new();
+    let placemarks = doc
+        .descendants()
+        .filter(|n| n.is_element() && n.tag_name().name() == "Placemark");
+    for (index, pm) in placemarks.enumerate() {
+        let id = child(pm, "name")
+            .and_then(|n| n.text())
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty());
+        let bad = |what: String| ImportError::Feature {
+            index,
+            id: id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default(),
+            what,
+        };
+        let data = |key: &str| -> Result<Option<f64>, ImportError> {
+            let node = pm
+                .descendants()
+                .find(|n| n.tag_name().name() == "Data" && n.attribute("name") == Some(key));
+            let Some(node) = node else { return Ok(None) };
+            let text = child(node, "value").and_then(|v| v.text()).unwrap_or("");
+            text.trim()
+                .parse::<f64>()
+                .map(Some)
+                .map_err(|_| bad(format!("ExtendedData {key} is not a number: {text:?}")))
+        };
+        let width_m = data("width_m")?;
+        let panel_height_m = data("panel_height_m")?;
+        let find = |name: &str| pm.descendants().find(|n| n.tag_name().name() == name);
+        let coords_of = |n: roxmltree::Node<'_, '_>| -> Result<Vec<[f64; 2]>, ImportError> {
+            let c = n
+                .descendants()
+                .find(|c| c.tag_name().name() == "coordinates")
+                .and_then(|c| c.text())
+                .ok_or_else(|| bad("missing <coordinates>".into()))?;
+            kml_coordinates(c).map_err(bad)
+        };
+        let geometry = if let Some(ls) = find("LineString") {
+            RawGeometry::Line(coords_of(ls)?)
+        } else if let Some(poly) = find("Polygon") {
+            if find("innerBoundaryIs").is_some() {
+                return Err(bad("Polygon with holes is not a row footprint".into()));
+            }
+            let outer = poly
+                .descendants()
+                .find(|n| n.tag_name().name() == "outerBoundaryIs")
+                .ok_or_else(|| bad("Polygon has no <outerBoundaryIs>".into()))?;
+            RawGeometry::Polygon(coords_of(outer)?)
+        } else {
+            warnings.push(format!(
+                "placemark {index}{}: no LineString or Polygon, skipped",
+                id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default()
+            ));
+            continue;
+        };
+        raws.push(RawRow {
+            index,
+            id,
+            geometry,
+            width_m,
+            panel_height_m,
+        });
+    }
+    let content = build(raws, opts)?;
+    Ok(Imported {
+        name,
+        content,
+        warnings,
+    })
+}
+
+fn child<'a, 'i>(n: roxmltree::Node<'a, 'i>, name: &str) -> Option<roxmltree::Node<'a, 'i>> {
+    n.children()
+        .find(|c| c.is_element() && c.tag_name().name() == name)
+}
+
+/// KML `lon,lat[,alt]` tuples separated by white space.
+fn kml_coordinates(text: &str) -> Result<Vec<[f64; 2]>, String> {
+    text.split_whitespace()
+        .enumerate()
+        .map(|(i, t)| {
+            let mut it = t.split(',');
+            let mut num = |what: &str| -> Result<f64, String> {
+                let s = it
+                    .next()
+                    .ok_or_else(|| format!("coordinate {i} ({t:?}) has no {what}"))?;
+                s.parse::<f64>()
+                    .map_err(|_| format!("coordinate {i}: {what} {s:?} is not a number"))
+            };
+            let lon = num("longitude")?;
+            let lat = num("latitude")?;
+            check_lon_lat(lon, lat).map_err(|e| format!("coordinate {i}: {e}"))?;
+            Ok([lon, lat])
+        })
+        .collect()
+}
+
+/// Places the rows in the local frame and checks them.
+fn build(raws: Vec<RawRow>, opts: &ImportOptions) -> Result<PlantContent, ImportError> {
+    if raws.is_empty() {
+        return Err(ImportError::Empty);
+    }
+    let all: Vec<[f64; 2]> = raws
+        .iter()
+        .flat_map(|r| match &r.geometry {
+            RawGeometry::Line(p) | RawGeometry::Polygon(p) => p.iter().copied(),
+        })
+        .collect();
+    let n = all.len().max(1) as f64;
+    let (lon, lat) = all
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p[0] / n, b + p[1] / n));
+    let origin = GeoPoint::new(lat, lon, opts.origin_alt_m.unwrap_or(0.0))
+        .map_err(|e| ImportError::Format(format!("origin: {e}")))?;
+    let frame = LocalFrame::new(origin).map_err(|e| ImportError::Format(e.to_string()))?;
+    let ne = |p: &[f64; 2]| {
+        let g = GeoPoint {
+            lat_deg: p[1],
+            lon_deg: p[0],
+            alt_m: origin.alt_m,
+        };
+        let [n, e, _] = frame.to_ned(&g);
+        [n, e]
+    };
+    let mut rows = Vec::new();
+    for (k, r) in raws.into_iter().enumerate() {
+        let bad = |what: String| ImportError::Feature {
+            index: r.index,
+            id: r.id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default(),
+            what,
+        };
+        let (start, end, width) = match &r.geometry {
+            RawGeometry::Line(pts) => {
+                if pts.len() < 2 {
+                    return Err(bad("a LineString needs at least two positions".into()));
+                }
+                let local: Vec<[f64; 2]> = pts.iter().map(ne).collect();
+                let (a, b) = (local[0], local[local.len() - 1]);
+                for (i, p) in local.iter().enumerate() {
+                    let d = distance_to_line(*p, a, b);
+                    if d > MAX_BEND_M {
+                        return Err(bad(format!(
+                            "position {i} is {d:.2} m off the straight line between the ends: \
+                             a row's centre line must be straight"
+                        )));
+                    }
+                }
+                let width = r.width_m.or(opts.width_m).ok_or_else(|| {
+                    bad("a centre line needs properties.width_m (or a default width_m)".into())
+                })?;
+                (a, b, width)
+            }
+            RawGeometry::Polygon(pts) => {
+                let mut local: Vec<[f64; 2]> = pts.iter().map(ne).collect();
+                if local.len() >= 2 && local.first() == local.last() {
+                    local.pop();
+                }
+                if local.len() < 3 {
+                    return Err(bad("a Polygon needs at least three corners".into()));
+                }
+                if let Some((i, j)) = self_intersection(&local) {
+                    return Err(bad(format!(
+                        "the polygon is self-intersecting (edges {i} and {j} cross)"
+                    )));
+                }
+                let (a, b, w) = long_axis(&local);
+                (a, b, r.width_m.unwrap_or(w))
+            }
+        };
+        rows.push(Row {
+            id: r.id.clone().unwrap_or_else(|| format!("R{}", k + 1)),
+            start,
+            end,
+            width_m: width,
+            panel_height_m: r.panel_height_m.or(opts.panel_height_m).unwrap_or(0.0),
+        });
+    }
+    let content = PlantContent { origin, rows };
+    check(&content)?;
+    Ok(content)
+}
+
+/// The checks of every stored plant: core's row checks, and unique ids.
+pub fn check(content: &PlantContent) -> Result<(), ImportError> {
+    content
+        .origin
+        .validate()
+        .map_err(|e| ImportError::Format(format!("origin: {e}")))?;
+    if content.rows.is_empty() {
+        return Err(ImportError::Empty);
+    }
+    let plant = Plant {
+        rows: content.rows.clone(),
+    };
+    if let Err(rowpilot_core::PlantError::BadRow { row, what }) = plant.validate() {
+        return Err(ImportError::Feature {
+            index: row,
+            id: format!(" ({})", content.rows[row].id),
+            what: if what == "start and end coincide" {
+                "zero-length row: start and end coincide".into()
+            } else {
+                what
+            },
+        });
+    }
+    for (i, r) in content.rows.iter().enumerate() {
+        if r.width_m > 100.0 {
+            return Err(ImportError::Feature {
+                index: i,
+                id: format!(" ({})", r.id),
+                what: format!("width_m {} is over 100 m: not a PV row", r.width_m),
+            });
+        }
+        if let Some(j) = content.rows[..i].iter().position(|o| o.id == r.id) {
+            return Err(ImportError::Feature {
+                index: i,
+                id: format!(" ({})", r.id),
+                what: format!("duplicate row id (also feature {j})"),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn distance_to_line(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len = dx.hypot(dy);
+    if len < 1e-9 {
+        return (p[0] - a[0]).hypot(p[1] - a[1]);
+    }
+    ((p[0] - a[0]) * dy - (p[1] - a[1]) * dx).abs() / len
+}
+
+/// The first pair of non-adjacent edges of a closed ring that cross.
+fn self_intersection(ring: &[[f64; 2]]) -> Option<(usize, usize)> {
+    let n = ring.len();
+    let edge = |i: usize| (ring[i], ring[(i + 1) % n]);
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    for i in 0..n {
+        for j in i + 1..n {
+            // Adjacent edges share a corner; that is not a crossing.
+            if j == i + 1 || (i == 0 && j == n - 1) {
+                continue;
+            }
+            let ((p1, p2), (q1, q2)) = (edge(i), edge(j));
+            let (d1, d2) = (cross(q1, q2, p1), cross(q1, q2, p2));
+            let (d3, d4) = (cross(p1, p2, q1), cross(p1, p2, q2));
+            if d1 * d2 < 0.0 && d3 * d4 < 0.0 {
+                return Some((i, j));
+            }
+        }
+    }
+    None
+}
+
+/// Centre line (start, end) and width of a footprint: the minimum-area
+/// enclosing rectangle (one of its sides lies along a convex-hull edge),
+/// its long axis through its centre, its short side the width.
+fn long_axis(pts: &[[f64; 2]]) -> ([f64; 2], [f64; 2], f64) {
+    /// A candidate rectangle: area, axes, extents along them.
+    struct Rect {
+        area: f64,
+        u: [f64; 2],
+        v: [f64; 2],
+        umin: f64,
+        umax: f64,
+        vmin: f64,
+        vmax: f64,
+    }
+    let hull = convex_hull(pts);
+    let mut best: Option<Rect> = None;
+    for i in 0..hull.len() {
+        let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        if len < 1e-9 {
+            continue;
+        }
+        let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        let v = [-u[1], u[0]];
+        let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for p in &hull {
+            let (pu, pv) = (p[0] * u[0] + p[1] * u[1], p[0] * v[0] + p[1] * v[1]);
+            umin = umin.min(pu);
+            umax = umax.max(pu);
+            vmin = vmin.min(pv);
+            vmax = vmax.max(pv);
+        }
+        let area = (umax - umin) * (vmax - vmin);
+        // Ties (a rectangle's four sides) are broken by the first edge, so
+        // the result does not depend on float noise beyond 1e-9 m^2.
+        if best.as_ref().is_none_or(|b| area < b.area - 1e-9) {
+            best = Some(Rect {
+                area,
+                u,
+                v,
+                umin,
+                umax,
+                vmin,
+                vmax,
+            });
+        }
+    }
+    let Some(Rect {
+        u,
+        v,
+        umin,
+        umax,
+        vmin,
+        vmax,
+        ..
+    }) = best
+    else {
+        return (pts[0], pts[0], 0.0);
+    };
+    let at = |a: f64, b: f64| [a * u[0] + b * v[0], a * u[1] + b * v[1]];
+    let (lu, lv) = (umax - umin, vmax - vmin);
+    if lu >= lv {
+        let c = (vmin + vmax) / 2.0;
+        (at(umin, c), at(umax, c), lv)
+    } else {
+        let c = (umin + umax) / 2.0;
+        (at(c, vmin), at(c, vmax), lu)
+    }
+}
+
+/// Andrew's monotone chain, counter-clockwise, no repeated points.
+fn convex_hull(pts: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let mut p = pts.to_vec();
+    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut lower: Vec<[f64; 2]> = Vec::new();
+    for &q in &p {
+        while lower.len() >= 2 && cross(lower[lower.len() - 2], lower[lower.len() - 1], q) <= 0.0 {
+            lower.pop();
+        }
+        lower.push(q);
+    }
+    let mut upper: Vec<[f64; 2]> = Vec::new();
+    for &q in p.iter().rev() {
+        while upper.len() >= 2 && cross(upper[upper.len() - 2], upper[upper.len() - 1], q) <= 0.0 {
+            upper.pop();
+        }
+        upper.push(q);
+    }
+    lower.pop();
+    upper.pop();
+    lower.extend(upper);
+    lower
+}
+
+/// Parameters of a regular plant (`POST /api/plants`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegularParams {
+    pub name: String,
+    /// The first row's start, and the plant's reference point.
+    pub origin: GeoPoint,
+    /// Row direction, degrees from North, clockwise.
+    pub heading_deg: f64,
+    pub rows: usize,
+    pub length_m: f64,
+    /// Centre-to-centre spacing; later rows lie to the right of the first.
+    pub pitch_m: f64,
+    pub width_m: f64,
+    #[serde(default)]
+    pub panel_height_m: f64,
+}
+
+pub fn regular(p: &RegularParams) -> Result<PlantContent, ImportError> {
+    let field = |name: &str, what: String| ImportError::Format(format!("{name}: {what}"));
+    if p.name.trim().is_empty() {
+        return Err(field("name", "must not be empty".into()));
+    }
+    if !(1..=2000).contains(&p.rows) {
+        return Err(field("rows", format!("must be 1..=2000, got {}", p.rows)));
+    }
+    for (name, v) in [
+        ("length_m", p.length_m),
+        ("pitch_m", p.pitch_m),
+        ("width_m", p.width_m),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
+            return Err(field(name, format!("must be in (0, 10000], got {v}")));
+        }
+    }
+    if p.width_m >= p.pitch_m {
+        return Err(field(
+            "width_m",
+            format!(
+                "{} m is not less than pitch_m {} m: rows would overlap",
+                p.width_m, p.pitch_m
+            ),
+        ));
+    }
+    if !p.heading_deg.is_finite() {
+        return Err(field("heading_deg", "must be finite".into()));
+    }
+    p.origin
+        .validate()
+        .map_err(|e| field("origin", e.to_string()))?;
+    let plant = Plant::regular(
+        [0.0, 0.0],
+        p.heading_deg,
+        p.rows,
+        p.length_m,
+        p.pitch_m,
+        p.width_m,
+        p.panel_height_m,
+    );
+    let content = PlantContent {
+        origin: p.origin,
+        rows: plant.rows,
+    };
+    check(&content)?;
+    Ok(content)
+}
+
+/// A row's ends in WGS84 (for exports and the browser).
+pub fn row_geo(origin: GeoPoint, row: &Row) -> Option<[GeoPoint; 2]> {
+    let f = LocalFrame::new(origin).ok()?;
+    let g = |p: [f64; 2]| f.to_geo([p[0], p[1], 0.0]);
+    Some([g(row.start), g(row.end)])
+}
+
+/// A plant version as GeoJSON (rows as centre lines with their properties).
+pub fn to_geojson(content: &PlantContent) -> Value {
+    let features: Vec<Value> = content
+        .rows
+        .iter()
+        .filter_map(|r| {
+            let [a, b] = row_geo(content.origin, r)?;
+            Some(serde_json::json!({
+                "type": "Feature",
+                "properties": {"id": r.id, "width_m": r.width_m, "panel_height_m": r.panel_height_m},
+                "geometry": {"type": "LineString",
+                             "coordinates": [[a.lon_deg, a.lat_deg], [b.lon_deg, b.lat_deg]]},
+            }))
+        })
+        .collect();
+    serde_json::json!({"type": "FeatureCollection", "features": features})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A rectangle 40 m x 2 m, long axis north-east, at about (45, 9).
+    fn footprint_feature(id: &str, north_offset_m: f64) -> Value {
+        let origin = GeoPoint::new(45.0, 9.0, 0.0).unwrap();
+        let f = LocalFrame::new(origin).unwrap();
+        let h = 45f64.to_radians();
+        let (u, v) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
+        let corners: Vec<Value> = [
+            (0.0, -1.0),
+            (40.0, -1.0),
+            (40.0, 1.0),
+            (0.0, 1.0),
+            (0.0, -1.0),
+        ]
+        .iter()
+        .map(|(a, b)| {
+            let g = f.to_geo([
+                north_offset_m + a * u[0] + b * v[0],
+                a * u[1] + b * v[1],
+                0.0,
+            ]);
+            serde_json::json!([g.lon_deg, g.lat_deg])
+        })
+        .collect();
+        serde_json::json!({"type": "Feature", "properties": {"id": id, "panel_height_m": 1.5},
+                           "geometry": {"type": "Polygon", "coordinates": [corners]}})
+    }
+
+    #[test]
+    fn polygon_footprints_become_centre_lines() {
+        let fc = serde_json::json!({"type": "FeatureCollection", "features": [
+            footprint_feature("A", 0.0), footprint_feature("B", 10.0)]});
+        let imp = import_geojson(&fc.to_string(), &ImportOptions::default()).unwrap();
+        let rows = &imp.content.rows;
+        assert_eq!(rows.len(), 2);
+        for r in rows {
+            assert!((r.length_m() - 40.0).abs() < 0.01, "{}", r.length_m());
+            assert!((r.width_m - 2.0).abs() < 0.01, "{}", r.width_m);
+            let hd = r.heading_rad().to_degrees().rem_euclid(180.0);
+            assert!((hd - 45.0).abs() < 0.05, "{hd}");
+            assert_eq!(r.panel_height_m, 1.5);
+        }
+        assert_eq!(rows[0].id, "A");
+    }
+
+    #[test]
+    fn line_strings_need_a_width() {
+        let fc = r#"{"type":"FeatureCollection","features":[
+            {"type":"Feature","properties":{"id":"R1","width_m":3},
+             "geometry":{"type":"LineString","coordinates":[[9.0,45.0],[9.0,45.001]]}},
+            {"type":"Feature","properties":{"id":"R2"},
+             "geometry":{"type":"LineString","coordinates":[[9.0001,45.0],[9.0001,45.001]]}}]}"#;
+        let e = import_geojson(fc, &ImportOptions::default()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "feature 1 (R2): a centre line needs properties.width_m (or a default width_m)"
+        );
+        let opts = ImportOptions {
+            width_m: Some(2.5),
+            ..Default::default()
+        };
+        let imp = import_geojson(fc, &opts).unwrap();
+        assert_eq!(imp.content.rows[1].width_m, 2.5);
+        assert!((imp.content.rows[0].length_m() - 111.1).abs() < 0.2);
+    }
+
+    #[test]
+    fn bad_geojson_names_the_feature_and_the_fault() {
+        let cases = [
+            ("{nope", "not valid JSON"),
+            ("nope", "neither GeoJSON"),
+            (r#"{"type":"Topology"}"#, "Topology"),
+            (
+                r#"{"type":"Feature","properties":{"id":"X","width_m":2},"geometry":{"type":"LineString"}}"#,
+                "feature 0 (X): missing coordinates",
+            ),
+            (
+                r#"{"type":"Feature","properties":{"width_m":2},"geometry":{"type":"LineString","coordinates":[[9,95],[9,45]]}}"#,
+                "latitude 95 is out of range",
+            ),
+            (
+                r#"{"type":"Feature","properties":{"width_m":2},"geometry":{"type":"LineString","coordinates":[[9,45],[9,45]]}}"#,
+                "zero-length row",
+            ),
+            (
+                r#"{"type":"Feature","properties":{},"geometry":{"type":"Polygon","coordinates":[[[9,45],[9.001,45.001],[9.001,45],[9,45.001],[9,45]]]}}"#,
+                "self-intersecting",
+            ),
+            (
+                r#"{"type":"Feature","properties":{"width_m":"2"},"geometry":{"type":"LineString","coordinates":[[9,45],[9,45.1]]}}"#,
+                "properties.width_m must be a number",
+            ),
+            (
+                r#"{"type":"FeatureCollection","features":[{"type":"Feature","geometry":{"type":"Point","coordinates":[9,45]}}]}"#,
+                "no rows",
+            ),
+            (
+                r#"{"type":"Feature","properties":{"width_m":2},"geometry":{"type":"LineString","coordinates":[[9,45],[9.001,45.0005],[9,45.001]]}}"#,
+                "must be straight",
+            ),
+        ];
+        for (text, want) in cases {
+            let e = import_any(text, &ImportOptions::default())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn duplicate_ids_are_refused() {
+        let fc = r#"{"type":"FeatureCollection","features":[
+            {"type":"Feature","properties":{"id":"R1","width_m":3},
+             "geometry":{"type":"LineString","coordinates":[[9.0,45.0],[9.0,45.001]]}},
+            {"type":"Feature","properties":{"id":"R1","width_m":3},
+             "geometry":{"type":"LineString","coordinates":[[9.0001,45.0],[9.0001,45.001]]}}]}"#;
+        let e = import_geojson(fc, &ImportOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("duplicate row id"), "{e}");
+    }
+
+    const KML: &str = r#"<?xml version="1.0" encoding="UTF-8"?>
+<kml xmlns="http://www.opengis.net/kml/2.2"><Document><name>Plant K</name>
+<Folder><name>rows</name>
+<Placemark><name>Row 1</name>
+ <ExtendedData><Data name="width_m"><value>2.2</value></Data></ExtendedData>
+ <LineString><tessellate>1</tessellate><coordinates>
+  9.0,45.0,0 9.0,45.0005,0
+ </coordinates></LineString></Placemark>
+<Placemark><name>Row 2</name>
+ <Polygon><outerBoundaryIs><LinearRing><coordinates>
+  9.0001,45.0,0 9.00012,45.0,0 9.00012,45.0005,0 9.0001,45.0005,0 9.0001,45.0,0
+ </coordinates></LinearRing></outerBoundaryIs></Polygon></Placemark>
+<Placemark><name>Pin</name><Point><coordinates>9,45,0</coordinates></Point></Placemark>
+</Folder></Document></kml>"#;
+
+    #[test]
+    fn kml_as_google_earth_writes_it() {
+        let imp = import_any(KML, &ImportOptions::default()).unwrap();
+        assert_eq!(imp.name.as_deref(), Some("Plant K"));
+        let rows = &imp.content.rows;
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[0].id, "Row 1");
+        assert_eq!(rows[0].width_m, 2.2);
+        // 0.00002 degrees of longitude at 45 N is 1.58 m.
+        assert!(
+            (rows[1].width_m - 1.577).abs() < 0.01,
+            "{}",
+            rows[1].width_m
+        );
+        assert!(
+            (rows[1].length_m() - 55.57).abs() < 0.05,
+            "{}",
+            rows[1].length_m()
+        );
+        assert_eq!(imp.warnings.len(), 1);
+    }
+
+    #[test]
+    fn bad_kml_is_named() {
+        let e = import_any("<kml><Placemark>", &ImportOptions::default()).unwrap_err();
+        assert!(e.to_string().starts_with("not valid XML"), "{e}");
+        let no_coords = "<kml><Placemark><name>A</name><LineString></LineString></Placemark></kml>";
+        let e = import_any(no_coords, &ImportOptions::default()).unwrap_err();
+        assert_eq!(e.to_string(), "feature 0 (A): missing <coordinates>");
+        let bad = "<kml><Placemark><LineString><coordinates>9,x 9,45</coordinates></LineString></Placemark></kml>";
+        let e = import_any(bad, &ImportOptions::default()).unwrap_err();
+        assert!(
+            e.to_string().contains("latitude \"x\" is not a number"),
+            "{e}"
+        );
+        let e = import_any("<gpx/>", &ImportOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("expected <kml>"), "{e}");
+    }
+
+    #[test]
+    fn regular_plants_are_checked() {
+        let mut p = RegularParams {
+            name: "r".into(),
+            origin: GeoPoint::new(45.0, 9.0, 100.0).unwrap(),
+            heading_deg: 10.0,
+            rows: 4,
+            length_m: 60.0,
+            pitch_m: 6.0,
+            width_m: 2.0,
+            panel_height_m: 1.0,
+        };
+        assert_eq!(regular(&p).unwrap().rows.len(), 4);
+        p.width_m = 7.0;
+        assert!(regular(&p).unwrap_err().to_string().contains("overlap"));
+        p.width_m = 2.0;
+        p.rows = 0;
+        assert!(regular(&p).unwrap_err().to_string().starts_with("rows:"));
+    }
+}

@@ -1,0 +1,607 @@
+//! The server as a client sees it: a real SQLite file in a temp dir, the
+//! real server on a loopback port, driven over HTTP; users added with the
+//! real `rowpilot-gcs user add` binary.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use reqwest::{Client, StatusCode};
+use rowpilot_gcs::store::Store;
+use serde_json::{json, Value};
+
+const BIN: &str = env!("CARGO_BIN_EXE_rowpilot-gcs");
+
+fn add_user(db: &Path, name: &str, role: &str, password: &str) -> std::process::Output {
+    let mut child = Command::new(BIN)
+        .args([
+            "user",
+            "add",
+            name,
+            "--role",
+            role,
+            "--password-stdin",
+            "--db",
+        ])
+        .arg(db)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    writeln!(child.stdin.take().unwrap(), "{password}").unwrap();
+    child.wait_with_output().unwrap()
+}
+
+struct Server {
+    base: String,
+    http: Client,
+    db: PathBuf,
+    _dir: tempfile::TempDir,
+    task: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+impl Server {
+    async fn start() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("data").join("gcs.db");
+        for (name, role) in [("olga", "operator"), ("vic", "viewer")] {
+            let out = add_user(&db, name, role, "secret-password");
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        Self::on(dir, db).await
+    }
+
+    async fn on(dir: tempfile::TempDir, db: PathBuf) -> Self {
+        let r = rowpilot_gcs::start(rowpilot_gcs::Config {
+            db: db.clone(),
+            listen: "127.0.0.1:0".parse().unwrap(),
+            web: None,
+        })
+        .await
+        .unwrap();
+        Self {
+            base: format!("http://{}", r.addr),
+            http: Client::new(),
+            db,
+            _dir: dir,
+            task: r.task,
+        }
+    }
+
+    async fn login(&self, user: &str) -> String {
+        let r = self
+            .http
+            .post(format!("{}/api/login", self.base))
+            .json(&json!({"user": user, "password": "secret-password"}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::OK);
+        let cookie = r.headers()["set-cookie"].to_str().unwrap().to_string();
+        assert!(
+            cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"),
+            "{cookie}"
+        );
+        r.json::<Value>().await.unwrap()["token"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    }
+
+    async fn call(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<String>,
+    ) -> (StatusCode, String) {
+        let url = format!("{}{path}", self.base);
+        let mut rq = match method {
+            "GET" => self.http.get(url),
+            "PUT" => self.http.put(url),
+            _ => self.http.post(url),
+        };
+        if let Some(t) = token {
+            rq = rq.bearer_auth(t);
+        }
+        if let Some(b) = body {
+            rq = rq.body(b);
+        }
+        let r = rq.send().await.unwrap();
+        (r.status(), r.text().await.unwrap())
+    }
+
+    async fn json(
+        &self,
+        method: &str,
+        path: &str,
+        token: &str,
+        body: Value,
+    ) -> (StatusCode, Value) {
+        let (s, t) = self
+            .call(method, path, Some(token), Some(body.to_string()))
+            .await;
+        (
+            s,
+            serde_json::from_str(&t).unwrap_or_else(|_| panic!("{path}: not JSON: {t}")),
+        )
+    }
+
+    async fn get(&self, path: &str, token: &str) -> (StatusCode, Value) {
+        let (s, t) = self.call("GET", path, Some(token), None).await;
+        (
+            s,
+            serde_json::from_str(&t).unwrap_or_else(|_| panic!("{path}: not JSON: {t}")),
+        )
+    }
+}
+
+fn regular_plant() -> Value {
+    json!({"name": "Sunfield", "origin": {"lat_deg": 45.0, "lon_deg": 9.0, "alt_m": 120.0},
+           "heading_deg": 0.0, "rows": 4, "length_m": 80.0, "pitch_m": 6.0, "width_m": 2.0,
+           "panel_height_m": 1.2})
+}
+
+fn plan_params() -> Value {
+    json!({"camera": {"sensor_width_mm": 13.2, "focal_mm": 8.8, "width_px": 5472, "height_px": 3648},
+           "gsd_cm": 0.33, "speed_m_s": 3.0, "transit_height_m": 25.0,
+           "order": {"kind": "serpentine", "start_corner": "south_west"}})
+}
+
+fn fixture(name: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/fixtures/qgc")
+        .join(name);
+    std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn anonymous_and_viewer_clients_are_refused_every_mutation() {
+    let s = Server::start().await;
+    let vic = s.login("vic").await;
+    let olga = s.login("olga").await;
+    let (st, _) = s.json("POST", "/api/plants", &olga, regular_plant()).await;
+    assert_eq!(st, StatusCode::CREATED);
+    let mutations = [
+        ("POST", "/api/plants", regular_plant().to_string()),
+        ("POST", "/api/plants/import", "{}".to_string()),
+        (
+            "PUT",
+            "/api/plants/1/rows/R1",
+            r#"{"width_m": 2.5}"#.to_string(),
+        ),
+        ("POST", "/api/plan", "{}".to_string()),
+        ("POST", "/api/missions", "{}".to_string()),
+        (
+            "POST",
+            "/api/missions/import",
+            fixture("simple_square.plan"),
+        ),
+        (
+            "POST",
+            "/api/proposals/1/decision",
+            r#"{"approved": true}"#.to_string(),
+        ),
+    ];
+    for (m, path, body) in &mutations {
+        let (st, t) = s.call(m, path, None, Some(body.clone())).await;
+        assert_eq!(st, StatusCode::UNAUTHORIZED, "{m} {path}: {t}");
+        assert!(t.contains("\"error\""), "{t}");
+        let (st, t) = s.call(m, path, Some(&vic), Some(body.clone())).await;
+        assert_eq!(st, StatusCode::FORBIDDEN, "{m} {path}: {t}");
+        assert!(t.contains("needs the operator role"), "{t}");
+    }
+    // Reading is a viewer's right, not an anonymous client's.
+    assert_eq!(s.get("/api/plants", &vic).await.0, StatusCode::OK);
+    assert_eq!(
+        s.call("GET", "/api/plants", None, None).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    // A bad password and a made-up token are refused.
+    let (st, _) = s
+        .call(
+            "POST",
+            "/api/login",
+            None,
+            Some(json!({"user": "olga", "password": "nope"}).to_string()),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    assert_eq!(
+        s.get("/api/me", &"0".repeat(64)).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    // The cookie works as well as the bearer token.
+    let r = s
+        .http
+        .get(format!("{}/api/me", s.base))
+        .header("cookie", format!("other=1; rowpilot_session={olga}"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.json::<Value>().await.unwrap()["role"], "operator");
+    s.task.abort();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn plants_import_version_and_refuse_bad_files_without_writing() {
+    let s = Server::start().await;
+    let op = s.login("olga").await;
+    let geojson = json!({"type": "FeatureCollection", "name": "North field", "features": [
+        {"type": "Feature", "properties": {"id": "A", "width_m": 2.0},
+         "geometry": {"type": "LineString", "coordinates": [[9.0, 45.0], [9.0, 45.0008]]}},
+        {"type": "Feature", "properties": {"id": "B", "width_m": 2.0},
+         "geometry": {"type": "LineString", "coordinates": [[9.0001, 45.0], [9.0001, 45.0008]]}}]});
+    let (st, v) = s
+        .call(
+            "POST",
+            "/api/plants/import",
+            Some(&op),
+            Some(geojson.to_string()),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let (_, list) = s.get("/api/plants", &op).await;
+    assert_eq!(list[0]["name"], "North field");
+    assert_eq!(list[0]["rows"], 2);
+
+    let bad = r#"{"type":"FeatureCollection","features":[
+        {"type":"Feature","properties":{"id":"A","width_m":2},"geometry":{"type":"LineString","coordinates":[[9,45],[9,45.001]]}},
+        {"type":"Feature","properties":{"id":"B","width_m":2},"geometry":{"type":"LineString"}}]}"#;
+    let (st, e) = s
+        .json(
+            "POST",
+            "/api/plants/import",
+            &op,
+            serde_json::from_str(bad).unwrap(),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(e["error"], "feature 1 (B): missing coordinates");
+    let (st, e) = s
+        .call(
+            "POST",
+            "/api/plants/import",
+            Some(&op),
+            Some("<kml><Placemark>".into()),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(e.contains("not valid XML"), "{e}");
+    assert_eq!(
+        s.get("/api/plants", &op).await.1.as_array().unwrap().len(),
+        1
+    );
+
+    // Editing a row makes version 2; version 1 stays as it was.
+    let (st, v2) = s
+        .json(
+            "PUT",
+            "/api/plants/1/rows/B",
+            &op,
+            json!({"width_m": 2.4, "note": "measured"}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v2}");
+    assert_eq!(v2["version"], 2);
+    let (_, versions) = s.get("/api/plants/1/versions", &op).await;
+    assert_eq!(versions.as_array().unwrap().len(), 2);
+    let (_, v1) = s.get("/api/plants/1/versions/1", &op).await;
+    assert_eq!(v1["rows"][1]["width_m"], 2.0);
+    let (st, e) = s
+        .json("PUT", "/api/plants/1/rows/B", &op, json!({"width_m": -1}))
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(
+        e["error"]
+            .as_str()
+            .unwrap()
+            .contains("width_m must be positive"),
+        "{e}"
+    );
+    let (st, e) = s
+        .json("PUT", "/api/plants/1/rows/B", &op, json!({"colour": "red"}))
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(e["field"], "colour");
+    let (st, _) = s.json("PUT", "/api/plants/1/rows/Z", &op, json!({})).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    assert_eq!(
+        s.get("/api/plants/1/versions", &op)
+            .await
+            .1
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
+
+    // A regular plant with a missing field names it.
+    let mut p = regular_plant();
+    p.as_object_mut().unwrap().remove("pitch_m");
+    let (st, e) = s.json("POST", "/api/plants", &op, p).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(e["field"], "pitch_m");
+    // Malformed JSON is a 400, an oversized body a 413, both JSON.
+    let (st, t) = s
+        .call("POST", "/api/plants", Some(&op), Some("{".into()))
+        .await;
+    assert_eq!(st, StatusCode::BAD_REQUEST, "{t}");
+    let big = "x".repeat(11 * 1024 * 1024);
+    let (st, t) = s
+        .call("POST", "/api/plants/import", Some(&op), Some(big))
+        .await;
+    assert_eq!(st, StatusCode::PAYLOAD_TOO_LARGE);
+    assert!(t.contains("10 MiB"), "{t}");
+    s.task.abort();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_planned_mission_exports_and_reimports_as_the_same_waypoints() {
+    let s = Server::start().await;
+    let op = s.login("olga").await;
+    s.json("POST", "/api/plants", &op, regular_plant()).await;
+    let (st, m) = s
+        .json(
+            "POST",
+            "/api/missions",
+            &op,
+            json!({"plant_id": 1, "name": "morning", "params": plan_params()}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{m}");
+    let plan = &m["plan"]["plan"];
+    assert_eq!(plan["sorties"][0]["mission"]["id"], "m1");
+    assert!((plan["stats"]["gsd_cm"].as_f64().unwrap() - 0.33).abs() < 1e-9);
+    assert_eq!(plan["stats"]["rows"], 4);
+
+    let (st, text) = s.call("GET", "/api/missions/1/plan", Some(&op), None).await;
+    assert_eq!(st, StatusCode::OK);
+    let file: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(file["fileType"], "Plan");
+    assert_eq!(file["version"], 1);
+    assert_eq!(file["mission"]["version"], 2);
+    let items = file["mission"]["items"].as_array().unwrap();
+    assert_eq!(items[0]["command"], 22);
+    assert_eq!(items[2]["command"], 16);
+    assert_eq!(items[2]["frame"], 3);
+    assert_eq!(items[2]["params"][3], 0.0); // first row flown north
+    assert_eq!(items.last().unwrap()["command"], 20);
+    assert_eq!(file["mission"]["plannedHomePosition"][2], 120.0);
+
+    let (st, back) = s
+        .call("POST", "/api/missions/import", Some(&op), Some(text))
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{back}");
+    let back: Value = serde_json::from_str(&back).unwrap();
+    assert_eq!(
+        back["plan"]["items"]["items"],
+        plan["sorties"][0]["items"]["items"]
+    );
+
+    let (_, wpl) = s
+        .call("GET", "/api/missions/1/waypoints", Some(&op), None)
+        .await;
+    assert!(wpl.starts_with("QGC WPL 110\n"));
+    let (st, back) = s
+        .call("POST", "/api/missions/import", Some(&op), Some(wpl))
+        .await;
+    assert_eq!(st, StatusCode::CREATED);
+    let back: Value = serde_json::from_str(&back).unwrap();
+    assert_eq!(back["source"], "wpl");
+    assert_eq!(
+        back["plan"]["items"]["items"],
+        plan["sorties"][0]["items"]["items"]
+    );
+
+    let (st, kml) = s.call("GET", "/api/missions/1/kml", Some(&op), None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(kml.contains("<LineString>"));
+    let (st, gj) = s.get("/api/missions/1/geojson", &op).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(gj["type"], "FeatureCollection");
+    assert_eq!(
+        s.call("GET", "/api/missions/1/gpx", Some(&op), None)
+            .await
+            .0,
+        StatusCode::NOT_FOUND
+    );
+    assert_eq!(
+        s.call("GET", "/api/missions/1/plan?sortie=2", Some(&op), None)
+            .await
+            .0,
+        StatusCode::NOT_FOUND
+    );
+
+    // The real QGroundControl files import; a survey is refused by name.
+    for name in ["simple_square.plan", "ArduPilotSITL-ArduCopter.plan"] {
+        let (st, t) = s
+            .call(
+                "POST",
+                "/api/missions/import",
+                Some(&op),
+                Some(fixture(name)),
+            )
+            .await;
+        assert_eq!(st, StatusCode::CREATED, "{name}: {t}");
+    }
+    let survey = json!({"fileType": "Plan", "version": 1, "mission": {"version": 2,
+        "plannedHomePosition": [45, 9, 100],
+        "items": [{"type": "ComplexItem", "complexItemType": "survey"}]}});
+    let (st, e) = s.json("POST", "/api/missions/import", &op, survey).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(
+        e["error"].as_str().unwrap().contains("item 0 (survey)"),
+        "{e}"
+    );
+
+    // An impossible plan is a 422 naming why, and stores nothing.
+    let mut p = plan_params();
+    p["gsd_cm"] = json!(0.05);
+    let (st, e) = s
+        .json(
+            "POST",
+            "/api/missions",
+            &op,
+            json!({"plant_id": 1, "params": p}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(e["error"].as_str().unwrap().contains("footprint"), "{e}");
+    let mut p = plan_params();
+    p["height_m"] = json!(10);
+    let (st, e) = s
+        .json(
+            "POST",
+            "/api/plan",
+            &op,
+            json!({"plant_id": 1, "params": p}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(e["field"], "gsd_cm");
+    let (st, _) = s
+        .json(
+            "POST",
+            "/api/plan",
+            &op,
+            json!({"plant_id": 9, "params": plan_params()}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    assert_eq!(
+        s.get("/api/missions", &op)
+            .await
+            .1
+            .as_array()
+            .unwrap()
+            .len(),
+        5
+    );
+    s.task.abort();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn decisions_are_stored_once_correct_the_plant_and_survive_a_restart() {
+    let s = Server::start().await;
+    let op = s.login("olga").await;
+    let vic = s.login("vic").await;
+    s.json("POST", "/api/plants", &op, regular_plant()).await;
+    s.json(
+        "POST",
+        "/api/missions",
+        &op,
+        json!({"plant_id": 1, "params": plan_params()}),
+    )
+    .await;
+    // What the Zenoh bridge does on a proposal, through a second connection
+    // to the same file (WAL lets both work).
+    let p = rowpilot_core::protocol::Proposal {
+        v: 1,
+        id: "p-1".into(),
+        time_s: 42.0,
+        mission_id: "m1".into(),
+        north_m: 1.5,
+        east_m: -0.5,
+        rotation_deg: 0.0,
+        sigma_north_m: 0.1,
+        sigma_east_m: 0.1,
+        sigma_rotation_deg: 0.05,
+        rows_used: 3,
+        magnitude_m: 1.6,
+        needs_approval: true,
+    };
+    let pid = Store::open(&s.db)
+        .unwrap()
+        .insert_proposal("uav-1", &p, None)
+        .unwrap();
+    let (_, list) = s.get("/api/proposals?status=pending", &vic).await;
+    assert_eq!(list.as_array().unwrap().len(), 1);
+    let path = format!("/api/proposals/{pid}/decision");
+    let (st, _) = s.json("POST", &path, &vic, json!({"approved": true})).await;
+    assert_eq!(st, StatusCode::FORBIDDEN);
+    let (st, e) = s.json("POST", &path, &op, json!({"approved": "yes"})).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{e}");
+    let (st, d) = s
+        .json(
+            "POST",
+            &path,
+            &op,
+            json!({"approved": true, "comment": "matches the rows"}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{d}");
+    assert_eq!(d["operator"], "olga");
+    let corrected = d["corrected_plant_version"].as_i64().unwrap();
+    let (st, e) = s.json("POST", &path, &op, json!({"approved": false})).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{e}");
+    assert_eq!(
+        s.get("/api/proposals?status=maybe", &op).await.0,
+        StatusCode::BAD_REQUEST
+    );
+
+    // The corrected map is version 2 of the plant, moved by the proposal.
+    let (_, v2) = s.get("/api/plants/1", &op).await;
+    assert_eq!(v2["id"], corrected);
+    assert_eq!(v2["version"], 2);
+    assert!((v2["rows"][0]["start"][0].as_f64().unwrap() - 1.5).abs() < 1e-9);
+    assert!((v2["rows"][0]["start"][1].as_f64().unwrap() + 0.5).abs() < 1e-9);
+
+    // A restarted server on the same file has the decision.
+    s.task.abort();
+    let _ = s.task.await;
+    let s2 = Server::on(s._dir, s.db).await;
+    let op = s2.login("olga").await;
+    let (_, p) = s2.get(&format!("/api/proposals/{pid}"), &op).await;
+    assert_eq!(p["status"], "approved");
+    assert_eq!(p["decision"]["comment"], "matches the rows");
+    s2.task.abort();
+}
+
+#[test]
+fn user_add_refuses_bad_flags_and_duplicates() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("gcs.db");
+    let out = add_user(&db, "ann", "pilot", "secret-password");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--role \"pilot\""));
+    let out = add_user(&db, "ann", "viewer", "short");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("at least 8"));
+    assert!(add_user(&db, "ann", "viewer", "secret-password")
+        .status
+        .success());
+    let out = add_user(&db, "ann", "admin", "secret-password");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("already exists"));
+    let out = Command::new(BIN)
+        .args([
+            "user",
+            "add",
+            "bob",
+            "--role",
+            "admin",
+            "--password",
+            "secret-password",
+            "--db",
+        ])
+        .arg(&db)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = Command::new(BIN)
+        .args(["serve", "--listen", "nowhere"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
+}
