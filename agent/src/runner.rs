@@ -58,6 +58,8 @@ pub struct VehicleNow {
     pub home: Option<(GeoPoint, [f64; 3])>,
     /// Whether the autopilot is ArduPilot (takes off by command in GUIDED).
     pub ardupilot: bool,
+    /// The autopilot's pre-arm checks pass (`true` when it does not say).
+    pub armable: bool,
 }
 
 /// The runner's answer to a tick.
@@ -256,6 +258,9 @@ pub struct Runner {
     carry_ne: [f64; 2],
     /// The plant-level correction in force, and the proposal waiting.
     applied: Option<MapCorrection>,
+    /// The correction in force when the current row's loop was started:
+    /// its line is the map moved by this, whatever was applied since.
+    row_correction: Option<MapCorrection>,
     pending: Option<Pending>,
     last_proposed: Option<MapCorrection>,
     proposals_made: u64,
@@ -276,7 +281,7 @@ pub struct Runner {
 impl Runner {
     pub fn new(cfg: &AgentConfig) -> Self {
         Self {
-            guidance_cfg: cfg.guidance.clone(),
+            guidance_cfg: cfg.guidance,
             cfg: cfg.clone(),
             phase: Phase::Idle,
             mission: None,
@@ -290,6 +295,7 @@ impl Runner {
             transit_down: 0.0,
             carry_ne: [0.0; 2],
             applied: None,
+            row_correction: None,
             pending: None,
             last_proposed: None,
             proposals_made: 0,
@@ -555,10 +561,15 @@ impl Runner {
     /// A row's line in the autopilot frame, with the plant-level correction
     /// in force applied to the map.
     fn row_line(&self, i: usize) -> ([f64; 2], [f64; 2]) {
+        self.row_line_with(i, self.applied.as_ref())
+    }
+
+    /// A row's line in the autopilot frame with the correction `k`.
+    fn row_line_with(&self, i: usize, k: Option<&MapCorrection>) -> ([f64; 2], [f64; 2]) {
         let r = &self.rows[i];
         let frames = self.frames.as_ref().expect("prepared");
         let place = |p: [f64; 2]| {
-            let p = self.applied.as_ref().map_or(p, |c| c.apply(p));
+            let p = k.map_or(p, |c| c.apply(p));
             let l = frames.to_local([p[0], p[1], 0.0]);
             [l[0], l[1]]
         };
@@ -604,6 +615,7 @@ impl Runner {
             m.run_out_m,
             init,
         ));
+        self.row_correction = self.applied;
         self.last_obs_along = None;
         self.line_lost = false;
         let id = self.rows[i].id.clone();
@@ -614,10 +626,18 @@ impl Runner {
     /// Keeps what the finished row's loop learnt and drops it.
     fn finish_guidance(&mut self) {
         if let (Some(g), Some((i, _))) = (self.guidance.take(), self.current_row()) {
-            let (a, b) = self.row_line(i);
-            let course = (b[1] - a[1]).atan2(b[0] - a[0]);
+            // The loop's correction is across the line it was started on;
+            // a correction applied since moved the row line: carry the
+            // physical shift, measured from the line now in force.
+            let mid = |l: ([f64; 2], [f64; 2])| [(l.0[0] + l.1[0]) / 2.0, (l.0[1] + l.1[1]) / 2.0];
+            let flown = mid(self.row_line_with(i, self.row_correction.as_ref()));
+            let now = mid(self.row_line(i));
+            let course = g.course_rad();
             let c = g.correction_m();
-            self.carry_ne = [-c * course.sin(), c * course.cos()];
+            self.carry_ne = [
+                -c * course.sin() + flown[0] - now[0],
+                c * course.cos() + flown[1] - now[1],
+            ];
         }
     }
 
@@ -659,9 +679,9 @@ impl Runner {
         let course = (b[1] - a[1]).atan2(b[0] - a[0]);
         let (s, c) = course.sin_cos();
         let p = [a[0] + along * c, a[1] + along * s];
-        // The line flown was the corrected map: add back what the
-        // correction moved it, across the row.
-        let shift = self.applied.as_ref().map_or(0.0, |k| {
+        // The line flown was the map corrected as when the row started:
+        // add back what that correction moved it, across the row.
+        let shift = self.row_correction.as_ref().map_or(0.0, |k| {
             let q = k.apply(p);
             -(q[0] - p[0]) * s + (q[1] - p[1]) * c
         });
@@ -822,7 +842,7 @@ impl Runner {
             magnitude_m: magnitude,
             needs_approval,
         };
-        self.last_proposed = Some(est.clone());
+        self.last_proposed = Some(est);
         if needs_approval {
             self.pending = Some(Pending {
                 proposal: proposal.clone(),
@@ -930,7 +950,7 @@ impl Runner {
                 None
             }
             Phase::Arming { since_s, asked } => {
-                if !asked && t - since_s >= PRESTREAM_S {
+                if !asked && t - since_s >= PRESTREAM_S && self.now.armable {
                     out.actions.push(Action::SetMode(FlightMode::Offboard));
                     out.actions.push(Action::Arm);
                     if self.now.ardupilot {
