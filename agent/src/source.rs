@@ -18,7 +18,7 @@ use rowpilot_bus::zenoh::handlers::{RingChannel, RingChannelHandler};
 use rowpilot_bus::zenoh::pubsub::Subscriber;
 use rowpilot_bus::zenoh::sample::Sample;
 use rowpilot_bus::zenoh::{Session, Wait};
-use rowpilot_core::protocol::{PixelFormat, Topic, VehicleId};
+use rowpilot_core::protocol::{FrameMeta, PixelFormat, Topic, VehicleId};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -51,10 +51,11 @@ pub enum SourceError {
 }
 
 /// Where frames come from (the `[camera.source]` table).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SourceConfig {
     /// Frames on `rowpilot/<vehicle>/camera` (the SITL's default).
+    #[default]
     Zenoh,
     /// Image files replayed in name order.
     Files {
@@ -85,12 +86,6 @@ fn default_rate() -> f64 {
 
 fn default_device() -> PathBuf {
     PathBuf::from("/dev/video0")
-}
-
-impl Default for SourceConfig {
-    fn default() -> Self {
-        Self::Zenoh
-    }
 }
 
 /// A stream of frames.
@@ -164,10 +159,25 @@ impl FrameSource for ZenohSource {
             Ok(None) => return Ok(None),
             Err(e) => return Err(SourceError::Bus(e.to_string())),
         };
-        let (meta, bytes) = rowpilot_bus::frame_of(&sample).map_err(|e| SourceError::BadFrame {
-            seq: self.last_seq.map_or(0, |s| s + 1),
-            what: e.to_string(),
-        })?;
+        let (meta, bytes) = match rowpilot_bus::frame_of(&sample) {
+            Ok(f) => f,
+            Err(e) => {
+                // The metadata may be readable although the bytes do not fit
+                // it: then name the frame by its own seq, and do not count
+                // it as dropped when the next one arrives.
+                let seq = rowpilot_bus::attachment_of::<FrameMeta>(&sample)
+                    .ok()
+                    .map(|m| m.seq);
+                let named = seq.unwrap_or(self.last_seq.map_or(0, |s| s + 1));
+                if seq.is_some() {
+                    self.last_seq = seq;
+                }
+                return Err(SourceError::BadFrame {
+                    seq: named,
+                    what: e.to_string(),
+                });
+            }
+        };
         if let Some(last) = self.last_seq {
             self.dropped += meta.seq.saturating_sub(last + 1);
         }
