@@ -120,6 +120,8 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         last_telemetry: None,
         last_progress: None,
         link_was_ok: false,
+        status_texts_seen: 0,
+        debug: std::env::var_os("ROWPILOT_DEBUG").is_some(),
     };
     let result = control.run(
         stop,
@@ -151,6 +153,9 @@ struct Control<'a> {
     last_telemetry: Option<f64>,
     last_progress: Option<f64>,
     link_was_ok: bool,
+    status_texts_seen: u64,
+    /// `ROWPILOT_DEBUG` set: every sighting and its use on stderr.
+    debug: bool,
 }
 
 impl Control<'_> {
@@ -172,6 +177,7 @@ impl Control<'_> {
             let view = self.link.view();
             let now = vehicle_now(&view, self.link.heartbeat_ok());
             self.watch_link(&now);
+            self.relay_status_texts(&view);
 
             while let Ok(Some(s)) = missions.try_recv() {
                 match rowpilot_bus::decode_sample::<MissionMsg>(&s) {
@@ -200,8 +206,21 @@ impl Control<'_> {
             loop {
                 match seen.try_recv() {
                     Ok(s) => {
-                        self.runner
-                            .on_sighting(s.time_s, s.vehicle_ne, &s.sighting, s.confidence);
+                        let used = self.runner.on_sighting(
+                            s.time_s,
+                            s.vehicle_ne,
+                            &s.sighting,
+                            s.confidence,
+                        );
+                        if self.debug {
+                            eprintln!(
+                                "agent: sighting t={:.2} right={:.2} dir={:.1} conf={:.2} -> {used:?}",
+                                s.time_s,
+                                s.sighting.right_m,
+                                s.sighting.direction_rad.to_degrees(),
+                                s.confidence
+                            );
+                        }
                     }
                     Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
                 }
@@ -243,6 +262,18 @@ impl Control<'_> {
             );
         }
         self.link_was_ok = now.link_ok;
+    }
+
+    /// The autopilot's STATUSTEXTs (why an arming was refused, a failsafe)
+    /// go out as events, as QGroundControl shows them.
+    fn relay_status_texts(&mut self, view: &VehicleView) {
+        let new = view.status_texts_total - self.status_texts_seen;
+        self.status_texts_seen = view.status_texts_total;
+        let skip = view.status_texts.len().saturating_sub(new as usize);
+        let t = view.time_boot_s.unwrap_or(0.0);
+        for st in view.status_texts.iter().skip(skip) {
+            self.event(t, EventKind::Info, &format!("autopilot: {}", st.text));
+        }
     }
 
     fn bad_input(&mut self, what: &str, e: &str, time_s: f64) {
@@ -326,6 +357,7 @@ fn vehicle_now(view: &VehicleView, link_ok: bool) -> VehicleNow {
                 .map(|g| (g, h.ned))
         }),
         ardupilot: hb.is_some_and(|h| matches!(h.kind, crate::link::AutopilotKind::ArduPilot)),
+        armable: view.prearm_ok.unwrap_or(true),
     }
 }
 

@@ -58,6 +58,8 @@ pub struct VehicleNow {
     pub home: Option<(GeoPoint, [f64; 3])>,
     /// Whether the autopilot is ArduPilot (takes off by command in GUIDED).
     pub ardupilot: bool,
+    /// The autopilot's pre-arm checks pass (`true` when it does not say).
+    pub armable: bool,
 }
 
 /// The runner's answer to a tick.
@@ -948,7 +950,7 @@ impl Runner {
                 None
             }
             Phase::Arming { since_s, asked } => {
-                if !asked && t - since_s >= PRESTREAM_S {
+                if !asked && t - since_s >= PRESTREAM_S && self.now.armable {
                     out.actions.push(Action::SetMode(FlightMode::Offboard));
                     out.actions.push(Action::Arm);
                     if self.now.ardupilot {

@@ -60,8 +60,12 @@ pub enum BusMode {
 pub struct BusConfig {
     /// `peer` (default) or `client`.
     pub mode: BusMode,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`. Empty: none
-    /// (a client never listens).
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`; port 0 picks a
+    /// free one. Default `tcp/127.0.0.1:0`: Zenoh peers do not forward
+    /// for each other, so two peers that meet through a third (the SITL's
+    /// 7447) must be able to connect to each other directly, which gossip
+    /// scouting arranges when each listens somewhere. Empty: none (a client
+    /// never listens).
     pub listen: Vec<String>,
     /// Endpoints to connect to (peers or routers). The session retries them
     /// in the background, so the other side may start later.
@@ -75,7 +79,7 @@ impl Default for BusConfig {
     fn default() -> Self {
         Self {
             mode: BusMode::Peer,
-            listen: Vec::new(),
+            listen: vec!["tcp/127.0.0.1:0".into()],
             connect: vec!["tcp/127.0.0.1:7447".into()],
             multicast_scouting: false,
         }

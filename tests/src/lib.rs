@@ -1,6 +1,9 @@
 //! RowPilot end-to-end: every crate together. [`accuracy`] scores the row
 //! detector (agent) against the SITL renderer's labelled test set (sim);
-//! the agent and the sim never depend on each other, so this is where they
+//! [`sitl`] flies whole missions with the SITL and the agent talking over
+//! real MAVLink and Zenoh and scores them from the SITL's ground truth. The
+//! agent and the sim never depend on each other, so this is where they
 //! meet.
 
 pub mod accuracy;
+pub mod sitl;

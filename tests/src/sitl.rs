@@ -52,6 +52,8 @@ pub struct FlightOptions {
     pub timeout: Duration,
     /// Rows to fly (from the first); `None`: all.
     pub rows: Option<usize>,
+    /// Print the agent's events and progress to stderr.
+    pub verbose: bool,
 }
 
 impl FlightOptions {
@@ -67,6 +69,7 @@ impl FlightOptions {
             run_out_m: 5.0,
             timeout: Duration::from_secs(600),
             rows: None,
+            verbose: false,
         }
     }
 }
@@ -172,7 +175,7 @@ pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
     let mut cfg = AgentConfig::default();
     cfg.vehicle = vehicle.to_string();
     cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
-    cfg.zenoh = BusConfig::peer(&[], &[&endpoint]);
+    cfg.zenoh = BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]);
     cfg.camera.enabled = o.vision;
     let agent: JoinHandle<anyhow::Result<()>> = {
         let stop = stop.clone();
@@ -181,7 +184,9 @@ pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
 
     let result = ground_station(o, &vehicle, &endpoint, mission);
     stop.store(true, Ordering::Relaxed);
-    let sim_r = sim.join().map_err(|_| anyhow::anyhow!("the SITL thread panicked"))?;
+    let sim_r = sim
+        .join()
+        .map_err(|_| anyhow::anyhow!("the SITL thread panicked"))?;
     let agent_r = agent
         .join()
         .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
@@ -206,7 +211,7 @@ fn ground_station(
     endpoint: &str,
     mission: Mission,
 ) -> anyhow::Result<FlightScore> {
-    let session = rowpilot_bus::open(&BusConfig::peer(&[], &[endpoint]))?;
+    let session = rowpilot_bus::open(&BusConfig::peer(&["tcp/127.0.0.1:0"], &[endpoint]))?;
     let sub = |k: String| {
         session
             .declare_subscriber(k)
@@ -269,6 +274,9 @@ fn ground_station(
         }
         while let Ok(Some(s)) = events.try_recv() {
             let e: Event = rowpilot_bus::decode_sample(&s)?;
+            if o.verbose {
+                eprintln!("[{:7.2}] event {:?}: {}", e.time_s, e.kind, e.message);
+            }
             match e.kind {
                 EventKind::MissionAccepted => accepted = true,
                 EventKind::CommandAccepted if e.ref_id.as_deref() == Some("start") => {
@@ -298,8 +306,16 @@ fn ground_station(
         }
         while let Ok(Some(s)) = progress.try_recv() {
             let p: Progress = rowpilot_bus::decode_sample(&s)?;
+            if o.verbose && (p.state != state || p.row_index != row_index) {
+                eprintln!(
+                    "[{:7.2}] progress {:?} row {:?}",
+                    p.time_s, p.state, p.row_index
+                );
+            }
             state = p.state;
-            let on_row = (p.state == MissionState::OnRow).then_some(p.row_index).flatten();
+            let on_row = (p.state == MissionState::OnRow)
+                .then_some(p.row_index)
+                .flatten();
             match (on_row, sc.row_since) {
                 (Some(i), Some((j, _))) if i == j => {}
                 (Some(i), _) => sc.row_since = Some((i, p.time_s)),

@@ -49,8 +49,8 @@ pub struct PiConfig {
 impl Default for PiConfig {
     fn default() -> Self {
         Self {
-            kp: 0.3,
-            ki: 0.4,
+            kp: 0.2,
+            ki: 1.2,
             kaw: 1.0,
             max_correction_m: 6.0,
             max_rate_m_s: 1.0,
@@ -197,9 +197,10 @@ impl Pi {
 pub(crate) mod tests {
     use super::*;
 
-    /// Closed loop of the compensator with a first-order model of the
-    /// autopilot's position loop, `x' = k (r - x)` (r = the correction, x the
-    /// lateral position relative to the map row), and a camera that samples
+    /// The compensator in RowGuidance's law (its input is the seen offset
+    /// minus its output) with a first-order model of the autopilot's
+    /// position loop, `x' = k (r - x)` (r = the correction, x the lateral
+    /// position relative to the map row), and a camera that samples
     /// at `fps` and delivers each measurement `delay` later. `offset(t)` is
     /// the true row's lateral position. Returns (t, x, offset) every 5 ms.
     pub(crate) fn closed_loop(
@@ -218,14 +219,15 @@ pub(crate) mod tests {
         let mut out = Vec::new();
         while t < t_end {
             if t >= next_frame - 1e-9 {
-                // Vision measures the cross-track to the true row, d = x - o.
-                queue.push_back((t + delay, t, x - offset(t)));
+                // Vision measures the true row's offset from the map row.
+                queue.push_back((t + delay, t, offset(t)));
                 next_frame += 1.0 / fps;
             }
             while queue.front().is_some_and(|f| f.0 <= t + 1e-9) {
-                let (_, tf, d) = queue.pop_front().unwrap();
+                let (_, tf, o) = queue.pop_front().unwrap();
                 let dt = last_frame.map_or(0.0, |l| tf - l);
-                pi.update(-d, dt);
+                // RowGuidance's law: drive the correction to the offset seen.
+                pi.update(o - pi.output(), dt);
                 last_frame = Some(tf);
             }
             x += k * (pi.output() - x) * h;

@@ -422,7 +422,11 @@ impl RowGuidance {
         } else {
             // The first sighting of the row is gated by direction and
             // confidence only: the map may be off by more than the jump gate.
+            // It also acquires the row: the correction starts at the offset
+            // seen, so the loop only has to follow what changes along the
+            // row (GNSS drift, the map's rotation), not the whole map error.
             self.offset_filtered = Some(offset);
+            self.pi.reset_to(offset);
         }
         self.heading_filtered = Some(match self.heading_filtered {
             Some(h) if dt > 0.0 => {
@@ -436,7 +440,13 @@ impl RowGuidance {
             self.line_lost = false;
             self.pi.freeze(false);
         }
-        self.pi.update(-d, dt);
+        // The compensator drives the correction to the true line's offset
+        // from the map line, as seen now (docs/guidance.md): its input does
+        // not depend on where the vehicle is, so the loop does not couple
+        // with the autopilot's position loop, and the vehicle's own GNSS
+        // error, which is in the offset, is removed at the loop's bandwidth.
+        let e = offset - self.pi.output();
+        self.pi.update(e, dt);
         self.last_accepted = Some(time_s);
         self.clock_from = Some(time_s);
         self.cross_track = Some(d);

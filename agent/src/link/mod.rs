@@ -32,7 +32,9 @@ pub use view::{
 };
 
 /// The dialect's types the API takes and returns.
-pub use mavlink::dialects::ardupilotmega::{MavCmd, MavFrame, MavMissionResult, MavResult};
+pub use mavlink::dialects::ardupilotmega::{
+    MavCmd, MavFrame, MavMissionResult, MavResult, MavSysStatusSensor,
+};
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -820,6 +822,13 @@ fn update(st: &mut State, msg: MavMessage) {
             });
         }
         MavMessage::SYS_STATUS(s) => {
+            // PX4 reports its pre-arm checks as this sensor bit (what MAVSDK's
+            // health.is_armable reads); an autopilot without it says nothing.
+            let prearm = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+            v.prearm_ok = s
+                .onboard_control_sensors_present
+                .contains(prearm)
+                .then(|| s.onboard_control_sensors_health.contains(prearm));
             v.battery = Some(Battery {
                 voltage_v: (s.voltage_battery != u16::MAX)
                     .then(|| s.voltage_battery as f64 / 1000.0),

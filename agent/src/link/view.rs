@@ -152,6 +152,11 @@ pub struct VehicleView {
     pub gps: Option<Gps>,
     /// The last [`STATUS_TEXTS_KEPT`] STATUSTEXTs, oldest first.
     pub status_texts: VecDeque<StatusText>,
+    /// The autopilot's pre-arm checks (SYS_STATUS PREARM_CHECK health),
+    /// `None` when it does not report them.
+    pub prearm_ok: Option<bool>,
+    /// STATUSTEXTs received in all, so a reader can tell which are new.
+    pub status_texts_total: u64,
     /// From EXTENDED_SYS_STATE, when the autopilot sends it.
     pub landed_state: Option<MavLandedState>,
     /// MISSION_CURRENT.seq.
@@ -167,6 +172,7 @@ impl VehicleView {
             self.status_texts.pop_front();
         }
         self.status_texts.push_back(st);
+        self.status_texts_total += 1;
     }
 }
 
