@@ -800,9 +800,10 @@ impl Runner {
         })?;
         // The across-row sigma: only that component is observable from the
         // rows' lateral offsets (parallel rows), see docs/guidance.md.
-        let (s, c) = course.sin_cos();
-        let sigma_across =
-            (s * s * est.sigma_north_m.powi(2) + c * c * est.sigma_east_m.powi(2) - 0.0).sqrt();
+        let sigma_across = self
+            .fit
+            .sigma_along_m(course + std::f64::consts::FRAC_PI_2)
+            .unwrap_or(f64::INFINITY);
         if sigma_across > cc.max_sigma_m || est.sigma_rotation_deg > cc.max_sigma_deg {
             return None;
         }
