@@ -38,6 +38,9 @@ pub const BODY_LIMIT: usize = 10 * 1024 * 1024;
 #[derive(Clone)]
 pub struct AppState {
     pub store: Arc<Mutex<Store>>,
+    pub hub: crate::live::Hub,
+    /// `None` when the server runs without a Zenoh session.
+    pub bridge: Option<crate::bridge::Bridge>,
 }
 
 impl AppState {
@@ -257,6 +260,9 @@ pub fn router(state: AppState) -> Router {
         .route("/api/missions/{id}", get(get_mission))
         .route("/api/missions/{id}/{format}", get(export_mission))
         .route("/api/vehicles", get(vehicles))
+        .route("/api/vehicles/{id}/mission", post(send_mission))
+        .route("/api/vehicles/{id}/command", post(send_command))
+        .route("/api/ws", get(ws))
         .route("/api/flights", get(flights))
         .route("/api/flights/{id}/track", get(track))
         .route("/api/proposals", get(proposals))
@@ -836,27 +842,197 @@ async fn decide(
     if d.comment.len() > 2000 {
         return Err(ApiError::bad("comment is over 2000 characters").field("comment"));
     }
-    let mut db = st.db()?;
-    let p = db.proposal(id)?;
-    let proposal: rowpilot_core::protocol::Proposal = serde_json::from_value(p.proposal.clone())
-        .map_err(|e| {
+    let (p, decision) = {
+        let mut db = st.db()?;
+        let p = db.proposal(id)?;
+        let proposal: rowpilot_core::protocol::Proposal =
+            serde_json::from_value(p.proposal.clone()).map_err(|e| {
+                ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    format!("stored proposal: {e}"),
+                )
+            })?;
+        let corrected = if d.approved {
+            corrected_plant(&db, &proposal)
+        } else {
+            None
+        };
+        // Stored (and synced) before this returns, and before any publishing.
+        let decision = db.decide(
+            id,
+            d.approved,
+            &d.comment,
+            &c.user.name,
+            corrected.as_ref().map(|(pid, content)| (*pid, content)),
+        )?;
+        (p, decision)
+    };
+    // Only now, with the decision on disk, does the agent hear of it.
+    let published = match &st.bridge {
+        Some(b) => {
+            let msg = rowpilot_core::protocol::Decision {
+                v: <rowpilot_core::protocol::Decision as rowpilot_core::protocol::Payload>::VERSION,
+                proposal_id: p.proposal_id.clone(),
+                approved: d.approved,
+                comment: d.comment.clone(),
+                operator: c.user.name.clone(),
+            };
+            b.publish_decision(&p.vehicle_id, id, &msg).await
+        }
+        None => Err("no Zenoh session: the decision is stored, not sent".into()),
+    };
+    let mut out = json!(decision);
+    match published {
+        Ok(()) => out["published"] = json!(true),
+        Err(e) => {
+            out["published"] = json!(false);
+            out["warning"] = json!(e);
+        }
+    }
+    Ok(Json(out))
+}
+
+// ---- sending to vehicles, live ----
+
+fn bridge_of(st: &AppState) -> ApiResult<&crate::bridge::Bridge> {
+    st.bridge.as_ref().ok_or_else(|| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the server runs without a Zenoh session (started with --no-zenoh)",
+        )
+    })
+}
+
+fn vehicle_id(id: &str) -> ApiResult<rowpilot_core::VehicleId> {
+    rowpilot_core::VehicleId::new(id).map_err(|e| ApiError::bad(e.to_string()).field("id"))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SendMission {
+    mission_id: i64,
+    /// 1-based; default 1.
+    #[serde(default)]
+    sortie: Option<usize>,
+}
+
+async fn send_mission(
+    c: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<Json<Value>> {
+    c.require(Role::Operator)?;
+    let r: SendMission = parse(&body(b)?)?;
+    let vehicle = vehicle_id(&id)?;
+    let bridge = bridge_of(&st)?;
+    let m = st.db()?.mission(r.mission_id)?;
+    if m.source != "planner" {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "mission {} was imported from {}: the agent flies planned PV-row missions only",
+                r.mission_id, m.source
+            ),
+        )
+        .field("mission_id"));
+    }
+    let sortie = r.sortie.unwrap_or(1);
+    let sorties = m.plan["plan"]["sorties"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let s = sortie
+        .checked_sub(1)
+        .and_then(|i| sorties.get(i))
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!(
+                    "the mission has sorties 1..={}, not {sortie}",
+                    sorties.len()
+                ),
+            )
+            .field("sortie")
+        })?;
+    let mission: rowpilot_core::Mission =
+        serde_json::from_value(s["mission"].clone()).map_err(|e| {
             ApiError::new(
                 StatusCode::INTERNAL_SERVER_ERROR,
-                format!("stored proposal: {e}"),
+                format!("stored mission: {e}"),
             )
         })?;
-    let corrected = if d.approved {
-        corrected_plant(&db, &proposal)
-    } else {
-        None
-    };
-    // Stored (and synced) before this returns, and before any publishing.
-    let decision = db.decide(
-        id,
-        d.approved,
-        &d.comment,
-        &c.user.name,
-        corrected.as_ref().map(|(pid, content)| (*pid, content)),
-    )?;
-    Ok(Json(json!(decision)))
+    let mission_name = mission.id.clone();
+    let flight = bridge
+        .send_mission(&vehicle, mission, r.mission_id)
+        .await
+        .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e))?;
+    Ok(Json(
+        json!({"flight_id": flight, "mission": mission_name, "vehicle": vehicle.as_str()}),
+    ))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SendCommand {
+    command: rowpilot_core::protocol::CommandKind,
+}
+
+async fn send_command(
+    c: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult<Json<Value>> {
+    c.require(Role::Operator)?;
+    let r: SendCommand = parse(&body(b)?)?;
+    let vehicle = vehicle_id(&id)?;
+    let cid = bridge_of(&st)?
+        .send_command(&vehicle, r.command)
+        .await
+        .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e))?;
+    Ok(Json(json!({"command_id": cid})))
+}
+
+async fn ws(
+    _: Caller,
+    State(st): State<AppState>,
+    up: axum::extract::ws::WebSocketUpgrade,
+) -> Response {
+    let sub = st.hub.subscribe();
+    up.on_upgrade(move |socket| pump(socket, sub))
+}
+
+/// One browser's socket: JSON first (never dropped), then the newest frame.
+async fn pump(mut socket: axum::extract::ws::WebSocket, mut sub: crate::live::Subscription) {
+    use axum::extract::ws::Message;
+    loop {
+        tokio::select! {
+            biased;
+            m = sub.json.recv() => match m {
+                Some(m) => {
+                    if socket.send(Message::Text(m.to_string().into())).await.is_err() {
+                        break;
+                    }
+                }
+                // Dropped by the hub (too far behind) or the server stops.
+                None => break,
+            },
+            changed = sub.frame.changed() => {
+                if changed.is_err() {
+                    break;
+                }
+                let frame = sub.frame.borrow_and_update().clone();
+                if let Some(f) = frame {
+                    if socket.send(Message::Binary(f.to_vec().into())).await.is_err() {
+                        break;
+                    }
+                }
+            }
+            m = socket.recv() => match m {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                Some(Ok(_)) => {}
+            },
+        }
+    }
 }

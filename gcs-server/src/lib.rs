@@ -4,12 +4,15 @@
 //! modules: [`store`] (the SQLite file and its migrations), [`plants`]
 //! (GeoJSON/KML import, regular plants), [`planner`] (PV-row missions, pure
 //! and deterministic), [`interchange`] (QGroundControl `.plan`, WPL 110,
-//! KML/GeoJSON paths), [`auth`] (roles, passwords, tokens) and [`api`] (the
-//! HTTP routes).
+//! KML/GeoJSON paths), [`auth`] (roles, passwords, tokens), [`api`] (the
+//! HTTP routes and the WebSocket), [`bridge`] (the Zenoh session to the
+//! agents) and [`live`] (fan-out to browsers).
 
 pub mod api;
 pub mod auth;
+pub mod bridge;
 pub mod interchange;
+pub mod live;
 pub mod planner;
 pub mod plants;
 pub mod store;
@@ -28,6 +31,9 @@ pub struct Config {
     pub listen: SocketAddr,
     /// The browser UI's built files, served at `/` when the directory exists.
     pub web: Option<PathBuf>,
+    /// The Zenoh session to the agents; `None`: no bridge (the API still
+    /// plans, stores and decides, but cannot send).
+    pub zenoh: Option<rowpilot_bus::BusConfig>,
 }
 
 /// The default database file: `<data dir>/rowpilot/gcs.db`
@@ -49,10 +55,8 @@ pub fn open_store(path: &std::path::Path) -> anyhow::Result<store::Store> {
 }
 
 /// The whole application: the API, and the web UI's files when present.
-pub fn app(config: &Config, store: store::Store) -> Router {
-    let api = api::router(api::AppState {
-        store: Arc::new(Mutex::new(store)),
-    });
+pub fn app(config: &Config, state: api::AppState) -> Router {
+    let api = api::router(state);
     match config.web.as_ref().filter(|d| d.is_dir()) {
         Some(dir) => api.fallback_service(
             tower_http::services::ServeDir::new(dir)
@@ -75,7 +79,17 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         .await
         .with_context(|| format!("binding {}", config.listen))?;
     let addr = listener.local_addr()?;
-    let app = app(&config, store);
+    let store = Arc::new(Mutex::new(store));
+    let hub = live::Hub::default();
+    let bridge = match &config.zenoh {
+        Some(z) => Some(
+            bridge::Bridge::start(z.clone(), store.clone(), hub.clone())
+                .await
+                .context("starting the Zenoh bridge")?,
+        ),
+        None => None,
+    };
+    let app = app(&config, api::AppState { store, hub, bridge });
     let task = tokio::spawn(async move {
         axum::serve(listener, app)
             .with_graceful_shutdown(async {

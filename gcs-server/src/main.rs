@@ -27,6 +27,20 @@ enum Cmd {
         /// Built web UI to serve at / (skipped when absent).
         #[arg(long, default_value = "web/dist")]
         web: PathBuf,
+        /// Zenoh endpoint to connect to (an agent's or SITL's peer, or a
+        /// zenohd router); repeatable. Default tcp/127.0.0.1:7447.
+        #[arg(long)]
+        zenoh_connect: Vec<String>,
+        /// Zenoh endpoint to listen on; repeatable. Default tcp/127.0.0.1:0.
+        #[arg(long)]
+        zenoh_listen: Vec<String>,
+        /// Join the Zenoh network as a client of the routers at
+        /// --zenoh-connect instead of as a peer.
+        #[arg(long)]
+        zenoh_client: bool,
+        /// No Zenoh session: plan, store and decide only.
+        #[arg(long, conflicts_with_all = ["zenoh_connect", "zenoh_listen", "zenoh_client"])]
+        no_zenoh: bool,
     },
     /// Manage users.
     User {
@@ -57,11 +71,37 @@ enum UserCmd {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Serve { db, listen, web } => {
+        Cmd::Serve {
+            db,
+            listen,
+            web,
+            zenoh_connect,
+            zenoh_listen,
+            zenoh_client,
+            no_zenoh,
+        } => {
+            let zenoh = (!no_zenoh).then(|| {
+                let mut z = rowpilot_bus::BusConfig::default();
+                if !zenoh_connect.is_empty() {
+                    z.connect = zenoh_connect;
+                }
+                if zenoh_client {
+                    z.mode = rowpilot_bus::BusMode::Client;
+                    z.listen.clear();
+                }
+                if !zenoh_listen.is_empty() {
+                    z.listen = zenoh_listen;
+                }
+                z
+            });
+            if let Some(z) = &zenoh {
+                z.validate()?;
+            }
             let config = rowpilot_gcs::Config {
                 db: db.unwrap_or_else(rowpilot_gcs::default_db_path),
                 listen,
                 web: Some(web),
+                zenoh,
             };
             tokio::runtime::Builder::new_multi_thread()
                 .enable_all()

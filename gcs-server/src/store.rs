@@ -559,6 +559,16 @@ impl Store {
         Ok(())
     }
 
+    /// Makes sure a vehicle row exists (a mission may be sent to a vehicle
+    /// not discovered yet), leaving its liveliness as it is.
+    pub fn vehicle_seen_if_new(&mut self, id: &str) -> Result<()> {
+        self.conn.execute(
+            "INSERT OR IGNORE INTO vehicles (id, first_seen, last_seen, alive) VALUES (?1, ?2, ?2, 0)",
+            params![id, now()],
+        )?;
+        Ok(())
+    }
+
     pub fn vehicles(&self) -> Result<Vec<VehicleRow>> {
         let mut st = self
             .conn

@@ -61,6 +61,7 @@ impl Server {
             db: db.clone(),
             listen: "127.0.0.1:0".parse().unwrap(),
             web: None,
+            zenoh: None,
         })
         .await
         .unwrap();

@@ -1,0 +1,296 @@
+//! The Zenoh bridge with a real agent stand-in: a second Zenoh peer on
+//! loopback built on core's wire types, the real server, a real WebSocket
+//! client. Every wait is a bounded poll on an observable state, never a
+//! sleep-and-hope (a subscription reaches the other peer asynchronously).
+
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use reqwest::{Client, StatusCode};
+use rowpilot_bus::zenoh::Wait;
+use rowpilot_bus::BusConfig;
+use rowpilot_core::protocol::{
+    CompensatorState, Decision, Event, EventKind, LinkHealth, MissionMsg, MissionState, Proposal,
+    Telemetry, Topic, VehicleId,
+};
+use rowpilot_gcs::store::Store;
+use serde_json::{json, Value};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::Message;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Polls `f` every 50 ms for at most 10 s.
+async fn until<T>(what: &str, mut f: impl AsyncFnMut() -> Option<T>) -> T {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = f().await {
+            return v;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "timed out waiting for {what}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn telemetry(t: f64) -> Telemetry {
+    Telemetry {
+        v: 1,
+        time_s: t,
+        position_ned: [1.0, 2.0, -13.0],
+        velocity_ned: [3.0, 0.0, 0.0],
+        lat_deg: Some(45.0),
+        lon_deg: Some(9.0),
+        alt_m: Some(133.0),
+        attitude_deg: [0.0, 0.0, 0.0],
+        mode: "OFFBOARD".into(),
+        armed: true,
+        battery_pct: Some(80.0),
+        battery_v: None,
+        gnss_fix: Some(3),
+        satellites: Some(14),
+        link: LinkHealth {
+            autopilot: true,
+            heartbeat_age_s: 0.1,
+            camera: true,
+        },
+        state: MissionState::OnRow,
+        row_index: Some(0),
+        row_id: Some("R1".into()),
+        cross_track_m: Some(0.2),
+        heading_error_deg: Some(1.0),
+        correction_m: 0.1,
+        compensator: CompensatorState::default(),
+        line_lost: false,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_acknowledged() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("gcs.db");
+    {
+        let mut s = Store::open(&db).unwrap();
+        let hash = rowpilot_gcs::auth::hash_password("secret-password");
+        s.add_user("olga", "operator", &hash).unwrap();
+    }
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let server = rowpilot_gcs::start(rowpilot_gcs::Config {
+        db: db.clone(),
+        listen: "127.0.0.1:0".parse().unwrap(),
+        web: None,
+        zenoh: Some(BusConfig::peer(&[&endpoint], &[])),
+    })
+    .await
+    .unwrap();
+    let base = format!("http://{}", server.addr);
+    let http = Client::new();
+    let token: String = http
+        .post(format!("{base}/api/login"))
+        .json(&json!({"user": "olga", "password": "secret-password"}))
+        .send()
+        .await
+        .unwrap()
+        .json::<Value>()
+        .await
+        .unwrap()["token"]
+        .as_str()
+        .unwrap()
+        .into();
+    let get = |path: String| {
+        let (http, token) = (http.clone(), token.clone());
+        async move {
+            let r = http.get(path).bearer_auth(token).send().await.unwrap();
+            r.json::<Value>().await.unwrap()
+        }
+    };
+    let post = |path: String, body: Value| {
+        let (http, token) = (http.clone(), token.clone());
+        async move {
+            let r = http
+                .post(path)
+                .bearer_auth(token)
+                .json(&body)
+                .send()
+                .await
+                .unwrap();
+            (r.status(), r.json::<Value>().await.unwrap())
+        }
+    };
+
+    // A plant and a planned mission to send.
+    let (st, _) = post(
+        format!("{base}/api/plants"),
+        json!({"name": "p", "origin": {"lat_deg": 45.0, "lon_deg": 9.0, "alt_m": 120.0},
+               "heading_deg": 0.0, "rows": 2, "length_m": 50.0, "pitch_m": 6.0, "width_m": 2.0}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, _) = post(
+        format!("{base}/api/missions"),
+        json!({"plant_id": 1, "params": {"camera": {"sensor_width_mm": 13.2, "focal_mm": 8.8,
+               "width_px": 5472, "height_px": 3648}, "height_m": 12.0}}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED);
+
+    // The WebSocket client.
+    let mut rq = format!("ws://{}/api/ws", server.addr)
+        .into_client_request()
+        .unwrap();
+    rq.headers_mut()
+        .insert("authorization", format!("Bearer {token}").parse().unwrap());
+    let (mut ws, _) = tokio_tungstenite::connect_async(rq).await.unwrap();
+
+    // The agent stand-in: a peer connecting to the server's endpoint.
+    let agent = rowpilot_bus::open(&BusConfig::peer(&[], &[&endpoint])).unwrap();
+    let vid = VehicleId::new("uav-1").unwrap();
+    let token_alive = agent
+        .liveliness()
+        .declare_token(vid.key(Topic::Alive))
+        .wait()
+        .unwrap();
+    until("the vehicle to be discovered", async || {
+        let v = get(format!("{base}/api/vehicles")).await;
+        (v[0]["id"] == "uav-1" && v[0]["alive"] == true).then_some(())
+    })
+    .await;
+
+    // Sending the mission: the agent receives core's Mission.
+    let missions = agent
+        .declare_subscriber(vid.key(Topic::Mission))
+        .wait()
+        .unwrap();
+    let decisions = agent
+        .declare_subscriber(vid.key(Topic::Decision))
+        .wait()
+        .unwrap();
+    let msg: MissionMsg = until("the mission to reach the agent", async || {
+        let (st, r) = post(
+            format!("{base}/api/vehicles/uav-1/mission"),
+            json!({"mission_id": 1}),
+        )
+        .await;
+        assert_eq!(st, StatusCode::OK, "{r}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        missions
+            .try_recv()
+            .ok()
+            .flatten()
+            .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
+    })
+    .await;
+    assert_eq!(msg.mission.id, "m1");
+    assert_eq!(msg.mission.rows.len(), 2);
+    let (st, e) = post(
+        format!("{base}/api/vehicles/a b/mission"),
+        json!({"mission_id": 1}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::BAD_REQUEST, "{e}");
+    let (st, e) = post(
+        format!("{base}/api/vehicles/uav-1/command"),
+        json!({"command": "fly"}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{e}");
+
+    // Telemetry goes live to the browser and into the flight's track.
+    let mut t = 0.0;
+    let live: Value = until("telemetry on the WebSocket", async || {
+        t += 1.5;
+        rowpilot_bus::put(&agent, &vid.key(Topic::Telemetry), &telemetry(t)).unwrap();
+        match tokio::time::timeout(Duration::from_millis(100), ws.next()).await {
+            Ok(Some(Ok(Message::Text(m)))) => {
+                let v: Value = serde_json::from_str(&m).unwrap();
+                (v["type"] == "telemetry").then_some(v)
+            }
+            _ => None,
+        }
+    })
+    .await;
+    assert_eq!(live["vehicle"], "uav-1");
+    assert_eq!(live["data"]["row_id"], "R1");
+    let flights = get(format!("{base}/api/flights")).await;
+    let flight = flights[0]["id"].as_i64().unwrap();
+    until("the track to be stored", async || {
+        let track = get(format!("{base}/api/flights/{flight}/track")).await;
+        (!track.as_array().unwrap().is_empty()).then_some(())
+    })
+    .await;
+
+    // A proposal is stored; the decision is stored, then published; the
+    // agent's acknowledgement is recorded.
+    let p = Proposal {
+        v: 1,
+        id: "p-7".into(),
+        time_s: 30.0,
+        mission_id: "m1".into(),
+        north_m: 0.8,
+        east_m: 0.3,
+        rotation_deg: 0.5,
+        sigma_north_m: 0.1,
+        sigma_east_m: 0.1,
+        sigma_rotation_deg: 0.05,
+        rows_used: 2,
+        magnitude_m: 1.1,
+        needs_approval: true,
+    };
+    rowpilot_bus::put(&agent, &vid.key(Topic::Proposal), &p).unwrap();
+    let row: i64 = until("the proposal to be stored", async || {
+        let ps = get(format!("{base}/api/proposals")).await;
+        ps[0]["id"].as_i64()
+    })
+    .await;
+    let (st, d) = post(
+        format!("{base}/api/proposals/{row}/decision"),
+        json!({"approved": true, "comment": "ok"}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{d}");
+    assert_eq!(d["published"], true, "{d}");
+    let got: Decision = until("the decision to reach the agent", async || {
+        decisions
+            .try_recv()
+            .ok()
+            .flatten()
+            .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
+    })
+    .await;
+    assert_eq!(got.proposal_id, "p-7");
+    assert!(got.approved);
+    assert_eq!(got.operator, "olga");
+    let ack = Event {
+        v: 1,
+        time_s: 31.0,
+        kind: EventKind::DecisionReceived,
+        message: "decision on p-7 received".into(),
+        ref_id: Some("p-7".into()),
+    };
+    rowpilot_bus::put(&agent, &vid.key(Topic::Event), &ack).unwrap();
+    let d = until("the acknowledgement", async || {
+        let p = get(format!("{base}/api/proposals/{row}")).await;
+        (!p["decision"]["acknowledged_at"].is_null()).then_some(p["decision"].clone())
+    })
+    .await;
+    assert!(!d["published_at"].is_null());
+    assert!(d["corrected_plant_version"].is_i64());
+
+    // The agent leaves: its token goes, the vehicle is no longer alive.
+    drop(token_alive);
+    until("the vehicle to be gone", async || {
+        let v = get(format!("{base}/api/vehicles")).await;
+        (v[0]["alive"] == false).then_some(())
+    })
+    .await;
+    server.task.abort();
+}
