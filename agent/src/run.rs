@@ -19,7 +19,7 @@
 //! (DESIGN.md), so the loop is the same in the SITL at 1x and at 10x.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
+use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -32,7 +32,7 @@ use rowpilot_bus::zenoh::sample::Sample;
 use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_core::protocol::{
     self, Command, Decision, DetectionMsg, Event, EventKind, ImageLine, LinkHealth, MissionMsg,
-    OverlayMeta, Payload, Progress, Telemetry, Topic, VehicleId,
+    MissionState, OverlayMeta, Payload, Progress, Telemetry, Topic, VehicleId,
 };
 use rowpilot_core::{CameraModel, GeoPoint, MidLine};
 
@@ -203,26 +203,18 @@ impl Control<'_> {
                     Err(e) => self.bad_input("decision", &e.to_string(), now.time_s),
                 }
             }
-            loop {
-                match seen.try_recv() {
-                    Ok(s) => {
-                        let used = self.runner.on_sighting(
-                            s.time_s,
-                            s.vehicle_ne,
-                            &s.sighting,
-                            s.confidence,
-                        );
-                        if self.debug {
-                            eprintln!(
-                                "agent: sighting t={:.2} right={:.2} dir={:.1} conf={:.2} -> {used:?}",
-                                s.time_s,
-                                s.sighting.right_m,
-                                s.sighting.direction_rad.to_degrees(),
-                                s.confidence
-                            );
-                        }
-                    }
-                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
+            while let Ok(s) = seen.try_recv() {
+                let used =
+                    self.runner
+                        .on_sighting(s.time_s, s.vehicle_ne, &s.sighting, s.confidence);
+                if self.debug {
+                    eprintln!(
+                        "agent: sighting t={:.2} right={:.2} dir={:.1} conf={:.2} -> {used:?}",
+                        s.time_s,
+                        s.sighting.right_m,
+                        s.sighting.direction_rad.to_degrees(),
+                        s.confidence
+                    );
                 }
             }
             while let Ok((a, r)) = results.try_recv() {
@@ -252,7 +244,17 @@ impl Control<'_> {
     }
 
     fn watch_link(&mut self, now: &VehicleNow) {
-        if self.link_was_ok && !now.link_ok {
+        // While commanding, the runner reports the loss with what it does
+        // about it; otherwise it is said here.
+        let commanding = matches!(
+            self.runner.state(),
+            MissionState::Arming
+                | MissionState::TakingOff
+                | MissionState::Transit
+                | MissionState::OnRow
+                | MissionState::Paused
+        );
+        if self.link_was_ok && !now.link_ok && !commanding {
             self.event(now.time_s, EventKind::LinkLost, "autopilot heartbeat lost");
         } else if !self.link_was_ok && now.link_ok {
             self.event(
@@ -481,7 +483,7 @@ fn spawn_vision(
                 Err(e) => {
                     bad_frames += 1;
                     // Every bad frame is counted; the first of a burst is told.
-                    if bad_frames == 1 || bad_frames % 100 == 0 {
+                    if bad_frames == 1 || bad_frames.is_multiple_of(100) {
                         let ev = Event {
                             v: Event::VERSION,
                             time_s: link.view().time_boot_s.unwrap_or(0.0),
