@@ -11,8 +11,10 @@
 //!   time (linear in position, slerp in attitude), so a frame shows where the
 //!   vehicle was at its exposure, not at the pass that noticed it;
 //! - the pose is handed to one worker thread through a bounded channel
-//!   ([`QUEUE_DEPTH`]); the worker renders (the renderer itself splits the
-//!   image rows over the cores) and publishes the raw bytes with a
+//!   ([`QUEUE_DEPTH`]); the worker renders with the live renderer
+//!   ([`LiveRenderer`]: one thread, its texture and tables kept across
+//!   frames; the test set keeps the full renderer) and publishes the raw
+//!   bytes with a
 //!   [`FrameMeta`] attachment stamped with the exposure's sim time. No pose
 //!   is attached: the agent must use the autopilot's ATTITUDE, as on a real
 //!   vehicle. When the worker is behind, the frame is dropped and counted,
@@ -32,7 +34,7 @@ use rowpilot_core::protocol::{self, FrameMeta, Payload, Topic, VehicleId, SIM_TR
 use rowpilot_core::{CameraModel, PlantError};
 use thiserror::Error;
 
-use crate::camera::{render, Modality, Pose, PostFx};
+use crate::camera::{LiveRenderer, Pose, PostFx};
 use crate::scenario::{CameraFormat, Scenario};
 use crate::sitl::Sitl;
 use crate::world::{Look, Sun, World};
@@ -114,9 +116,8 @@ pub fn camera_world(scenario: &Scenario) -> Result<World, PlantError> {
 /// The image-space effects of frame `seq`: a mild illumination ramp,
 /// vignetting and sensor noise whose seed follows the frame, so every frame
 /// differs as a real sensor's do, yet any one can be rendered again
-/// bit for bit. No optical blur: at the SITL's sizes the anti-aliased ray
-/// casting is already as soft as a good lens, and blur costs a fifth of the
-/// render time.
+/// bit for bit. No optical blur: the live renderer's anti-aliased edges are
+/// already as soft as a good lens, and it does not blur at all.
 pub fn frame_post(scenario_seed: u64, seq: u64) -> PostFx {
     PostFx {
         gradient_amp: 0.08,
@@ -129,7 +130,9 @@ pub fn frame_post(scenario_seed: u64, seq: u64) -> PostFx {
 }
 
 /// The bytes of one frame in `format` (rows top to bottom, no padding), as
-/// the feed publishes them.
+/// the feed publishes them: the live renderer's ([`LiveRenderer`]), one-off.
+/// The feed itself keeps one renderer for all its frames (same bytes, its
+/// tables reused); this is for checking what it published.
 pub fn render_frame(
     world: &World,
     cam: &CameraModel,
@@ -137,9 +140,19 @@ pub fn render_frame(
     format: CameraFormat,
     post: &PostFx,
 ) -> Vec<u8> {
-    let rgb = render(world, cam, pose, Modality::Rgb, post)
-        .into_rgb8()
-        .into_raw();
+    let mut r = LiveRenderer::new(world.clone(), *cam);
+    render_frame_with(&mut r, pose, format, post)
+}
+
+/// [`render_frame`] with a renderer kept across frames.
+pub fn render_frame_with(
+    renderer: &mut LiveRenderer,
+    pose: &Pose,
+    format: CameraFormat,
+    post: &PostFx,
+) -> Vec<u8> {
+    let mut rgb = Vec::new();
+    renderer.render_rgb_into(pose, post, &mut rgb);
     match format {
         CameraFormat::Rgb8 => rgb,
         // ITU-R 601 weights, as OpenCV's RGB2GRAY (the `image` crate's own
@@ -225,8 +238,7 @@ struct CameraFeed {
 
 /// Everything the worker owns.
 struct Worker {
-    world: World,
-    cam: CameraModel,
+    renderer: LiveRenderer,
     format: CameraFormat,
     seed: u64,
     session: Session,
@@ -234,7 +246,11 @@ struct Worker {
 }
 
 impl Worker {
-    fn run(self, rx: Receiver<FrameJob>, ready: SyncSender<Result<(), BusError>>) -> WorkerStats {
+    fn run(
+        mut self,
+        rx: Receiver<FrameJob>,
+        ready: SyncSender<Result<(), BusError>>,
+    ) -> WorkerStats {
         let mut stats = WorkerStats::default();
         let publisher = match bus::frame_publisher(&self.session, &self.key) {
             Ok(p) => {
@@ -246,11 +262,11 @@ impl Worker {
                 return stats;
             }
         };
-        let (w, h) = (self.cam.width, self.cam.height);
+        let (w, h) = (self.renderer.camera().width, self.renderer.camera().height);
         while let Ok(job) = rx.recv() {
             let t0 = Instant::now();
             let post = frame_post(self.seed, job.seq);
-            let bytes = render_frame(&self.world, &self.cam, &job.pose, self.format, &post);
+            let bytes = render_frame_with(&mut self.renderer, &job.pose, self.format, &post);
             stats
                 .render_ms
                 .push((t0.elapsed().as_secs_f64() * 1e3) as f32);
@@ -283,8 +299,7 @@ impl CameraFeed {
         format: CameraFormat,
     ) -> Result<Self, FeedError> {
         let worker = Worker {
-            world: camera_world(scenario)?,
-            cam: scenario.camera(),
+            renderer: LiveRenderer::new(camera_world(scenario)?, scenario.camera()),
             format,
             seed: scenario.seed,
             session: session.clone(),

@@ -10,6 +10,13 @@
 //! cargo run --release -p rowpilot-sim --bin camera_bench -- [--speed 10] [--sim-s 30] \
 //!     [--scenario FILE] [--format rgb8|gray8]
 //! ```
+//!
+//! With `--render-only N` it runs no SITL: it renders N frames on this
+//! thread at that hover (small roll/pitch/yaw and position changes from
+//! frame to frame, so the pose is never exactly repeated) with the live
+//! renderer the feed uses, and with `--full` also with the test set's full
+//! renderer (what the feed used before; it splits rows over the cores),
+//! and prints the render times.
 
 use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -40,6 +47,71 @@ struct Args {
     scenario: Option<std::path::PathBuf>,
     #[arg(long, value_enum, default_value = "rgb8")]
     format: CameraFormat,
+    /// Render this many frames in process instead of running the SITL.
+    #[arg(long)]
+    render_only: Option<usize>,
+    /// With --render-only: also time the full (test-set) renderer.
+    #[arg(long)]
+    full: bool,
+}
+
+/// Median and 95th percentile of `ms`.
+fn p50_p95(mut ms: Vec<f64>) -> (f64, f64) {
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms[((ms.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.95))
+}
+
+/// `--render-only`: render times of the live and (optionally) full paths.
+fn render_only(scenario: &Scenario, frames: usize, full: bool) -> anyhow::Result<()> {
+    use rowpilot_sim::camera::{render, LiveRenderer, Modality, Pose};
+    use rowpilot_sim::feed::{camera_world, frame_post};
+    let world = camera_world(scenario)?;
+    let cam = scenario.camera();
+    let [n, e, d] = scenario.vehicle.start_ned;
+    let h = scenario.plant.heading_deg.to_radians();
+    let pose = |k: usize| {
+        let s = k as f64 * 0.37;
+        Pose {
+            position_ned: nalgebra::Vector3::new(n + 0.02 * s.sin(), e + 0.3 * s.cos(), d),
+            roll: 0.05 * s.sin(),
+            pitch: 0.05 * (1.3 * s).cos(),
+            yaw: h + 0.03 * (0.7 * s).sin(),
+        }
+    };
+    let mut live = LiveRenderer::new(world.clone(), cam);
+    let mut bytes = Vec::new();
+    let t = Instant::now();
+    live.render_rgb_into(&pose(0), &frame_post(scenario.seed, 0), &mut bytes);
+    let first_ms = t.elapsed().as_secs_f64() * 1e3;
+    let mut live_ms = Vec::new();
+    for k in 1..=frames {
+        let t = Instant::now();
+        live.render_rgb_into(&pose(k), &frame_post(scenario.seed, k as u64), &mut bytes);
+        live_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let (lp50, lp95) = p50_p95(live_ms);
+    let mut out = serde_json::json!({
+        "camera": format!("{}x{}", cam.width, cam.height),
+        "frames": frames,
+        "live_first_frame_ms": first_ms,
+        "live_ms_p50": lp50,
+        "live_ms_p95": lp95,
+    });
+    if full {
+        let mut full_ms = Vec::new();
+        for k in 1..=frames.min(20) {
+            let t = Instant::now();
+            let post = frame_post(scenario.seed, k as u64);
+            std::hint::black_box(render(&world, &cam, &pose(k), Modality::Rgb, &post));
+            full_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let (fp50, fp95) = p50_p95(full_ms);
+        out["full_ms_p50"] = fp50.into();
+        out["full_ms_p95"] = fp95.into();
+    }
+    println!("{out}");
+    Ok(())
 }
 
 fn free_port() -> anyhow::Result<u16> {
@@ -57,6 +129,9 @@ fn main() -> anyhow::Result<()> {
     let h = scenario.plant.heading_deg.to_radians();
     let mid = scenario.plant.row_length_m / 2.0;
     scenario.vehicle.start_ned = [mid * h.cos(), mid * h.sin(), -12.0];
+    if let Some(frames) = args.render_only {
+        return render_only(&scenario, frames.max(1), args.full);
+    }
     let file = std::env::temp_dir().join(format!("camera_bench_{}.toml", std::process::id()));
     std::fs::write(&file, toml::to_string(&scenario)?)?;
 

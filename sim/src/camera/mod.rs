@@ -1,11 +1,14 @@
 //! The simulated downward camera: the vehicle pose, the ray-casting renderer
-//! with its image-space post-processing ([`render`]), thermal palettes
-//! ([`palette`]) and the exact image-space truth of every row ([`truth`]).
+//! with its image-space post-processing ([`render`], the labelled test set's
+//! exact path), the SITL feed's fast renderer of the same world ([`live`]),
+//! thermal palettes ([`palette`]) and the exact image-space truth of every
+//! row ([`truth`]).
 //!
 //! It owns the chain pixel -> camera ray -> body -> NED, using the core's
 //! `CameraModel` (intrinsics) and `body_to_camera` (mounting), so the
 //! renderer and the truth cannot disagree with the agent about the frames.
 
+pub mod live;
 pub mod palette;
 pub mod render;
 pub mod truth;
@@ -14,6 +17,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use rowpilot_core::camera::body_to_camera;
 use rowpilot_core::CameraModel;
 
+pub use live::LiveRenderer;
 pub use palette::Palette;
 pub use render::{render, Modality, PostFx, ThermalOutput};
 pub use truth::{row_truth, row_truths, RowTruth};
