@@ -172,8 +172,10 @@ pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
         std::thread::spawn(move || rowpilot_sim::cli::run_sim(&sim_args, &stop).map(|_| ()))
     };
 
-    let mut cfg = AgentConfig::default();
-    cfg.vehicle = vehicle.to_string();
+    let mut cfg = AgentConfig {
+        vehicle: vehicle.to_string(),
+        ..AgentConfig::default()
+    };
     cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
     cfg.zenoh = BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]);
     cfg.camera.enabled = o.vision;
