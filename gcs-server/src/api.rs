@@ -19,7 +19,7 @@ use axum::http::header::{AUTHORIZATION, CONTENT_DISPOSITION, CONTENT_TYPE, COOKI
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post, put};
+use axum::routing::{get, post, put, MethodRouter};
 use axum::{Json, Router};
 use rowpilot_core::Row;
 use serde::de::DeserializeOwned;
@@ -241,33 +241,277 @@ impl FromRequestParts<AppState> for Caller {
     }
 }
 
+/// Who may call a route.
+#[derive(Clone, Copy)]
+enum Access {
+    Anyone,
+    At(Role),
+}
+
+/// One route: the router and `/api/openapi.json` are both built from this
+/// list, so the document cannot miss or invent a route.
+struct RouteDoc {
+    method: &'static str,
+    path: &'static str,
+    access: Access,
+    summary: &'static str,
+    handler: MethodRouter<AppState>,
+}
+
+fn routes() -> Vec<RouteDoc> {
+    use Access::{Anyone, At};
+    use Role::{Operator, Viewer};
+    let r = |method, path, access, summary, handler| RouteDoc {
+        method,
+        path,
+        access,
+        summary,
+        handler,
+    };
+    vec![
+        r(
+            "get",
+            "/api/health",
+            Anyone,
+            "liveness check",
+            get(|| async { Json(json!({"ok": true})) }),
+        ),
+        r(
+            "post",
+            "/api/login",
+            Anyone,
+            "log in: {user, password} -> token and session cookie",
+            post(login),
+        ),
+        r(
+            "post",
+            "/api/logout",
+            Anyone,
+            "delete the caller's token",
+            post(logout),
+        ),
+        r(
+            "get",
+            "/api/me",
+            At(Viewer),
+            "the caller's name and role",
+            get(me),
+        ),
+        r(
+            "get",
+            "/api/plants",
+            At(Viewer),
+            "plants with their latest version",
+            get(list_plants),
+        ),
+        r(
+            "post",
+            "/api/plants",
+            At(Operator),
+            "create a regular plant from parameters",
+            post(create_plant),
+        ),
+        r(
+            "post",
+            "/api/plants/import",
+            At(Operator),
+            "import a plant from GeoJSON or KML",
+            post(import_plant),
+        ),
+        r(
+            "get",
+            "/api/plants/{id}",
+            At(Viewer),
+            "a plant's latest version",
+            get(get_plant),
+        ),
+        r(
+            "get",
+            "/api/plants/{id}/versions",
+            At(Viewer),
+            "a plant's versions",
+            get(plant_versions),
+        ),
+        r(
+            "get",
+            "/api/plants/{id}/versions/{version}",
+            At(Viewer),
+            "one version of a plant",
+            get(plant_version),
+        ),
+        r(
+            "get",
+            "/api/plants/{id}/geojson",
+            At(Viewer),
+            "a plant's latest rows as GeoJSON",
+            get(plant_geojson),
+        ),
+        r(
+            "put",
+            "/api/plants/{id}/rows/{row_id}",
+            At(Operator),
+            "edit or delete a row: a new version",
+            put(edit_row),
+        ),
+        r(
+            "post",
+            "/api/plan",
+            At(Operator),
+            "plan without storing: statistics and waypoints",
+            post(preview_plan),
+        ),
+        r(
+            "get",
+            "/api/missions",
+            At(Viewer),
+            "stored missions",
+            get(list_missions),
+        ),
+        r(
+            "post",
+            "/api/missions",
+            At(Operator),
+            "plan and store a mission",
+            post(create_mission),
+        ),
+        r(
+            "post",
+            "/api/missions/import",
+            At(Operator),
+            "import a QGroundControl .plan or WPL 110 file",
+            post(import_mission),
+        ),
+        r(
+            "get",
+            "/api/missions/{id}",
+            At(Viewer),
+            "a mission with its plan",
+            get(get_mission),
+        ),
+        r(
+            "get",
+            "/api/missions/{id}/{format}",
+            At(Viewer),
+            "export: plan, waypoints, kml or geojson (?sortie=k)",
+            get(export_mission),
+        ),
+        r(
+            "get",
+            "/api/vehicles",
+            At(Viewer),
+            "vehicles seen on Zenoh",
+            get(vehicles),
+        ),
+        r(
+            "post",
+            "/api/vehicles/{id}/mission",
+            At(Operator),
+            "send a planned mission's sortie to a vehicle",
+            post(send_mission),
+        ),
+        r(
+            "post",
+            "/api/vehicles/{id}/command",
+            At(Operator),
+            "send start, pause, resume or abort",
+            post(send_command),
+        ),
+        r(
+            "get",
+            "/api/ws",
+            At(Viewer),
+            "WebSocket: live JSON and overlay frames",
+            get(ws),
+        ),
+        r("get", "/api/flights", At(Viewer), "flights", get(flights)),
+        r(
+            "get",
+            "/api/flights/{id}/track",
+            At(Viewer),
+            "a flight's downsampled track",
+            get(track),
+        ),
+        r(
+            "get",
+            "/api/proposals",
+            At(Viewer),
+            "map-correction proposals (?status=)",
+            get(proposals),
+        ),
+        r(
+            "get",
+            "/api/proposals/{id}",
+            At(Viewer),
+            "one proposal with its decision",
+            get(proposal),
+        ),
+        r(
+            "post",
+            "/api/proposals/{id}/decision",
+            At(Operator),
+            "approve or reject: stored, then published",
+            post(decide),
+        ),
+    ]
+}
+
+/// An OpenAPI 3.1 document of the routes (paths, methods, parameters,
+/// access, error shape; bodies are described in docs/gcs.md).
+fn openapi(routes: &[RouteDoc]) -> Value {
+    let mut paths = serde_json::Map::new();
+    for r in routes {
+        let params: Vec<Value> = r
+            .path
+            .split('/')
+            .filter_map(|c| c.strip_prefix('{')?.strip_suffix('}'))
+            .map(|n| json!({"name": n, "in": "path", "required": true, "schema": {"type": "string"}}))
+            .collect();
+        let mut op = json!({
+            "summary": r.summary,
+            "parameters": params,
+            "responses": {
+                "200": {"description": "success (201 when something is created)"},
+                "default": {"description": "error", "content": {"application/json": {
+                    "schema": {"$ref": "#/components/schemas/Error"}}}},
+            },
+        });
+        match r.access {
+            Access::Anyone => op["security"] = json!([]),
+            Access::At(role) => op["x-role"] = json!(role.as_str()),
+        }
+        let entry = paths.entry(r.path.to_string()).or_insert_with(|| json!({}));
+        entry[r.method] = op;
+    }
+    json!({
+        "openapi": "3.1.0",
+        "info": {"title": "RowPilot ground station", "version": env!("CARGO_PKG_VERSION")},
+        "paths": paths,
+        "components": {
+            "schemas": {"Error": {"type": "object", "required": ["error"], "properties": {
+                "error": {"type": "string"}, "field": {"type": "string"}}}},
+            "securitySchemes": {
+                "cookie": {"type": "apiKey", "in": "cookie", "name": auth::COOKIE},
+                "bearer": {"type": "http", "scheme": "bearer"},
+            },
+        },
+        "security": [{"cookie": []}, {"bearer": []}],
+    })
+}
+
 pub fn router(state: AppState) -> Router {
-    Router::new()
-        .route("/api/health", get(|| async { Json(json!({"ok": true})) }))
-        .route("/api/login", post(login))
-        .route("/api/logout", post(logout))
-        .route("/api/me", get(me))
-        .route("/api/plants", get(list_plants).post(create_plant))
-        .route("/api/plants/import", post(import_plant))
-        .route("/api/plants/{id}", get(get_plant))
-        .route("/api/plants/{id}/versions", get(plant_versions))
-        .route("/api/plants/{id}/versions/{version}", get(plant_version))
-        .route("/api/plants/{id}/geojson", get(plant_geojson))
-        .route("/api/plants/{id}/rows/{row_id}", put(edit_row))
-        .route("/api/plan", post(preview_plan))
-        .route("/api/missions", get(list_missions).post(create_mission))
-        .route("/api/missions/import", post(import_mission))
-        .route("/api/missions/{id}", get(get_mission))
-        .route("/api/missions/{id}/{format}", get(export_mission))
-        .route("/api/vehicles", get(vehicles))
-        .route("/api/vehicles/{id}/mission", post(send_mission))
-        .route("/api/vehicles/{id}/command", post(send_command))
-        .route("/api/ws", get(ws))
-        .route("/api/flights", get(flights))
-        .route("/api/flights/{id}/track", get(track))
-        .route("/api/proposals", get(proposals))
-        .route("/api/proposals/{id}", get(proposal))
-        .route("/api/proposals/{id}/decision", post(decide))
+    let routes = routes();
+    let doc = Arc::new(openapi(&routes));
+    let mut router = Router::new().route(
+        "/api/openapi.json",
+        get(move || {
+            let doc = doc.clone();
+            async move { Json((*doc).clone()) }
+        }),
+    );
+    for r in routes {
+        router = router.route(r.path, r.handler);
+    }
+    router
         .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such route under /api") })
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .with_state(state)

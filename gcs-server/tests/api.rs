@@ -197,6 +197,23 @@ async fn anonymous_and_viewer_clients_are_refused_every_mutation() {
         assert_eq!(st, StatusCode::FORBIDDEN, "{m} {path}: {t}");
         assert!(t.contains("needs the operator role"), "{t}");
     }
+    // Without a Zenoh session an operator's send is a clear 503.
+    let (st, e) = s
+        .json(
+            "POST",
+            "/api/vehicles/uav-1/command",
+            &olga,
+            json!({"command": "abort"}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE);
+    assert!(
+        e["error"]
+            .as_str()
+            .unwrap()
+            .contains("without a Zenoh session"),
+        "{e}"
+    );
     // Reading is a viewer's right, not an anonymous client's.
     assert_eq!(s.get("/api/plants", &vic).await.0, StatusCode::OK);
     assert_eq!(
@@ -605,4 +622,40 @@ fn user_add_refuses_bad_flags_and_duplicates() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_openapi_document_lists_every_route_and_each_answers() {
+    let s = Server::start().await;
+    let op = s.login("olga").await;
+    let (st, doc) = s.get("/api/openapi.json", &op).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(doc["openapi"], "3.1.0");
+    let paths = doc["paths"].as_object().unwrap();
+    for p in [
+        "/api/login",
+        "/api/plants/import",
+        "/api/plants",
+        "/api/missions",
+        "/api/missions/{id}/{format}",
+        "/api/missions/import",
+        "/api/vehicles",
+        "/api/proposals",
+        "/api/proposals/{id}/decision",
+        "/api/ws",
+    ] {
+        assert!(paths.contains_key(p), "{p} missing");
+    }
+    assert_eq!(paths["/api/plants"]["post"]["x-role"], "operator");
+    // Every documented GET without parameters answers (is routed).
+    for (p, ops) in paths {
+        if ops.get("get").is_some() && !p.contains('{') && p != "/api/ws" {
+            let (st, t) = s.call("GET", p, Some(&op), None).await;
+            assert_eq!(st, StatusCode::OK, "{p}: {t}");
+        }
+    }
+    let (st, e) = s.get("/api/nothing", &op).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    assert_eq!(e["error"], "no such route under /api");
+    s.task.abort();
 }
