@@ -266,10 +266,12 @@ mod tests {
             .to_string()
             .contains("zenoh.listen"));
         let c = BusConfig {
+            listen: vec![],
             connect: vec![],
             ..BusConfig::default()
         };
-        assert!(c.validate().is_err());
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("could never meet anyone"), "{e}");
         let e = toml::from_str::<BusConfig>("mode = \"router\"").unwrap_err();
         assert!(e.to_string().contains("router"), "{e}");
     }
