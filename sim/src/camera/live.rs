@@ -107,9 +107,11 @@ impl AxisLut {
 
     #[inline]
     fn at(&self, offset_m: f64) -> [f32; 2] {
-        // Offsets are >= 0 here: truncation is the floor.
-        let k = ((offset_m * (1.0 / LUT_RES_M)) as usize).min(self.cover.len() - 1);
-        self.cover[k]
+        // Offsets are >= 0 here (up to rounding): truncation is the floor.
+        // Through i64: a float-to-unsigned conversion costs several
+        // instructions more on x86-64.
+        let k = ((offset_m * (1.0 / LUT_RES_M)) as i64).clamp(0, self.cover.len() as i64 - 1);
+        self.cover[k as usize]
     }
 }
 
@@ -695,7 +697,8 @@ impl GroundCtx<'_> {
             // Clamped: rounding must not step out of the tile at its edge.
             let lx = (lx0 + dx * k as f32).clamp(0.0, top + 0.999);
             let ly = (ly0 + dy * k as f32).clamp(0.0, top + 0.999);
-            let (a, b) = (lx as usize, ly as usize);
+            // Through i32: float-to-unsigned conversions cost more on x86-64.
+            let (a, b) = (lx as i32 as usize, ly as i32 as usize);
             let (sx, sy) = (lx - a as f32, ly - b as f32);
             let t = a * TILE_STRIDE + b;
             let (t00, t01) = (tile[t], tile[t + 1]);
