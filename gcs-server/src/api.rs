@@ -433,6 +433,13 @@ fn routes() -> Vec<RouteDoc> {
         ),
         r(
             "get",
+            "/api/flights/{id}/report",
+            At(Viewer),
+            "per-row cross-track, line-lost time, corrections applied",
+            get(report),
+        ),
+        r(
+            "get",
             "/api/proposals",
             At(Viewer),
             "map-correction proposals (?status=)",
@@ -992,6 +999,67 @@ async fn track(
     Path(id): Path<i64>,
 ) -> ApiResult<Json<Value>> {
     Ok(Json(json!(st.db()?.track(id)?)))
+}
+
+/// A flight's report: per row, the cross-track estimate over time and its
+/// RMS, and the time the line was lost (from the 1 Hz track: each sample
+/// stands for the time to the next); the corrections applied (events).
+async fn report(
+    _: Caller,
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    let (track, events) = {
+        let db = st.db()?;
+        (db.track(id)?, db.flight_events(id)?)
+    };
+    Ok(Json(flight_report(id, &track, &events)))
+}
+
+pub fn flight_report(id: i64, track: &[Value], events: &[crate::store::EventRow]) -> Value {
+    let mut rows: Vec<(String, Vec<[f64; 2]>, f64)> = Vec::new();
+    for (i, p) in track.iter().enumerate() {
+        let Some(row) = p["row_id"].as_str() else {
+            continue;
+        };
+        let t = p["time_s"].as_f64().unwrap_or(0.0);
+        let dt = track
+            .get(i + 1)
+            .and_then(|n| n["time_s"].as_f64())
+            .map(|n| n - t)
+            .unwrap_or(0.0);
+        let k = match rows.iter().position(|r| r.0 == row) {
+            Some(k) => k,
+            None => {
+                rows.push((row.to_string(), Vec::new(), 0.0));
+                rows.len() - 1
+            }
+        };
+        if let Some(x) = p["cross_track_m"].as_f64() {
+            rows[k].1.push([t, x]);
+        }
+        if p["line_lost"].as_bool() == Some(true) {
+            rows[k].2 += dt;
+        }
+    }
+    let rows: Vec<Value> = rows
+        .into_iter()
+        .map(|(row, xt, lost)| {
+            let rms = if xt.is_empty() {
+                None
+            } else {
+                Some((xt.iter().map(|p| p[1] * p[1]).sum::<f64>() / xt.len() as f64).sqrt())
+            };
+            json!({"row_id": row, "cross_track": xt, "cross_track_rms_m": rms, "line_lost_s": lost})
+        })
+        .collect();
+    let corrections: Vec<Value> = events
+        .iter()
+        .filter(|e| e.1 == "correction_applied")
+        .map(|e| json!({"time_s": e.0, "message": e.2, "ref_id": e.3}))
+        .collect();
+    json!({"flight_id": id, "rows": rows, "corrections": corrections,
+           "line_lost_s": rows.iter().filter_map(|r| r["line_lost_s"].as_f64()).sum::<f64>()})
 }
 
 #[derive(Deserialize)]

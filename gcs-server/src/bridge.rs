@@ -21,8 +21,8 @@ use rowpilot_bus::zenoh::sample::{Sample, SampleKind};
 use rowpilot_bus::zenoh::Session;
 use rowpilot_bus::{BusConfig, BusError};
 use rowpilot_core::protocol::{
-    self, Command, CommandKind, Decision, DetectionMsg, Event, EventKind, MissionMsg, OverlayMeta,
-    Payload, Progress, Proposal, Telemetry, Topic, VehicleId, ALIVE_ALL,
+    self, Command, CommandKind, Decision, DetectionMsg, Event, EventKind, MissionMsg, MissionState,
+    OverlayMeta, Payload, Progress, Proposal, Telemetry, Topic, VehicleId, ALIVE_ALL,
 };
 use rowpilot_core::{GeoPoint, Mission};
 use serde_json::json;
@@ -153,6 +153,16 @@ impl Bridge {
             }
             Topic::Progress => {
                 let p: Progress = protocol::decode(&decode(s)).map_err(e)?;
+                if p.state == MissionState::Done {
+                    let flight = lock(&self.vehicles)
+                        .get_mut(v)
+                        .and_then(|st| st.flight.take());
+                    if let Some(f) = flight {
+                        lock(&self.store)
+                            .end_flight(f, "done")
+                            .map_err(|e| e.to_string())?;
+                    }
+                }
                 self.live("progress", vehicle, &p);
             }
             Topic::Proposal => {

@@ -35,6 +35,9 @@ pub enum StoreError {
 
 pub type Result<T> = std::result::Result<T, StoreError>;
 
+/// A stored event: (time_s, kind, message, ref_id).
+pub type EventRow = (f64, String, String, Option<String>);
+
 /// The migrations, in order; migration `i` brings the schema to version
 /// `i + 1`. Never edit one that has shipped: add a new one.
 const MIGRATIONS: &[&str] = &[
@@ -590,6 +593,27 @@ impl Store {
             params![vehicle_id, mission_id, now()],
         )?;
         Ok(self.conn.last_insert_rowid())
+    }
+
+    /// Closes a flight (the agent reported its mission done).
+    pub fn end_flight(&mut self, flight_id: i64, state: &str) -> Result<()> {
+        self.conn.execute(
+            "UPDATE flights SET ended_at = ?2, state = ?3 WHERE id = ?1 AND ended_at IS NULL",
+            params![flight_id, now(), state],
+        )?;
+        Ok(())
+    }
+
+    /// A flight's events as `(time_s, kind, message, ref_id)`, in order.
+    pub fn flight_events(&self, flight_id: i64) -> Result<Vec<EventRow>> {
+        let mut st = self.conn.prepare(
+            "SELECT time_s, kind, message, ref_id FROM events WHERE flight_id = ?1
+             ORDER BY time_s, id",
+        )?;
+        let rows = st.query_map([flight_id], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
+        })?;
+        Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
 
     pub fn flights(&self) -> Result<Vec<FlightRow>> {

@@ -10,8 +10,8 @@ use reqwest::{Client, StatusCode};
 use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
-    CompensatorState, Decision, Event, EventKind, LinkHealth, MissionMsg, MissionState, Proposal,
-    Telemetry, Topic, VehicleId,
+    CompensatorState, Decision, Event, EventKind, LinkHealth, MissionMsg, MissionState, Progress,
+    Proposal, Telemetry, Topic, VehicleId,
 };
 use rowpilot_gcs::store::Store;
 use serde_json::{json, Value};
@@ -285,6 +285,27 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     assert!(!d["published_at"].is_null());
     assert!(d["corrected_plant_version"].is_i64());
 
+    // The report has the row flown; the agent's `done` closes the flight.
+    let report = get(format!("{base}/api/flights/{flight}/report")).await;
+    assert_eq!(report["rows"][0]["row_id"], "R1");
+    let done = Progress {
+        v: 1,
+        time_s: 60.0,
+        mission_id: Some("m1".into()),
+        state: MissionState::Done,
+        row_index: None,
+        row_id: None,
+        rows_total: 2,
+        rows_done: 2,
+        along_m: None,
+    };
+    rowpilot_bus::put(&agent, &vid.key(Topic::Progress), &done).unwrap();
+    until("the flight to end", async || {
+        let f = get(format!("{base}/api/flights")).await;
+        (f[0]["state"] == "done" && !f[0]["ended_at"].is_null()).then_some(())
+    })
+    .await;
+
     // The agent leaves: its token goes, the vehicle is no longer alive.
     drop(token_alive);
     until("the vehicle to be gone", async || {
@@ -293,4 +314,32 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     })
     .await;
     server.task.abort();
+}
+
+#[test]
+fn the_flight_report_sums_line_lost_time_and_cross_track_per_row() {
+    let track = vec![
+        json!({"time_s": 0.0, "row_id": "R1", "cross_track_m": 0.3, "line_lost": false}),
+        json!({"time_s": 1.0, "row_id": "R1", "cross_track_m": -0.4, "line_lost": true}),
+        json!({"time_s": 3.0, "row_id": "R1", "cross_track_m": null, "line_lost": true}),
+        json!({"time_s": 4.0, "row_id": "R2", "cross_track_m": 0.1, "line_lost": false}),
+        json!({"time_s": 5.0, "row_id": null, "cross_track_m": null, "line_lost": false}),
+    ];
+    let events = vec![
+        (
+            2.0,
+            "correction_applied".to_string(),
+            "moved 0.8 m".to_string(),
+            Some("p-7".to_string()),
+        ),
+        (2.5, "row_done".to_string(), "R1".to_string(), None),
+    ];
+    let r = rowpilot_gcs::api::flight_report(3, &track, &events);
+    assert_eq!(r["rows"][0]["row_id"], "R1");
+    assert_eq!(r["rows"][0]["line_lost_s"], 3.0); // 1 -> 3 and 3 -> 4
+    assert!((r["rows"][0]["cross_track_rms_m"].as_f64().unwrap() - 0.125f64.sqrt()).abs() < 1e-12);
+    assert_eq!(r["rows"][1]["cross_track"][0][1], 0.1);
+    assert_eq!(r["line_lost_s"], 3.0);
+    assert_eq!(r["corrections"].as_array().unwrap().len(), 1);
+    assert_eq!(r["corrections"][0]["ref_id"], "p-7");
 }
