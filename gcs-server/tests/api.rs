@@ -622,6 +622,18 @@ fn user_add_refuses_bad_flags_and_duplicates() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
+    let out = Command::new(BIN)
+        .args(["serve", "--zenoh-connect", "udp:1", "--db"])
+        .arg(&db)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("zenoh.connect: \"udp:1\" is not a tcp/<host>:<port>"),
+        "{err}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread")]
