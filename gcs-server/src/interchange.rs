@@ -478,8 +478,7 @@ mod tests {
     use super::*;
 
     fn fixture(name: &str) -> String {
-        let dir =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/qgc");
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/qgc");
         std::fs::read_to_string(dir.join(name))
             .unwrap_or_else(|e| panic!("fixture {name} in {}: {e}", dir.display()))
     }
