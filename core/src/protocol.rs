@@ -309,8 +309,9 @@ pub struct DetectionMsg {
     pub edges: Vec<ImageLine>,
     /// Rows seen in the frame.
     pub rows_seen: u32,
-    /// From frame time to the end of detection, milliseconds (wall clock
-    /// at 1x; inflated by `--speed` in the SITL, which is said with it).
+    /// Age of the frame when its detection was done, milliseconds of
+    /// vehicle time (the latest autopilot time minus the frame's): what the
+    /// guidance loop sees, the same at 1x and at 10x in the SITL.
     pub latency_ms: f64,
     /// Lateral offset of the row's centre line from the vehicle, metres,
     /// positive when the row is to the right (after attitude compensation).
