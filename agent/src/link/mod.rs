@@ -161,6 +161,17 @@ pub struct Link {
     heartbeat_stop: Option<mpsc::Sender<()>>,
 }
 
+impl Inner {
+    /// Waits on `changed` for at most `left`, a poisoned lock taken as is
+    /// (the reader thread's panic must not stop the callers' timeouts).
+    fn wait_changed<'a>(&self, st: MutexGuard<'a, State>, left: Duration) -> MutexGuard<'a, State> {
+        self.changed
+            .wait_timeout(st, left)
+            .unwrap_or_else(|e| e.into_inner())
+            .0
+    }
+}
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic in another holder leaves plain data behind; keep going.
     m.lock().unwrap_or_else(|e| e.into_inner())
@@ -272,12 +283,7 @@ impl Link {
             let Some(left) = end.checked_duration_since(Instant::now()) else {
                 break;
             };
-            st = self
-                .inner
-                .changed
-                .wait_timeout(st, left)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
+            st = self.inner.wait_changed(st, left);
         }
         st.seq
     }
@@ -297,12 +303,7 @@ impl Link {
             let Some(left) = end.checked_duration_since(Instant::now()) else {
                 return Err(LinkError::NoHeartbeat { waited: timeout });
             };
-            st = self
-                .inner
-                .changed
-                .wait_timeout(st, left)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
+            st = self.inner.wait_changed(st, left);
         }
     }
 
@@ -436,12 +437,7 @@ impl Link {
                 let Some(left) = deadline.checked_duration_since(Instant::now()) else {
                     break;
                 };
-                st = self
-                    .inner
-                    .changed
-                    .wait_timeout(st, left)
-                    .unwrap_or_else(|e| e.into_inner())
-                    .0;
+                st = self.inner.wait_changed(st, left);
             }
         }
         Err(LinkError::NoAck { cmd, attempts })
