@@ -1,0 +1,163 @@
+// The ground station's HTTP API (docs/gcs.md), typed. Every call goes to
+// the same origin; the session cookie set by POST /api/login carries the
+// caller. A failure is an ApiError with the server's message and field.
+
+import type {
+  FlightReport, FlightRow, ItemList, Me, MissionSummary, Plan, PlanParams, PlantSummary,
+  PlantVersion, PlantVersionSummary, ProposalRow, RegularPlant, RowEdit, StoredMission,
+  TrackPoint, VehicleRow, DecisionRow,
+} from "./types";
+
+export class ApiError extends Error {
+  constructor(
+    readonly status: number,
+    message: string,
+    readonly field?: string,
+  ) {
+    super(message);
+  }
+}
+
+/** Called on any 401 (session expired or logged out elsewhere). */
+let onUnauthorized: () => void = () => {};
+export function setUnauthorizedHandler(f: () => void): void {
+  onUnauthorized = f;
+}
+
+async function request<T>(method: string, path: string, body?: unknown, contentType?: string): Promise<T> {
+  const headers: Record<string, string> = { Accept: "application/json" };
+  let payload: BodyInit | undefined;
+  if (body !== undefined) {
+    if (typeof body === "string") {
+      payload = body;
+      headers["Content-Type"] = contentType ?? "text/plain";
+    } else {
+      payload = JSON.stringify(body);
+      headers["Content-Type"] = "application/json";
+    }
+  }
+  let resp: Response;
+  try {
+    resp = await fetch(path, { method, headers, body: payload, credentials: "same-origin" });
+  } catch (e) {
+    throw new ApiError(0, `the ground station did not answer (${(e as Error).message})`);
+  }
+  const text = await resp.text();
+  let json: unknown = null;
+  if (text) {
+    try {
+      json = JSON.parse(text);
+    } catch {
+      json = null;
+    }
+  }
+  if (!resp.ok) {
+    const err = (json ?? {}) as { error?: string; field?: string };
+    if (resp.status === 401 && path !== "/api/login") onUnauthorized();
+    throw new ApiError(resp.status, err.error ?? `${resp.status} ${resp.statusText}`, err.field);
+  }
+  return json as T;
+}
+
+const get = <T>(p: string) => request<T>("GET", p);
+const post = <T>(p: string, b?: unknown, ct?: string) => request<T>("POST", p, b ?? {}, ct);
+
+export interface ImportResult {
+  version: PlantVersion;
+  warnings: string[];
+}
+
+export interface PlanPreview {
+  plant_version_id: number;
+  plan: Plan;
+}
+
+export type PlanRequest = { plant_id?: number; plant_version_id?: number; name?: string; params: PlanParams };
+
+export const api = {
+  login: (user: string, password: string) =>
+    request<Me & { token: string; expires_in_s: number }>("POST", "/api/login", { user, password }),
+  logout: () => post<{ ok: boolean }>("/api/logout"),
+  me: () => get<Me>("/api/me"),
+
+  plants: () => get<PlantSummary[]>("/api/plants"),
+  plant: (id: number) => get<PlantVersion>(`/api/plants/${id}`),
+  plantVersions: (id: number) => get<PlantVersionSummary[]>(`/api/plants/${id}/versions`),
+  plantVersion: (id: number, version: number) => get<PlantVersion>(`/api/plants/${id}/versions/${version}`),
+  createPlant: (p: RegularPlant) => post<PlantVersion>("/api/plants", p),
+  importPlant: (text: string, contentType: string, query: Record<string, string>) => {
+    const q = new URLSearchParams(Object.entries(query).filter(([, v]) => v !== "")).toString();
+    return post<ImportResult>(`/api/plants/import${q ? "?" + q : ""}`, text, contentType);
+  },
+  editRow: (plantId: number, rowId: string, edit: RowEdit) =>
+    request<PlantVersion>("PUT", `/api/plants/${plantId}/rows/${encodeURIComponent(rowId)}`, edit),
+
+  plan: (r: PlanRequest) => post<PlanPreview>("/api/plan", r),
+  createMission: (r: PlanRequest) => post<StoredMission>("/api/missions", r),
+  missions: () => get<MissionSummary[]>("/api/missions"),
+  mission: (id: number) => get<StoredMission>(`/api/missions/${id}`),
+  exportUrl: (id: number, format: "plan" | "kml" | "geojson" | "waypoints", sortie = 1) =>
+    `/api/missions/${id}/${format}?sortie=${sortie}`,
+
+  vehicles: () => get<VehicleRow[]>("/api/vehicles"),
+  sendMission: (vehicle: string, mission_id: number, sortie: number) =>
+    post<{ flight_id: number; mission: string; vehicle: string }>(
+      `/api/vehicles/${encodeURIComponent(vehicle)}/mission`, { mission_id, sortie }),
+  command: (vehicle: string, command: "start" | "pause" | "resume" | "abort") =>
+    post<{ command_id: string }>(`/api/vehicles/${encodeURIComponent(vehicle)}/command`, { command }),
+
+  flights: () => get<FlightRow[]>("/api/flights"),
+  track: (id: number) => get<TrackPoint[]>(`/api/flights/${id}/track`),
+  report: (id: number) => get<FlightReport>(`/api/flights/${id}/report`),
+
+  proposals: (status?: "pending" | "approved" | "rejected") =>
+    get<ProposalRow[]>(`/api/proposals${status ? "?status=" + status : ""}`),
+  proposal: (id: number) => get<ProposalRow>(`/api/proposals/${id}`),
+  decide: (id: number, approved: boolean, comment: string) =>
+    post<DecisionRow & { published: boolean; warning?: string }>(`/api/proposals/${id}/decision`, { approved, comment }),
+};
+
+/** The rows and reference point a stored mission was planned on: the plant
+ * version when it can be found, else the rows the mission flies. */
+export async function rowsOfMission(m: StoredMission): Promise<{ origin: PlantVersion["origin"]; rows: PlantVersion["rows"] } | null> {
+  if (m.plant_version_id !== null) {
+    const v = await findPlantVersion(m.plant_version_id);
+    if (v) return { origin: v.origin, rows: v.rows };
+  }
+  if (m.plan.kind === "planned" && m.plan.plan.sorties.length > 0) {
+    const first = m.plan.plan.sorties[0].mission;
+    return { origin: first.origin, rows: m.plan.plan.sorties.flatMap((s) => s.mission.rows.map((r) => r.row)) };
+  }
+  return null;
+}
+
+const versionCache = new Map<number, PlantVersion>();
+
+/** A plant version by its own id (the API indexes versions by plant). */
+export async function findPlantVersion(versionId: number): Promise<PlantVersion | null> {
+  const hit = versionCache.get(versionId);
+  if (hit) return hit;
+  for (const p of await api.plants()) {
+    const vs = await api.plantVersions(p.id);
+    const v = vs.find((x) => x.id === versionId);
+    if (v) {
+      const full = await api.plantVersion(p.id, v.version);
+      versionCache.set(versionId, full);
+      return full;
+    }
+  }
+  return null;
+}
+
+/** Positions (lat, lon) of a mission's items, in order (items without a position skipped). */
+export function itemPath(list: ItemList): [number, number][] {
+  const out: [number, number][] = [];
+  for (const it of list.items) {
+    const lat = it.params[4];
+    const lon = it.params[5];
+    if (lat !== null && lon !== null && Number.isFinite(lat) && Number.isFinite(lon) && !(lat === 0 && lon === 0)) {
+      out.push([lat, lon]);
+    }
+  }
+  return out;
+}
