@@ -92,10 +92,10 @@ export class MetricGrid extends L.Layer {
       g.lineTo(Math.round(x) + 0.5, size.y);
       g.stroke();
       g.fillStyle = "rgba(30,40,60,0.75)";
-      g.fillText(`${e >= 0 ? "E" : "W"} ${Math.abs(e)} m`, x + 3, size.y - 6);
+      g.fillText(`${e >= 0 ? "E" : "W"} ${Math.abs(e)} m`, x + 3, 12);
     }
     g.fillStyle = "rgba(30,40,60,0.9)";
-    g.fillText(`grid ${step} m`, size.x - 70, 14);
+    g.fillText(`grid ${step} m`, 4, size.y - 6);
   }
 }
 
@@ -109,7 +109,7 @@ export interface RowPilotMap {
 
 export function createMap(el: HTMLElement): RowPilotMap {
   const s = loadSettings();
-  const map = L.map(el, { zoomControl: true, maxZoom: 23, minZoom: 2, zoomSnap: 0.25, keyboard: true, attributionControl: !!s.baseLayerUrl });
+  const map = L.map(el, { zoomControl: false, maxZoom: 23, minZoom: 2, zoomSnap: 0.25, keyboard: true, attributionControl: !!s.baseLayerUrl });
   map.setView([45.0, 9.0], 3);
   let grid: MetricGrid | null = null;
   if (s.baseLayerUrl) {
@@ -119,7 +119,8 @@ export function createMap(el: HTMLElement): RowPilotMap {
     grid = new MetricGrid();
     grid.addTo(map);
   }
-  L.control.scale({ metric: true, imperial: false }).addTo(map);
+  L.control.zoom({ position: "topright" }).addTo(map);
+  L.control.scale({ metric: true, imperial: false, position: "bottomright" }).addTo(map);
   return {
     map,
     grid,

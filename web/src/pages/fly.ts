@@ -47,7 +47,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
   const cmdStatus = statusLine();
   const missionSelect = el("select", {});
   const sortieSelect = el("select", {}, el("option", { value: 1 }, "sortie 1"));
-  const sendBtn = el("button", { type: "button", class: "secondary" }, "Send mission");
+  const sendBtn = el("button", { type: "button", class: "secondary", "data-send": "mission" }, "Send mission");
   const missionInfo = el("p", { class: "hint" });
   const buttons = COMMANDS.map(([cmd, label, what]) => {
     const b = el("button", { type: "button", class: cmd === "abort" ? "danger" : cmd === "start" ? "primary" : "secondary", "data-command": cmd }, label);
@@ -169,10 +169,9 @@ export function mount(root: HTMLElement, arg?: string): () => void {
         fit(m.map, g);
         fitted = true;
       }
-      if (flight.ended_at === null) {
-        const t = await api.track(flight.id);
-        storedTrack = t.filter((p) => p.lat_deg !== null && p.lon_deg !== null).map((p) => [p.lat_deg as number, p.lon_deg as number]);
-      }
+      // The stored (1 Hz) track of that flight, then what comes live.
+      const t = await api.track(flight.id);
+      storedTrack = t.filter((p) => p.lat_deg !== null && p.lon_deg !== null).map((p) => [p.lat_deg as number, p.lon_deg as number]);
       missionSelect.value = String(mission.id);
     } catch (e) {
       missionInfo.textContent = (e as Error).message;
