@@ -31,6 +31,7 @@ export class CameraPanel {
     this.canvas.getContext("2d")?.clearRect(0, 0, this.canvas.width, this.canvas.height);
     this.info.textContent = "No camera frame yet.";
     delete this.root.dataset.seq;
+    delete this.root.dataset.found;
   }
 
   show(f: OverlayFrame): void {
@@ -41,6 +42,7 @@ export class CameraPanel {
     if (old) setTimeout(() => URL.revokeObjectURL(old), 1000);
     this.drawDetection(f);
     this.root.dataset.seq = String(f.meta.seq);
+    this.root.dataset.found = String(f.meta.detection.found);
   }
 
   private drawDetection(f: OverlayFrame): void {

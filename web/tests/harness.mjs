@@ -14,7 +14,7 @@ import { chromium } from "playwright-core";
 export const WEB = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
 export const ROOT = path.resolve(WEB, "..");
 export const GCS = path.join(ROOT, "target", "debug", "rowpilot-gcs");
-export const DEMO = path.join(ROOT, "target", "debug", "rowpilot-demo");
+export const DEMO = process.env.ROWPILOT_DEMO ?? path.join(ROOT, "target", "debug", "rowpilot-demo");
 export const DIST = path.join(WEB, "dist");
 export const RESULTS = path.join(WEB, "test-results");
 export const CHROMIUM = process.env.CHROMIUM ?? "/usr/bin/chromium";

@@ -97,5 +97,10 @@ test("live: start from the UI, frames and plots advance, a proposal is approved 
   assert.equal(p.json.decision.comment, "live test approval");
   assert.ok(p.json.decision.published_at, "published");
   assert.ok(p.json.decision.acknowledged_at, "acknowledged by the agent");
+  // Back on the Fly page: a frame where the row is found, its edges and
+  // mid-line drawn over it.
+  await page.getByRole("link", { name: "Fly" }).click();
+  await page.locator('section.camera[data-found="true"]').waitFor({ timeout: 240_000 });
+  await screenshot(page, "live-fly-tracking-1280x800");
   assert.deepEqual(b.errors, []);
 });

@@ -36,7 +36,7 @@ export function mount(root: HTMLElement): () => void {
       el("section", { class: "panel" }, el("h2", {}, "History"),
         el("div", { class: "table-wrap" },
           el("table", { class: "history", id: "history" },
-            el("thead", {}, el("tr", {}, ...["#", "Vehicle", "Correction", "Decision", "By", "Comment", "Stored", "Published", "Acknowledged", "Plant version"].map((h) => el("th", { scope: "col" }, h)))),
+            el("thead", {}, el("tr", {}, ...["#", "Vehicle", "Correction", "Decision", "Stored · sent · acknowledged"].map((h) => el("th", { scope: "col" }, h)))),
             historyBody)))),
     el("div", { class: "mapcol" }, legend, mapEl)));
   const m = createMap(mapEl);
@@ -117,8 +117,9 @@ export function mount(root: HTMLElement): () => void {
         : el("p", { class: "hint" }, "Only an operator can approve or reject."));
   }
 
-  function stamp(t: number | null | undefined): string {
-    return t ? when(t) : "–";
+  /** A time of the audit trail: the time of day, the date in its tooltip. */
+  function stamp(t: number | null | undefined): HTMLElement {
+    return t ? el("time", { datetime: new Date(t * 1000).toISOString(), title: when(t) }, new Date(t * 1000).toLocaleTimeString()) : el("span", {}, "–");
   }
 
   async function load(): Promise<void> {
@@ -141,15 +142,16 @@ export function mount(root: HTMLElement): () => void {
         el("th", { scope: "row" }, String(p.id)),
         el("td", {}, p.vehicle_id),
         el("td", {}, `N ${num(q.north_m, 2)} E ${num(q.east_m, 2)} m, ${num(q.rotation_deg, 2)}°`),
-        el("td", { class: p.status }, p.status),
-        el("td", {}, d?.operator ?? "–"),
-        el("td", {}, d?.comment ?? ""),
-        el("td", {}, stamp(d?.decided_at)),
-        el("td", { "data-published": String(!!d?.published_at) }, stamp(d?.published_at)),
-        el("td", { "data-acknowledged": String(!!d?.acknowledged_at) }, stamp(d?.acknowledged_at)),
-        el("td", {}, d?.corrected_plant_version ? `#${d.corrected_plant_version}` : "–"));
+        el("td", { class: p.status },
+          el("strong", {}, p.status), d ? ` by ${d.operator}` : "",
+          d?.corrected_plant_version ? el("div", {}, `plant version #${d.corrected_plant_version}`) : null,
+          d?.comment ? el("div", { class: "comment" }, `“${d.comment}”`) : null),
+        el("td", { class: "audit" },
+          el("div", {}, "stored ", stamp(d?.decided_at)),
+          el("div", { "data-published": String(!!d?.published_at) }, "sent ", stamp(d?.published_at)),
+          el("div", { "data-acknowledged": String(!!d?.acknowledged_at) }, "acknowledged ", stamp(d?.acknowledged_at))));
     }));
-    if (decided.length === 0) fill(historyBody, el("tr", {}, el("td", { colspan: 10, class: "hint" }, "No decision yet.")));
+    if (decided.length === 0) fill(historyBody, el("tr", {}, el("td", { colspan: 5, class: "hint" }, "No decision yet.")));
     const show = pending.find((p) => p.id === previewId) ?? pending[0] ?? decided[0];
     if (show) await showPreview(show);
   }
