@@ -95,7 +95,7 @@ export class MetricGrid extends L.Layer {
       g.fillText(`${e >= 0 ? "E" : "W"} ${Math.abs(e)} m`, x + 3, 12);
     }
     g.fillStyle = "rgba(30,40,60,0.9)";
-    g.fillText(`grid ${step} m`, 4, size.y - 6);
+    g.fillText(`grid ${step} m`, 70, size.y - 6);
   }
 }
 

@@ -225,10 +225,11 @@ describe("viewer", () => {
     assert.equal(r.status, 403);
     assert.match(r.json.error, /operator/);
     assert.equal((await apiCall(gcs.url, vt, "GET", "/api/proposals/2")).json.status, "pending");
+    await screenshot(page, "corrections-viewer-1280x800");
     await page.goto(gcs.url + "/#/fly");
     await page.locator('button.vehicle[data-vehicle="sitl-test"]').waitFor();
     assert.equal(await page.locator('[data-command="start"]').isVisible(), false);
-    await screenshot(page, "corrections-viewer-1280x800");
+    await screenshot(page, "fly-viewer-1280x800");
   });
 
   test("no console error on the viewer's pages", () => {
