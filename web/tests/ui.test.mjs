@@ -10,7 +10,17 @@ import assert from "node:assert/strict";
 import fs from "node:fs";
 import path from "node:path";
 import { after, before, describe, test } from "node:test";
-import { addUser, apiCall, browser, login, screenshot, sql, startGcs, tempDir, token } from "./harness.mjs";
+import ts from "typescript";
+import { WEB, addUser, apiCall, browser, login, screenshot, sql, startGcs, tempDir, token } from "./harness.mjs";
+
+/** The UI's own geodesy module (src/geodesy.ts), transpiled for node. */
+async function geodesyModule() {
+  const src = fs.readFileSync(path.join(WEB, "src", "geodesy.ts"), "utf8");
+  const js = ts.transpileModule(src, { compilerOptions: { module: ts.ModuleKind.ESNext, target: ts.ScriptTarget.ES2022 } }).outputText;
+  const file = path.join(dir, "geodesy.mjs");
+  fs.writeFileSync(file, js);
+  return import(file);
+}
 
 const LAT0 = 45.5;
 const LON0 = 9.2;
@@ -150,6 +160,25 @@ describe("operator", () => {
     // Without Zenoh the decision is stored, not sent: said so.
     await page.getByText(/Proposal #1 approved: stored; not sent/).waitFor();
     assert.equal(await page.locator('.proposal[data-proposal="2"]').count(), 1);
+  });
+
+  test("the map preview's geodesy and correction are the server's", async () => {
+    const { LocalFrame, applyCorrection } = await geodesyModule();
+    const v2 = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/versions/2")).json;
+    const v3 = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/versions/3")).json;
+    const p = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/1")).json;
+    assert.equal(p.decision.corrected_plant_version, v3.id);
+    const mine = applyCorrection(v2.rows, p.proposal);
+    v3.rows.forEach((r, i) => {
+      for (const k of ["start", "end"]) for (const j of [0, 1]) assert.ok(Math.abs(r[k][j] - mine[i][k][j]) < 1e-9, `${r.id}.${k}[${j}]: server ${r[k][j]}, UI ${mine[i][k][j]}`);
+    });
+    // NED -> WGS84 as the server's GeoJSON of the same rows.
+    const geo = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/geojson")).json;
+    const frame = new LocalFrame(v3.origin);
+    geo.features.forEach((f, i) => {
+      const [lat, lon] = frame.toLatLng(v3.rows[i].start[0], v3.rows[i].start[1]);
+      assert.ok(Math.abs(lat - f.geometry.coordinates[0][1]) < 1e-10 && Math.abs(lon - f.geometry.coordinates[0][0]) < 1e-10, `row ${f.properties.id}`);
+    });
   });
 
   test("flight report: rows, corrections, events, downloads", async () => {
