@@ -423,6 +423,13 @@ fn routes() -> Vec<RouteDoc> {
             "WebSocket: live JSON and overlay frames",
             get(ws),
         ),
+        r(
+            "get",
+            "/api/live/stats",
+            At(Viewer),
+            "live fan-out: clients, Zenoh-arrival-to-send delays, frames replaced",
+            get(live_stats),
+        ),
         r("get", "/api/flights", At(Viewer), "flights", get(flights)),
         r(
             "get",
@@ -1306,26 +1313,37 @@ async fn send_command(
     Ok(Json(json!({"command_id": cid})))
 }
 
+async fn live_stats(_: Caller, State(st): State<AppState>) -> Json<crate::live::LiveStats> {
+    Json(st.hub.stats())
+}
+
 async fn ws(
     _: Caller,
     State(st): State<AppState>,
     up: axum::extract::ws::WebSocketUpgrade,
 ) -> Response {
     let sub = st.hub.subscribe();
-    up.on_upgrade(move |socket| pump(socket, sub))
+    let hub = st.hub.clone();
+    up.on_upgrade(move |socket| pump(socket, sub, hub))
 }
 
 /// One browser's socket: JSON first (never dropped), then the newest frame.
-async fn pump(mut socket: axum::extract::ws::WebSocket, mut sub: crate::live::Subscription) {
+async fn pump(
+    mut socket: axum::extract::ws::WebSocket,
+    mut sub: crate::live::Subscription,
+    hub: crate::live::Hub,
+) {
+    use crate::live::Sent;
     use axum::extract::ws::Message;
     loop {
         tokio::select! {
             biased;
             m = sub.json.recv() => match m {
                 Some(m) => {
-                    if socket.send(Message::Text(m.to_string().into())).await.is_err() {
+                    if socket.send(Message::Text(m.body)).await.is_err() {
                         break;
                     }
+                    hub.sent(Sent::Json, m.arrived);
                 }
                 // Dropped by the hub (too far behind) or the server stops.
                 None => break,
@@ -1336,9 +1354,10 @@ async fn pump(mut socket: axum::extract::ws::WebSocket, mut sub: crate::live::Su
                 }
                 let frame = sub.frame.borrow_and_update().clone();
                 if let Some(f) = frame {
-                    if socket.send(Message::Binary(f.to_vec().into())).await.is_err() {
+                    if socket.send(Message::Binary(f.body)).await.is_err() {
                         break;
                     }
+                    hub.sent(Sent::Frame, f.arrived);
                 }
             }
             m = socket.recv() => match m {

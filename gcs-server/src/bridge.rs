@@ -15,6 +15,7 @@
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 use rowpilot_bus::zenoh::qos::CongestionControl;
 use rowpilot_bus::zenoh::sample::{Sample, SampleKind};
@@ -116,28 +117,44 @@ impl Bridge {
         }
         self.hub.json(
             json!({"type": "vehicle", "vehicle": vehicle.as_str(), "alive": alive}).to_string(),
+            Instant::now(),
         );
     }
 
     fn on_sample(&self, topic: Topic, s: &Sample) {
+        let arrived = Instant::now();
         let Some((vehicle, t)) = Topic::parse_key(s.key_expr().as_str()) else {
             return;
         };
         if t != topic {
             return;
         }
-        if let Err(e) = self.handle(&vehicle, topic, s) {
+        if let Err(e) = self.handle(&vehicle, topic, s, arrived) {
             // A bad payload from one agent must not stop the bridge.
             eprintln!("rowpilot-gcs: {} from {vehicle}: {e}", topic.chunk());
         }
     }
 
-    fn live<P: serde::Serialize>(&self, kind: &str, vehicle: &VehicleId, data: &P) {
-        self.hub
-            .json(json!({"type": kind, "vehicle": vehicle.as_str(), "data": data}).to_string());
+    fn live<P: serde::Serialize>(
+        &self,
+        kind: &str,
+        vehicle: &VehicleId,
+        data: &P,
+        arrived: Instant,
+    ) {
+        self.hub.json(
+            json!({"type": kind, "vehicle": vehicle.as_str(), "data": data}).to_string(),
+            arrived,
+        );
     }
 
-    fn handle(&self, vehicle: &VehicleId, topic: Topic, s: &Sample) -> Result<(), String> {
+    fn handle(
+        &self,
+        vehicle: &VehicleId,
+        topic: Topic,
+        s: &Sample,
+        arrived: Instant,
+    ) -> Result<(), String> {
         let decode = |s: &Sample| s.payload().to_bytes().into_owned();
         let e = |e: protocol::ProtocolError| e.to_string();
         let v = vehicle.as_str();
@@ -145,11 +162,11 @@ impl Bridge {
             Topic::Telemetry => {
                 let t: Telemetry = protocol::decode(&decode(s)).map_err(e)?;
                 self.track(v, &t).map_err(|e| e.to_string())?;
-                self.live("telemetry", vehicle, &t);
+                self.live("telemetry", vehicle, &t, arrived);
             }
             Topic::Detection => {
                 let d: DetectionMsg = protocol::decode(&decode(s)).map_err(e)?;
-                self.live("detection", vehicle, &d);
+                self.live("detection", vehicle, &d, arrived);
             }
             Topic::Progress => {
                 let p: Progress = protocol::decode(&decode(s)).map_err(e)?;
@@ -163,7 +180,7 @@ impl Bridge {
                             .map_err(|e| e.to_string())?;
                     }
                 }
-                self.live("progress", vehicle, &p);
+                self.live("progress", vehicle, &p, arrived);
             }
             Topic::Proposal => {
                 let p: Proposal = protocol::decode(&decode(s)).map_err(e)?;
@@ -173,6 +190,7 @@ impl Bridge {
                     .map_err(|e| e.to_string())?;
                 self.hub.json(
                     json!({"type": "proposal", "vehicle": v, "id": id, "data": p}).to_string(),
+                    arrived,
                 );
             }
             Topic::Event => {
@@ -187,14 +205,14 @@ impl Bridge {
                         }
                     }
                 }
-                self.live("event", vehicle, &ev);
+                self.live("event", vehicle, &ev, arrived);
             }
             Topic::Frame => {
                 let meta: OverlayMeta =
                     rowpilot_bus::attachment_of(s).map_err(|e| e.to_string())?;
                 let head = json!({"vehicle": v, "meta": meta}).to_string();
                 self.hub
-                    .frame(live::frame_message(head.as_bytes(), &decode(s)));
+                    .frame(live::frame_message(head.as_bytes(), &decode(s)), arrived);
             }
             _ => {}
         }

@@ -11,15 +11,49 @@
 //! yet gets only the newest, so slow clients drop frames, never JSON.
 
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
+use axum::body::Bytes;
+use axum::extract::ws::Utf8Bytes;
+use hdrhistogram::Histogram;
+use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 
 /// JSON messages a client may have queued before it is dropped.
 pub const JSON_QUEUE: usize = 4096;
 
+/// A message with the instant the bridge received it from Zenoh, so the
+/// socket can measure arrival-to-send. The body is shared: one copy per
+/// message, not per client.
+#[derive(Clone, Debug)]
+pub struct Stamped<T> {
+    pub arrived: Instant,
+    pub body: T,
+}
+
 struct Client {
-    json: mpsc::Sender<Arc<str>>,
-    frame: watch::Sender<Option<Arc<Vec<u8>>>>,
+    json: mpsc::Sender<Stamped<Utf8Bytes>>,
+    frame: watch::Sender<Option<Stamped<Bytes>>>,
+}
+
+/// Arrival-to-send delays (microseconds) and frame counts, for
+/// `GET /api/live/stats` and the fan-out benchmark.
+struct Delays {
+    json: Histogram<u64>,
+    frame: Histogram<u64>,
+    frames_offered: u64,
+}
+
+impl Default for Delays {
+    fn default() -> Self {
+        // 1 us to 60 s at 3 significant figures.
+        let h = || Histogram::new_with_bounds(1, 60_000_000, 3).expect("static bounds");
+        Self {
+            json: h(),
+            frame: h(),
+            frames_offered: 0,
+        }
+    }
 }
 
 /// The fan-out hub, shared by the bridge (publishing) and the WebSocket
@@ -27,19 +61,63 @@ struct Client {
 #[derive(Clone, Default)]
 pub struct Hub {
     clients: Arc<Mutex<Vec<Client>>>,
+    delays: Arc<Mutex<Delays>>,
 }
 
 /// One client's receiving ends.
 pub struct Subscription {
-    pub json: mpsc::Receiver<Arc<str>>,
-    pub frame: watch::Receiver<Option<Arc<Vec<u8>>>>,
+    pub json: mpsc::Receiver<Stamped<Utf8Bytes>>,
+    pub frame: watch::Receiver<Option<Stamped<Bytes>>>,
+}
+
+/// Which queue a sent message came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sent {
+    Json,
+    Frame,
+}
+
+/// Percentiles of one kind of message, milliseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct DelaySummary {
+    pub sent: u64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+}
+
+/// What `GET /api/live/stats` answers.
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveStats {
+    pub clients: usize,
+    /// Zenoh arrival to the end of the WebSocket send, per client message.
+    pub json: DelaySummary,
+    pub frames: DelaySummary,
+    /// Frame offers to clients (one per frame per client); those not sent
+    /// were replaced by a newer frame before the client could take them.
+    pub frames_offered: u64,
+    pub frames_replaced: u64,
+}
+
+fn summary(h: &Histogram<u64>) -> DelaySummary {
+    let ms = |us: u64| us as f64 / 1000.0;
+    DelaySummary {
+        sent: h.len(),
+        p50_ms: ms(h.value_at_quantile(0.5)),
+        p99_ms: ms(h.value_at_quantile(0.99)),
+        max_ms: ms(h.max()),
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl Hub {
     pub fn subscribe(&self) -> Subscription {
         let (jt, jr) = mpsc::channel(JSON_QUEUE);
         let (ft, fr) = watch::channel(None);
-        self.lock().push(Client {
+        lock(&self.clients).push(Client {
             json: jt,
             frame: ft,
         });
@@ -49,28 +127,60 @@ impl Hub {
         }
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Client>> {
-        self.clients.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
     /// Queues a JSON message for every client; clients whose queue is full
     /// or closed are dropped (their socket then closes).
-    pub fn json(&self, msg: String) {
-        let msg: Arc<str> = msg.into();
-        self.lock().retain(|c| c.json.try_send(msg.clone()).is_ok());
+    pub fn json(&self, msg: String, arrived: Instant) {
+        let m = Stamped {
+            arrived,
+            body: Utf8Bytes::from(msg),
+        };
+        lock(&self.clients).retain(|c| c.json.try_send(m.clone()).is_ok());
     }
 
     /// Offers an overlay frame to every client, replacing one not yet sent.
-    pub fn frame(&self, bytes: Vec<u8>) {
-        let bytes = Arc::new(bytes);
-        self.lock().retain(|c| {
-            c.frame.send_replace(Some(bytes.clone()));
+    pub fn frame(&self, bytes: Vec<u8>, arrived: Instant) {
+        let f = Stamped {
+            arrived,
+            body: Bytes::from(bytes),
+        };
+        let mut clients = lock(&self.clients);
+        clients.retain(|c| {
+            c.frame.send_replace(Some(f.clone()));
             !c.json.is_closed()
         });
+        lock(&self.delays).frames_offered += clients.len() as u64;
+    }
+
+    /// Records one message written to a socket (called by the socket pump).
+    pub fn sent(&self, kind: Sent, arrived: Instant) {
+        let us = (arrived.elapsed().as_micros() as u64).max(1);
+        let mut d = lock(&self.delays);
+        let h = match kind {
+            Sent::Json => &mut d.json,
+            Sent::Frame => &mut d.frame,
+        };
+        h.saturating_record(us);
     }
 
     pub fn clients(&self) -> usize {
-        self.lock().len()
+        lock(&self.clients).len()
+    }
+
+    pub fn stats(&self) -> LiveStats {
+        let clients = self.clients();
+        let d = lock(&self.delays);
+        LiveStats {
+            clients,
+            json: summary(&d.json),
+            frames: summary(&d.frame),
+            frames_offered: d.frames_offered,
+            frames_replaced: d.frames_offered.saturating_sub(d.frame.len()),
+        }
+    }
+
+    /// Forgets the delays recorded so far (a benchmark's warm-up).
+    pub fn reset_stats(&self) {
+        *lock(&self.delays) = Delays::default();
     }
 }
 
@@ -94,22 +204,37 @@ mod tests {
         let mut slow = hub.subscribe();
         let mut fast = hub.subscribe();
         for i in 0..100 {
-            hub.json(format!("{{\"t\":{i}}}"));
-            hub.frame(vec![i as u8]);
+            hub.json(format!("{{\"t\":{i}}}"), Instant::now());
+            hub.frame(vec![i as u8], Instant::now());
             // The fast client reads as it goes.
-            assert_eq!(&*fast.json.recv().await.unwrap(), format!("{{\"t\":{i}}}"));
+            assert_eq!(
+                fast.json.recv().await.unwrap().body.as_str(),
+                format!("{{\"t\":{i}}}")
+            );
             fast.frame.changed().await.unwrap();
             assert_eq!(
-                fast.frame.borrow_and_update().as_deref(),
-                Some(&vec![i as u8])
+                fast.frame
+                    .borrow_and_update()
+                    .as_ref()
+                    .map(|f| f.body.to_vec()),
+                Some(vec![i as u8])
             );
         }
         // The slow one reads late: all 100 JSON messages, in order...
         for i in 0..100 {
-            assert_eq!(&*slow.json.recv().await.unwrap(), format!("{{\"t\":{i}}}"));
+            assert_eq!(
+                slow.json.recv().await.unwrap().body.as_str(),
+                format!("{{\"t\":{i}}}")
+            );
         }
         // ...and only the newest frame.
-        assert_eq!(slow.frame.borrow_and_update().as_deref(), Some(&vec![99u8]));
+        assert_eq!(
+            slow.frame
+                .borrow_and_update()
+                .as_ref()
+                .map(|f| f.body.to_vec()),
+            Some(vec![99u8])
+        );
         assert!(!slow.frame.has_changed().unwrap());
     }
 
@@ -119,15 +244,38 @@ mod tests {
         let stuck = hub.subscribe();
         let mut ok = hub.subscribe();
         for i in 0..JSON_QUEUE {
-            hub.json(i.to_string());
+            hub.json(i.to_string(), Instant::now());
             ok.json.recv().await.unwrap();
         }
         assert_eq!(hub.clients(), 2);
-        hub.json("one too many".into());
+        hub.json("one too many".into(), Instant::now());
         // The stuck one is gone; the one that reads stays.
         assert_eq!(hub.clients(), 1);
-        assert_eq!(&*ok.json.recv().await.unwrap(), "one too many");
+        assert_eq!(ok.json.recv().await.unwrap().body.as_str(), "one too many");
         drop(stuck);
         assert_eq!(frame_message(b"{}", b"JPG"), b"\0\0\0\x02{}JPG");
+    }
+
+    #[tokio::test]
+    async fn stats_count_what_was_sent_and_the_frames_a_newer_one_replaced() {
+        let hub = Hub::default();
+        let mut sub = hub.subscribe();
+        let t0 = Instant::now();
+        for i in 0..3 {
+            hub.frame(vec![i], t0);
+        }
+        hub.json("{}".into(), t0);
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        // The pump takes the newest frame and the one JSON message.
+        let f = sub.frame.borrow_and_update().clone().unwrap();
+        hub.sent(Sent::Frame, f.arrived);
+        let m = sub.json.recv().await.unwrap();
+        hub.sent(Sent::Json, m.arrived);
+        let s = hub.stats();
+        assert_eq!((s.clients, s.frames_offered, s.frames_replaced), (1, 3, 2));
+        assert_eq!((s.json.sent, s.frames.sent), (1, 1));
+        assert!(s.json.p99_ms >= 5.0 && s.json.max_ms < 60_000.0, "{s:?}");
+        hub.reset_stats();
+        assert_eq!(hub.stats().frames_offered, 0);
     }
 }

@@ -220,6 +220,11 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     .await;
     assert_eq!(live["vehicle"], "uav-1");
     assert_eq!(live["data"]["row_id"], "R1");
+    // What reached the socket was timed from its Zenoh arrival.
+    let stats = get(format!("{base}/api/live/stats")).await;
+    assert_eq!(stats["clients"], 1, "{stats}");
+    assert!(stats["json"]["sent"].as_u64().unwrap() >= 1, "{stats}");
+    assert!(stats["json"]["p99_ms"].as_f64().unwrap() > 0.0, "{stats}");
     let flights = get(format!("{base}/api/flights")).await;
     let flight = flights[0]["id"].as_i64().unwrap();
     until("the track to be stored", async || {
