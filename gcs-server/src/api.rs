@@ -1065,7 +1065,11 @@ pub fn flight_report(id: i64, track: &[Value], events: &[crate::store::EventRow]
         .filter(|e| e.1 == "correction_applied")
         .map(|e| json!({"time_s": e.0, "message": e.2, "ref_id": e.3}))
         .collect();
-    json!({"flight_id": id, "rows": rows, "corrections": corrections,
+    let events: Vec<Value> = events
+        .iter()
+        .map(|e| json!({"time_s": e.0, "kind": e.1, "message": e.2, "ref_id": e.3}))
+        .collect();
+    json!({"flight_id": id, "rows": rows, "corrections": corrections, "events": events,
            "line_lost_s": rows.iter().filter_map(|r| r["line_lost_s"].as_f64()).sum::<f64>()})
 }
 

@@ -347,4 +347,12 @@ fn the_flight_report_sums_line_lost_time_and_cross_track_per_row() {
     assert_eq!(r["line_lost_s"], 3.0);
     assert_eq!(r["corrections"].as_array().unwrap().len(), 1);
     assert_eq!(r["corrections"][0]["ref_id"], "p-7");
+    // Every event of the flight is in the report, corrections among them.
+    let kinds: Vec<&str> = r["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["correction_applied", "row_done"]);
 }
