@@ -841,26 +841,38 @@ async fn create_mission(
     let r: PlanRequest = parse(&body(b)?)?;
     let mut db = st.db()?;
     let v = version_for(&db, &r)?;
+    let name = r.name.as_deref().unwrap_or("mission");
+    let id = store_planned_mission(&mut db, &v, &r.params, name, &c.user.name)?;
+    let m = db.mission(id)?;
+    Ok((StatusCode::CREATED, Json(json!(m))))
+}
+
+/// Plans a mission on a plant version and stores it; its id. What
+/// `POST /api/missions` does, for callers that seed a store (the demo).
+pub fn store_planned_mission(
+    db: &mut Store,
+    v: &crate::store::PlantVersion,
+    params: &PlanParams,
+    name: &str,
+    author: &str,
+) -> ApiResult<i64> {
     // Plan once to refuse an impossible plan before anything is written;
     // then store it under the id the store gives ("m<id>", what the agent
     // sees). The planner is deterministic: the second plan differs from
     // the first only by that id.
-    let checked = planner::plan(&v.content, &r.params, "m")?;
-    let params = serde_json::to_value(&r.params).map_err(|e| ApiError::bad(e.to_string()))?;
-    let name = r.name.clone().unwrap_or_else(|| "mission".into());
-    let id = db.insert_mission_with(
-        &name,
+    let checked = planner::plan(&v.content, params, "m")?;
+    let json_params = serde_json::to_value(params).map_err(|e| ApiError::bad(e.to_string()))?;
+    Ok(db.insert_mission_with(
+        name,
         "planner",
         Some(v.id),
-        Some(&params),
-        &c.user.name,
+        Some(&json_params),
+        author,
         |id| {
-            let plan = planner::plan(&v.content, &r.params, &format!("m{id}")).unwrap_or(checked);
+            let plan = planner::plan(&v.content, params, &format!("m{id}")).unwrap_or(checked);
             json!({"kind": "planned", "plan": plan})
         },
-    )?;
-    let m = db.mission(id)?;
-    Ok((StatusCode::CREATED, Json(json!(m))))
+    )?)
 }
 
 async fn list_missions(_: Caller, State(st): State<AppState>) -> ApiResult<Json<Value>> {

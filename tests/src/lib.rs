@@ -3,7 +3,9 @@
 //! [`sitl`] flies whole missions with the SITL and the agent talking over
 //! real MAVLink and Zenoh and scores them from the SITL's ground truth. The
 //! agent and the sim never depend on each other, so this is where they
-//! meet.
+//! meet. [`demo`] composes them with the ground station into the one-command
+//! demo.
 
 pub mod accuracy;
+pub mod demo;
 pub mod sitl;

@@ -142,58 +142,98 @@ pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
     }
 }
 
+/// The SITL and the agent, each on its own thread, talking over real
+/// MAVLink/UDP and Zenoh on loopback: a vehicle, as the ground station
+/// sees it, at the Zenoh endpoint the SITL listens on.
+pub struct Vehicle {
+    pub id: VehicleId,
+    /// The SITL's Zenoh listen endpoint (`tcp/127.0.0.1:PORT`).
+    pub endpoint: String,
+    stop: Arc<AtomicBool>,
+    sim: JoinHandle<anyhow::Result<()>>,
+    agent: JoinHandle<anyhow::Result<()>>,
+}
+
+impl Vehicle {
+    /// Starts the SITL on `scenario` at `speed`, and an agent with the
+    /// default configuration (camera on or off) on its MAVLink port.
+    pub fn start(scenario: &Path, speed: f64, vision: bool, id: VehicleId) -> Self {
+        let (agent_port, zport) = (free_udp(), free_tcp());
+        let endpoint = format!("tcp/127.0.0.1:{zport}");
+        let stop = Arc::new(AtomicBool::new(false));
+        let sim_args = RunArgs {
+            scenario: scenario.to_path_buf(),
+            speed,
+            truth_log: None,
+            mavlink_bind: "127.0.0.1:0".parse().unwrap(),
+            mavlink_remote: format!("127.0.0.1:{agent_port}").parse().unwrap(),
+            gcs_remote: "127.0.0.1:9".parse().unwrap(),
+            no_gcs: true,
+            duration_s: None,
+            vehicle: id.clone(),
+            zenoh_listen: vec![endpoint.clone()],
+            zenoh_connect: vec![],
+            no_camera: !vision,
+            camera_format: None,
+        };
+        let sim = {
+            let stop = stop.clone();
+            std::thread::spawn(move || rowpilot_sim::cli::run_sim(&sim_args, &stop).map(|_| ()))
+        };
+        let mut cfg = AgentConfig {
+            vehicle: id.to_string(),
+            ..AgentConfig::default()
+        };
+        cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
+        cfg.zenoh = BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]);
+        cfg.camera.enabled = vision;
+        let agent = {
+            let stop = stop.clone();
+            std::thread::spawn(move || rowpilot_agent::run::run(&cfg, &stop).map(|_| ()))
+        };
+        Self {
+            id,
+            endpoint,
+            stop,
+            sim,
+            agent,
+        }
+    }
+
+    /// Whether the SITL or the agent has stopped by itself (an error).
+    pub fn finished(&self) -> bool {
+        self.sim.is_finished() || self.agent.is_finished()
+    }
+
+    /// Stops both threads; the first error of either.
+    pub fn stop(self) -> anyhow::Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        let sim_r = self
+            .sim
+            .join()
+            .map_err(|_| anyhow::anyhow!("the SITL thread panicked"))?;
+        let agent_r = self
+            .agent
+            .join()
+            .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
+        sim_r.context("SITL")?;
+        agent_r.context("agent")
+    }
+}
+
 /// Flies the mission and scores it.
 pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
     let scenario = Scenario::from_file(&o.scenario)
         .with_context(|| format!("scenario {}", o.scenario.display()))?;
     let mission = mission_of(&scenario, o);
-    let vehicle = VehicleId::new("bench").unwrap();
-    let (agent_port, zport) = (free_udp(), free_tcp());
-    let endpoint = format!("tcp/127.0.0.1:{zport}");
-    let stop = Arc::new(AtomicBool::new(false));
-
-    let sim_args = RunArgs {
-        scenario: o.scenario.clone(),
-        speed: o.speed,
-        truth_log: None,
-        mavlink_bind: "127.0.0.1:0".parse().unwrap(),
-        mavlink_remote: format!("127.0.0.1:{agent_port}").parse().unwrap(),
-        gcs_remote: "127.0.0.1:9".parse().unwrap(),
-        no_gcs: true,
-        duration_s: None,
-        vehicle: vehicle.clone(),
-        zenoh_listen: vec![endpoint.clone()],
-        zenoh_connect: vec![],
-        no_camera: !o.vision,
-        camera_format: None,
-    };
-    let sim: JoinHandle<anyhow::Result<()>> = {
-        let stop = stop.clone();
-        std::thread::spawn(move || rowpilot_sim::cli::run_sim(&sim_args, &stop).map(|_| ()))
-    };
-
-    let mut cfg = AgentConfig {
-        vehicle: vehicle.to_string(),
-        ..AgentConfig::default()
-    };
-    cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
-    cfg.zenoh = BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]);
-    cfg.camera.enabled = o.vision;
-    let agent: JoinHandle<anyhow::Result<()>> = {
-        let stop = stop.clone();
-        std::thread::spawn(move || rowpilot_agent::run::run(&cfg, &stop).map(|_| ()))
-    };
-
-    let result = ground_station(o, &vehicle, &endpoint, mission);
-    stop.store(true, Ordering::Relaxed);
-    let sim_r = sim
-        .join()
-        .map_err(|_| anyhow::anyhow!("the SITL thread panicked"))?;
-    let agent_r = agent
-        .join()
-        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
-    sim_r.context("SITL")?;
-    agent_r.context("agent")?;
+    let vehicle = Vehicle::start(
+        &o.scenario,
+        o.speed,
+        o.vision,
+        VehicleId::new("bench").unwrap(),
+    );
+    let result = ground_station(o, &vehicle.id, &vehicle.endpoint, mission);
+    vehicle.stop()?;
     result
 }
 
