@@ -51,24 +51,29 @@ fn readme_first_command(readme: &str) -> String {
     commands[0].to_string()
 }
 
-/// The demo's process group: Ctrl-C goes to all of it (cargo and the demo),
-/// as from a terminal.
+/// The demo's process group: Ctrl-C goes to all of it (the shell, cargo
+/// and the demo), as from a terminal.
 struct Demo(Child);
 
 impl Demo {
-    fn interrupt(&self) {
-        let _ = Command::new("kill")
-            .args(["-INT", &format!("-{}", self.0.id())])
-            .status();
+    fn signal_group(&self, sig: libc::c_int) {
+        let pgid = self.0.id() as libc::pid_t;
+        // The group id is the child's pid (process_group(0)); never 0 or
+        // 1, which would signal this process's own group or every process.
+        assert!(pgid > 1);
+        // SAFETY: killpg has no memory-safety preconditions. (The procps
+        // `kill` command is not used: it took `-INT -PGID` for "every
+        // process" on this machine.)
+        unsafe { libc::killpg(pgid, sig) };
     }
 }
 
 impl Drop for Demo {
     fn drop(&mut self) {
-        let _ = Command::new("kill")
-            .args(["-KILL", &format!("-{}", self.0.id())])
-            .status();
-        let _ = self.0.wait();
+        if let Ok(None) = self.0.try_wait() {
+            self.signal_group(libc::SIGKILL);
+            let _ = self.0.wait();
+        }
     }
 }
 
@@ -277,7 +282,7 @@ async fn the_readmes_first_command_flies_the_demo_from_a_fresh_clone() {
     }
 
     // Ctrl-C: everything stops, cleanly.
-    demo.interrupt();
+    demo.signal_group(libc::SIGINT);
     let mut demo = demo;
     let t3 = Instant::now();
     let status = loop {
