@@ -5,8 +5,10 @@
 //! stop everything with a clean exit.
 //!
 //! Only what is committed is cloned, so a file missing from git fails here.
-//! The clone builds into this workspace's target directory (its registry
-//! crates are reused; its own crates rebuild under the clone's path).
+//! The clone builds into its own target directory under this workspace's
+//! (a full debug build, some minutes): sharing this workspace's would
+//! overwrite its binaries with the clone's, which point at the clone's
+//! deleted paths.
 
 use std::io::{BufRead, BufReader};
 use std::os::unix::process::CommandExt;
@@ -51,8 +53,8 @@ fn readme_first_command(readme: &str) -> String {
     commands[0].to_string()
 }
 
-/// The demo's process group: Ctrl-C goes to all of it (the shell, cargo
-/// and the demo), as from a terminal.
+/// The demo's process group: Ctrl-C goes to all of it (cargo and the
+/// demo), as from a terminal.
 struct Demo(Child);
 
 impl Demo {
@@ -102,12 +104,22 @@ async fn the_readmes_first_command_flies_the_demo_from_a_fresh_clone() {
         .expect("git");
     assert!(st.success(), "git clone");
     // CARGO_TARGET_TMPDIR is <target>/tmp.
-    let target = Path::new(env!("CARGO_TARGET_TMPDIR")).parent().unwrap();
-    let mut child = Command::new("sh")
-        .arg("-c")
-        .arg(&command)
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .parent()
+        .unwrap()
+        .join("demo-clone");
+    // The command's words, as a shell would split them (no quoting in it);
+    // run without a shell so that Ctrl-C reaches cargo, which execs the
+    // demo, as from a terminal.
+    let words: Vec<&str> = command.split_whitespace().collect();
+    assert!(
+        !command.contains(['"', '\'', '|', '&', ';', '$']),
+        "a plain command: {command}"
+    );
+    let mut child = Command::new(words[0])
+        .args(&words[1..])
         .current_dir(&clone)
-        .env("CARGO_TARGET_DIR", target)
+        .env("CARGO_TARGET_DIR", &target)
         .env("ROWPILOT_DEMO_LISTEN", "127.0.0.1:0")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
