@@ -44,6 +44,7 @@ pub enum GeodesyError {
 /// A point in WGS84 geodetic coordinates: degrees, and metres above the
 /// ellipsoid (not above mean sea level).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct GeoPoint {
     pub lat_deg: f64,
     pub lon_deg: f64,

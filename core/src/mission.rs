@@ -29,6 +29,7 @@ fn bad(field: impl Into<String>, what: impl Into<String>) -> MissionError {
 
 /// What the vehicle does after the last row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum EndAction {
     /// Return to launch (fly home at the transit altitude, then land).

@@ -451,6 +451,7 @@ payload!(MissionMsg, "mission", 1);
 
 /// What an operator asks of the mission.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum CommandKind {
     Start,

@@ -256,6 +256,32 @@ struct RouteDoc {
     access: Access,
     summary: &'static str,
     handler: MethodRouter<AppState>,
+    body: Option<Body>,
+}
+
+/// A route's request body, for the OpenAPI document.
+#[derive(Clone, Copy)]
+enum Body {
+    /// JSON, with the JSON Schema of the type the handler parses it into.
+    Json(fn(&mut schemars::SchemaGenerator) -> schemars::Schema),
+    /// A file's text (GeoJSON/KML, .plan/WPL), told apart by its content.
+    Text(&'static [&'static str]),
+}
+
+fn schema_of<T: schemars::JsonSchema>(g: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    g.subschema_for::<T>()
+}
+
+impl RouteDoc {
+    fn json<T: schemars::JsonSchema>(mut self) -> Self {
+        self.body = Some(Body::Json(schema_of::<T>));
+        self
+    }
+
+    fn text(mut self, types: &'static [&'static str]) -> Self {
+        self.body = Some(Body::Text(types));
+        self
+    }
 }
 
 fn routes() -> Vec<RouteDoc> {
@@ -267,6 +293,7 @@ fn routes() -> Vec<RouteDoc> {
         access,
         summary,
         handler,
+        body: None,
     };
     vec![
         r(
@@ -282,7 +309,8 @@ fn routes() -> Vec<RouteDoc> {
             Anyone,
             "log in: {user, password} -> token and session cookie",
             post(login),
-        ),
+        )
+        .json::<Login>(),
         r(
             "post",
             "/api/logout",
@@ -310,14 +338,19 @@ fn routes() -> Vec<RouteDoc> {
             At(Operator),
             "create a regular plant from parameters",
             post(create_plant),
-        ),
+        )
+        .json::<RegularParams>(),
         r(
             "post",
             "/api/plants/import",
             At(Operator),
             "import a plant from GeoJSON or KML",
             post(import_plant),
-        ),
+        )
+        .text(&[
+            "application/geo+json",
+            "application/vnd.google-earth.kml+xml",
+        ]),
         r(
             "get",
             "/api/plants/{id}",
@@ -352,14 +385,16 @@ fn routes() -> Vec<RouteDoc> {
             At(Operator),
             "edit or delete a row: a new version",
             put(edit_row),
-        ),
+        )
+        .json::<RowEdit>(),
         r(
             "post",
             "/api/plan",
             At(Operator),
             "plan without storing: statistics and waypoints",
             post(preview_plan),
-        ),
+        )
+        .json::<PlanRequest>(),
         r(
             "get",
             "/api/missions",
@@ -373,14 +408,16 @@ fn routes() -> Vec<RouteDoc> {
             At(Operator),
             "plan and store a mission",
             post(create_mission),
-        ),
+        )
+        .json::<PlanRequest>(),
         r(
             "post",
             "/api/missions/import",
             At(Operator),
             "import a QGroundControl .plan or WPL 110 file",
             post(import_mission),
-        ),
+        )
+        .text(&["application/json", "text/plain"]),
         r(
             "get",
             "/api/missions/{id}",
@@ -408,14 +445,16 @@ fn routes() -> Vec<RouteDoc> {
             At(Operator),
             "send a planned mission's sortie to a vehicle",
             post(send_mission),
-        ),
+        )
+        .json::<SendMission>(),
         r(
             "post",
             "/api/vehicles/{id}/command",
             At(Operator),
             "send start, pause, resume or abort",
             post(send_command),
-        ),
+        )
+        .json::<SendCommand>(),
         r(
             "get",
             "/api/ws",
@@ -465,13 +504,19 @@ fn routes() -> Vec<RouteDoc> {
             At(Operator),
             "approve or reject: stored, then published",
             post(decide),
-        ),
+        )
+        .json::<DecisionBody>(),
     ]
 }
 
-/// An OpenAPI 3.1 document of the routes (paths, methods, parameters,
-/// access, error shape; bodies are described in docs/gcs.md).
+/// An OpenAPI 3.1 document of the routes: paths, methods, parameters,
+/// access, the error shape, and the request bodies' JSON Schemas (derived
+/// from the very types the handlers parse into, doc comments included).
+/// Response bodies are described in docs/gcs.md.
 fn openapi(routes: &[RouteDoc]) -> Value {
+    let mut gen = schemars::generate::SchemaSettings::draft2020_12()
+        .with(|s| s.definitions_path = "/components/schemas".into())
+        .into_generator();
     let mut paths = serde_json::Map::new();
     for r in routes {
         let params: Vec<Value> = r
@@ -489,6 +534,20 @@ fn openapi(routes: &[RouteDoc]) -> Value {
                     "schema": {"$ref": "#/components/schemas/Error"}}}},
             },
         });
+        match r.body {
+            Some(Body::Json(schema)) => {
+                op["requestBody"] = json!({"required": true, "content": {
+                    "application/json": {"schema": schema(&mut gen)}}});
+            }
+            Some(Body::Text(types)) => {
+                let content: serde_json::Map<String, Value> = types
+                    .iter()
+                    .map(|t| (t.to_string(), json!({"schema": {"type": "string"}})))
+                    .collect();
+                op["requestBody"] = json!({"required": true, "content": content});
+            }
+            None => {}
+        }
         match r.access {
             Access::Anyone => op["security"] = json!([]),
             Access::At(role) => op["x-role"] = json!(role.as_str()),
@@ -496,13 +555,18 @@ fn openapi(routes: &[RouteDoc]) -> Value {
         let entry = paths.entry(r.path.to_string()).or_insert_with(|| json!({}));
         entry[r.method] = op;
     }
+    let mut schemas = gen.take_definitions(true);
+    schemas.insert(
+        "Error".into(),
+        json!({"type": "object", "required": ["error"], "properties": {
+            "error": {"type": "string"}, "field": {"type": "string"}}}),
+    );
     json!({
         "openapi": "3.1.0",
         "info": {"title": "RowPilot ground station", "version": env!("CARGO_PKG_VERSION")},
         "paths": paths,
         "components": {
-            "schemas": {"Error": {"type": "object", "required": ["error"], "properties": {
-                "error": {"type": "string"}, "field": {"type": "string"}}}},
+            "schemas": schemas,
             "securitySchemes": {
                 "cookie": {"type": "apiKey", "in": "cookie", "name": auth::COOKIE},
                 "bearer": {"type": "http", "scheme": "bearer"},
@@ -533,7 +597,7 @@ pub fn router(state: AppState) -> Router {
 
 // ---- access ----
 
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct Login {
     user: String,
@@ -730,7 +794,7 @@ async fn plant_geojson(
 }
 
 /// A change to one row; what is absent stays.
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct RowEdit {
     #[serde(default)]
@@ -794,7 +858,7 @@ async fn edit_row(
 
 // ---- planning and missions ----
 
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct PlanRequest {
     /// The plant version to plan on (its own id), or...
@@ -1116,7 +1180,7 @@ async fn proposal(
     Ok(Json(json!(st.db()?.proposal(id)?)))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct DecisionBody {
     approved: bool,
@@ -1242,7 +1306,7 @@ fn vehicle_id(id: &str) -> ApiResult<rowpilot_core::VehicleId> {
     rowpilot_core::VehicleId::new(id).map_err(|e| ApiError::bad(e.to_string()).field("id"))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct SendMission {
     mission_id: i64,
@@ -1307,7 +1371,7 @@ async fn send_mission(
     ))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct SendCommand {
     command: rowpilot_core::protocol::CommandKind,

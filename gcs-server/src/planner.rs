@@ -50,7 +50,7 @@ fn param(field: &str, what: impl Into<String>) -> PlanError {
 }
 
 /// The camera, as a datasheet gives it.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CameraParams {
     /// Sensor width, millimetres (the side along the image's x axis).
@@ -61,7 +61,9 @@ pub struct CameraParams {
 }
 
 /// Where a serpentine starts.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[derive(
+    Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Corner {
     /// The row end nearest the home position.
@@ -74,7 +76,7 @@ pub enum Corner {
 }
 
 /// One row of an explicit order: its id, or its id and direction.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum RowRef {
     Id(String),
@@ -86,7 +88,7 @@ pub enum RowRef {
 }
 
 /// Row order.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Order {
     Serpentine {
@@ -105,7 +107,7 @@ impl Default for Order {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Battery {
     /// Flight time of a full battery, seconds.
@@ -120,7 +122,7 @@ fn default_reserve() -> f64 {
 }
 
 /// The operator's planning parameters (`POST /api/missions` and `/api/plan`).
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlanParams {
     pub camera: CameraParams,

@@ -587,7 +587,7 @@ fn convex_hull(pts: &[[f64; 2]]) -> Vec<[f64; 2]> {
 }
 
 /// Parameters of a regular plant (`POST /api/plants`).
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RegularParams {
     pub name: String,

@@ -659,6 +659,52 @@ async fn the_openapi_document_lists_every_route_and_each_answers() {
         assert!(paths.contains_key(p), "{p} missing");
     }
     assert_eq!(paths["/api/plants"]["post"]["x-role"], "operator");
+    // Request bodies carry the JSON Schema of the type the handler parses:
+    // the planner's parameters, down to the camera's fields, with their
+    // doc comments.
+    let body = |p: &str, m: &str| {
+        paths[p][m]["requestBody"]["content"]["application/json"]["schema"].clone()
+    };
+    let schemas = doc["components"]["schemas"].as_object().unwrap();
+    let resolve = |v: &serde_json::Value| -> serde_json::Value {
+        match v["$ref"].as_str() {
+            Some(r) => schemas[r
+                .strip_prefix("#/components/schemas/")
+                .expect("a component ref")]
+            .clone(),
+            None => v.clone(),
+        }
+    };
+    let plan = resolve(&body("/api/missions", "post"));
+    let params = resolve(&plan["properties"]["params"]);
+    assert!(
+        params["required"]
+            .as_array()
+            .unwrap()
+            .contains(&json!("camera")),
+        "{params}"
+    );
+    let camera = resolve(&params["properties"]["camera"]);
+    assert!(camera["properties"]["sensor_width_mm"]["description"]
+        .as_str()
+        .unwrap()
+        .contains("Sensor width"));
+    let decision = resolve(&body("/api/proposals/{id}/decision", "post"));
+    assert_eq!(decision["properties"]["approved"]["type"], "boolean");
+    assert!(
+        paths["/api/plants/import"]["post"]["requestBody"]["content"]
+            ["application/vnd.google-earth.kml+xml"]
+            .is_object()
+    );
+    // Every $ref in the document resolves.
+    let text = doc.to_string();
+    for r in text.split("\"$ref\":\"").skip(1) {
+        let name = r.split('"').next().unwrap();
+        let name = name
+            .strip_prefix("#/components/schemas/")
+            .unwrap_or_else(|| panic!("ref {name}"));
+        assert!(schemas.contains_key(name), "{name} unresolved");
+    }
     // Every documented GET without parameters answers (is routed).
     for (p, ops) in paths {
         if ops.get("get").is_some() && !p.contains('{') && p != "/api/ws" {
