@@ -1269,13 +1269,7 @@ async fn decide(
     // Only now, with the decision on disk, does the agent hear of it.
     let published = match &st.bridge {
         Some(b) => {
-            let msg = rowpilot_core::protocol::Decision {
-                v: <rowpilot_core::protocol::Decision as rowpilot_core::protocol::Payload>::VERSION,
-                proposal_id: p.proposal_id.clone(),
-                approved: d.approved,
-                comment: d.comment.clone(),
-                operator: c.user.name.clone(),
-            };
+            let msg = crate::bridge::decision_message(&p, &decision);
             b.publish_decision(&p.vehicle_id, id, &msg).await
         }
         None => Err("no Zenoh session: the decision is stored, not sent".into()),

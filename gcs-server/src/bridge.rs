@@ -29,7 +29,7 @@ use rowpilot_core::{GeoPoint, Mission};
 use serde_json::json;
 
 use crate::live::{self, Hub};
-use crate::store::Store;
+use crate::store::{DecisionRow, ProposalRow, Store};
 
 /// Seconds of vehicle time between two stored track points.
 pub const TRACK_PERIOD_S: f64 = 1.0;
@@ -114,6 +114,15 @@ impl Bridge {
         let alive = s.kind() == SampleKind::Put;
         if let Err(e) = lock(&self.store).vehicle_seen(vehicle.as_str(), alive) {
             eprintln!("rowpilot-gcs: storing vehicle {vehicle}: {e}");
+        }
+        if alive {
+            // A decision put while the agent was away reached nobody (a
+            // Zenoh put without subscribers succeeds): send again what it
+            // has not acknowledged. The agent ignores a decision on a
+            // proposal it no longer holds, and says so.
+            let b = self.clone();
+            let v = vehicle.as_str().to_string();
+            tokio::spawn(async move { b.resend_decisions(&v).await });
         }
         self.hub.json(
             json!({"type": "vehicle", "vehicle": vehicle.as_str(), "alive": alive}).to_string(),
@@ -303,6 +312,28 @@ impl Bridge {
 
     /// Publishes a stored decision to the proposing vehicle and records
     /// when it went out.
+    async fn resend_decisions(&self, vehicle: &str) {
+        let pending = match lock(&self.store).unacknowledged_decisions(vehicle) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("rowpilot-gcs: decisions for {vehicle}: {e}");
+                return;
+            }
+        };
+        for p in pending {
+            let Some(d) = &p.decision else { continue };
+            if let Err(e) = self
+                .publish_decision(vehicle, p.id, &decision_message(&p, d))
+                .await
+            {
+                eprintln!(
+                    "rowpilot-gcs: re-sending the decision on {}: {e}",
+                    p.proposal_id
+                );
+            }
+        }
+    }
+
     pub async fn publish_decision(
         &self,
         vehicle: &str,
@@ -314,5 +345,16 @@ impl Bridge {
         lock(&self.store)
             .mark_decision_published(proposal_row)
             .map_err(|e| e.to_string())
+    }
+}
+
+/// The wire message of a stored decision.
+pub fn decision_message(p: &ProposalRow, d: &DecisionRow) -> Decision {
+    Decision {
+        v: Decision::VERSION,
+        proposal_id: p.proposal_id.clone(),
+        approved: d.approved,
+        comment: d.comment.clone(),
+        operator: d.operator.clone(),
     }
 }

@@ -859,6 +859,21 @@ impl Store {
         Ok(p.decision.expect("just inserted"))
     }
 
+    /// The vehicle's decided proposals whose decision the agent has not
+    /// acknowledged: what to send again when it comes back online.
+    pub fn unacknowledged_decisions(&self, vehicle_id: &str) -> Result<Vec<ProposalRow>> {
+        Ok(self
+            .proposals(None)?
+            .into_iter()
+            .filter(|p| {
+                p.vehicle_id == vehicle_id
+                    && p.decision
+                        .as_ref()
+                        .is_some_and(|d| d.acknowledged_at.is_none())
+            })
+            .collect())
+    }
+
     pub fn mark_decision_published(&mut self, proposal: i64) -> Result<()> {
         self.conn.execute(
             "UPDATE decisions SET published_at = ?2 WHERE proposal = ?1",

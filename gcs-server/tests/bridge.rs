@@ -311,13 +311,61 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     })
     .await;
 
-    // The agent leaves: its token goes, the vehicle is no longer alive.
+    // A second proposal, then the agent leaves: its token goes, the
+    // vehicle is no longer alive.
+    let p8 = Proposal {
+        id: "p-8".into(),
+        ..p.clone()
+    };
+    rowpilot_bus::put(&agent, &vid.key(Topic::Proposal), &p8).unwrap();
+    let row8: i64 = until("the second proposal to be stored", async || {
+        let ps = get(format!("{base}/api/proposals?status=pending")).await;
+        ps[0]["id"].as_i64()
+    })
+    .await;
     drop(token_alive);
+    drop(decisions);
+    agent.close().wait().unwrap();
     until("the vehicle to be gone", async || {
         let v = get(format!("{base}/api/vehicles")).await;
         (v[0]["alive"] == false).then_some(())
     })
     .await;
+    // Decided while the agent is away: stored; the put reaches nobody.
+    let (st, d) = post(
+        format!("{base}/api/proposals/{row8}/decision"),
+        json!({"approved": false, "comment": "decided offline"}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{d}");
+    // The agent comes back: the unacknowledged decision is sent again, the
+    // acknowledged one (p-7) is not.
+    let agent = rowpilot_bus::open(&BusConfig::peer(&[], &[&endpoint])).unwrap();
+    let decisions = agent
+        .declare_subscriber(vid.key(Topic::Decision))
+        .wait()
+        .unwrap();
+    let _alive = agent
+        .liveliness()
+        .declare_token(vid.key(Topic::Alive))
+        .wait()
+        .unwrap();
+    let got: Decision = until("the offline decision to be re-sent", async || {
+        decisions
+            .try_recv()
+            .ok()
+            .flatten()
+            .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
+    })
+    .await;
+    assert_eq!(got.proposal_id, "p-8");
+    assert!(!got.approved);
+    assert_eq!(got.comment, "decided offline");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        decisions.try_recv().ok().flatten().is_none(),
+        "p-7 was acknowledged: not re-sent"
+    );
     server.task.abort();
 }
 
