@@ -576,6 +576,10 @@ fn openapi(routes: &[RouteDoc]) -> Value {
     })
 }
 
+async fn no_route() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "no such route under /api")
+}
+
 pub fn router(state: AppState) -> Router {
     let routes = routes();
     let doc = Arc::new(openapi(&routes));
@@ -590,7 +594,10 @@ pub fn router(state: AppState) -> Router {
         router = router.route(r.path, r.handler);
     }
     router
-        .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such route under /api") })
+        // Unknown API paths answer JSON even when the web UI is served at
+        // `/` (its fallback would otherwise answer them with index.html).
+        .route("/api/{*rest}", axum::routing::any(no_route))
+        .fallback(no_route)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .with_state(state)
 }

@@ -54,7 +54,9 @@ pub fn open_store(path: &std::path::Path) -> anyhow::Result<store::Store> {
     store::Store::open(path).with_context(|| format!("opening the database {}", path.display()))
 }
 
-/// The whole application: the API, and the web UI's files when present.
+/// The whole application: the API, and the web UI: from `--web DIR` when
+/// that exists (so a newer build can be served), else the copy embedded in
+/// a release binary, else none.
 pub fn app(config: &Config, state: api::AppState) -> Router {
     let api = api::router(state);
     match config.web.as_ref().filter(|d| d.is_dir()) {
@@ -62,7 +64,44 @@ pub fn app(config: &Config, state: api::AppState) -> Router {
             tower_http::services::ServeDir::new(dir)
                 .fallback(tower_http::services::ServeFile::new(dir.join("index.html"))),
         ),
+        #[cfg(embedded_web)]
+        None => api.fallback(embedded::serve),
+        #[cfg(not(embedded_web))]
         None => api,
+    }
+}
+
+/// Whether this binary carries the web UI (a release build made with
+/// `web/dist` built).
+pub const EMBEDS_WEB: bool = cfg!(embedded_web);
+
+#[cfg(embedded_web)]
+mod embedded {
+    //! The web UI's built files inside the binary (build.rs decides).
+    use axum::http::{header, StatusCode, Uri};
+    use axum::response::{IntoResponse, Response};
+
+    #[derive(rust_embed::Embed)]
+    // Relative to this crate's directory.
+    #[folder = "../web/dist"]
+    struct WebDist;
+
+    /// A file of the UI; client-side routes (no extension) get index.html.
+    pub async fn serve(uri: Uri) -> Response {
+        let path = uri.path().trim_start_matches('/');
+        let file = WebDist::get(path).filter(|_| !path.is_empty()).or_else(|| {
+            (!path.contains('.'))
+                .then(|| WebDist::get("index.html"))
+                .flatten()
+        });
+        match file {
+            Some(f) => (
+                [(header::CONTENT_TYPE, f.metadata.mimetype().to_string())],
+                f.data.into_owned(),
+            )
+                .into_response(),
+            None => (StatusCode::NOT_FOUND, "no such file in the web UI").into_response(),
+        }
     }
 }
 

@@ -53,6 +53,9 @@ impl Server {
                 String::from_utf8_lossy(&out.stderr)
             );
         }
+        // A stand-in for the built web UI, served at `/`.
+        std::fs::create_dir_all(dir.path().join("web")).unwrap();
+        std::fs::write(dir.path().join("web/index.html"), "<html>test ui</html>").unwrap();
         Self::on(dir, db).await
     }
 
@@ -60,7 +63,7 @@ impl Server {
         let r = rowpilot_gcs::start(rowpilot_gcs::Config {
             db: db.clone(),
             listen: "127.0.0.1:0".parse().unwrap(),
-            web: None,
+            web: Some(dir.path().join("web")),
             zenoh: None,
         })
         .await
@@ -715,5 +718,23 @@ async fn the_openapi_document_lists_every_route_and_each_answers() {
     let (st, e) = s.get("/api/nothing", &op).await;
     assert_eq!(st, StatusCode::NOT_FOUND);
     assert_eq!(e["error"], "no such route under /api");
+    // The UI is at `/`, with index.html for its client-side routes; the
+    // API's unknown paths stay JSON 404s.
+    for p in ["/", "/fly/sitl"] {
+        let r = s.http.get(format!("{}{p}", s.base)).send().await.unwrap();
+        assert_eq!(r.status(), StatusCode::OK, "{p}");
+        assert_eq!(r.text().await.unwrap(), "<html>test ui</html>", "{p}");
+    }
+    let r = s
+        .http
+        .get(format!("{}/api/plants/1/nothing/else", s.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NOT_FOUND);
+    assert_eq!(
+        r.json::<Value>().await.unwrap()["error"],
+        "no such route under /api"
+    );
     s.task.abort();
 }
