@@ -26,6 +26,18 @@ fn free_port() -> u16 {
         .port()
 }
 
+type Subscriber = rowpilot_bus::zenoh::pubsub::Subscriber<
+    rowpilot_bus::zenoh::handlers::FifoChannelHandler<rowpilot_bus::zenoh::sample::Sample>,
+>;
+
+/// The next sample queued on `sub`, decoded; `None` when none is queued.
+fn next<P: rowpilot_core::protocol::Payload>(sub: &Subscriber) -> Option<P> {
+    sub.try_recv()
+        .ok()
+        .flatten()
+        .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
+}
+
 /// Polls `f` every 50 ms for at most 10 s.
 async fn until<T>(what: &str, mut f: impl AsyncFnMut() -> Option<T>) -> T {
     let t0 = Instant::now();
@@ -182,11 +194,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
         .await;
         assert_eq!(st, StatusCode::OK, "{r}");
         tokio::time::sleep(Duration::from_millis(100)).await;
-        missions
-            .try_recv()
-            .ok()
-            .flatten()
-            .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
+        next(&missions)
     })
     .await;
     assert_eq!(msg.mission.id, "m1");
@@ -263,14 +271,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     .await;
     assert_eq!(st, StatusCode::OK, "{d}");
     assert_eq!(d["published"], true, "{d}");
-    let got: Decision = until("the decision to reach the agent", async || {
-        decisions
-            .try_recv()
-            .ok()
-            .flatten()
-            .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
-    })
-    .await;
+    let got: Decision = until("the decision to reach the agent", async || next(&decisions)).await;
     assert_eq!(got.proposal_id, "p-7");
     assert!(got.approved);
     assert_eq!(got.operator, "olga");
@@ -351,11 +352,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
         .wait()
         .unwrap();
     let got: Decision = until("the offline decision to be re-sent", async || {
-        decisions
-            .try_recv()
-            .ok()
-            .flatten()
-            .map(|s| rowpilot_bus::decode_sample(&s).unwrap())
+        next(&decisions)
     })
     .await;
     assert_eq!(got.proposal_id, "p-8");
@@ -363,7 +360,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     assert_eq!(got.comment, "decided offline");
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(
-        decisions.try_recv().ok().flatten().is_none(),
+        next::<Decision>(&decisions).is_none(),
         "p-7 was acknowledged: not re-sent"
     );
     server.task.abort();
