@@ -37,11 +37,11 @@ use rowpilot_core::protocol::{
 use rowpilot_core::{CameraModel, GeoPoint, MidLine};
 
 use crate::config::AgentConfig;
-use crate::guidance::{sight_row, Attitude as GAttitude, RowSighting};
+use crate::guidance::{sight_row, Attitude as GAttitude, ExpectedRow, RowSighting};
 use crate::link::{Link, VehicleView};
 use crate::runner::{Action, Runner, VehicleNow};
 use crate::source::{self, FrameSource, SourceError};
-use crate::vision::{Detection, Detector, RowTracker, TrackerConfig};
+use crate::vision::{Detection, Detector, RowInView, RowTracker, TrackerConfig};
 
 /// What a run did, for the caller's summary.
 #[derive(Debug, Clone, Default)]
@@ -50,6 +50,15 @@ pub struct RunSummary {
     pub detections: u64,
     pub setpoints: u64,
     pub bad_messages: u64,
+}
+
+/// What the control loop tells the vision thread, refreshed at each tick.
+#[derive(Debug, Clone, Copy, Default)]
+struct ToVision {
+    /// NED down of the panel surface (the height above it gives the GSD).
+    panel_down: Option<f64>,
+    /// Where guidance expects the row being flown, on a row.
+    expected: Option<ExpectedRow>,
 }
 
 /// A sighting from the vision thread.
@@ -89,7 +98,7 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         sub(Topic::Decision)?,
     );
 
-    let panel_down = Arc::new(Mutex::new(None::<f64>));
+    let to_vision = Arc::new(Mutex::new(ToVision::default()));
     let local_stop = Arc::new(AtomicBool::new(false));
     let (seen_tx, seen_rx) = mpsc::sync_channel::<Seen>(16);
     let vision = match source {
@@ -99,7 +108,7 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
             &id,
             source,
             link.clone(),
-            panel_down.clone(),
+            to_vision.clone(),
             seen_tx,
             local_stop.clone(),
         )?),
@@ -124,14 +133,7 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         debug: std::env::var_os("ROWPILOT_DEBUG").is_some(),
     };
     let result = control.run(
-        stop,
-        &missions,
-        &commands,
-        &decisions,
-        &seen_rx,
-        &act_tx,
-        &res_rx,
-        &panel_down,
+        stop, &missions, &commands, &decisions, &seen_rx, &act_tx, &res_rx, &to_vision,
     );
     local_stop.store(true, Ordering::Relaxed);
     drop(act_tx);
@@ -169,7 +171,7 @@ impl Control<'_> {
         seen: &Receiver<Seen>,
         act_tx: &mpsc::Sender<Action>,
         results: &Receiver<(Action, Result<(), String>)>,
-        panel_down: &Mutex<Option<f64>>,
+        to_vision: &Mutex<ToVision>,
     ) -> anyhow::Result<RunSummary> {
         let mut seq = 0;
         while !stop.load(Ordering::Relaxed) {
@@ -228,7 +230,10 @@ impl Control<'_> {
             if now.ned.is_some() && due {
                 self.last_tick = Some(now.time_s);
                 let tick = self.runner.tick(now.clone());
-                *panel_down.lock().expect("panel lock") = self.runner.panel_down();
+                *to_vision.lock().expect("vision lock") = ToVision {
+                    panel_down: self.runner.panel_down(),
+                    expected: self.runner.expected_row(),
+                };
                 if let Some(sp) = tick.setpoint {
                     if self.link.send_position_target(&sp).is_ok() {
                         self.summary.setpoints += 1;
@@ -457,7 +462,7 @@ fn spawn_vision(
     id: &VehicleId,
     mut source: Box<dyn FrameSource>,
     link: Arc<Link>,
-    panel_down: Arc<Mutex<Option<f64>>>,
+    to_vision: Arc<Mutex<ToVision>>,
     seen: SyncSender<Seen>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<JoinHandle<u64>> {
@@ -504,10 +509,8 @@ fn spawn_vision(
                 view.time_boot_s.unwrap_or(frame.time_s)
             };
             let d = detector.detect_image(&frame.image);
-            let target = tracker.update(d).and_then(|i| d.rows.get(i));
             let (w, h) = (d.width, d.height);
-            let mid = target.map(|r| {
-                let m = r.midline;
+            let oriented = |m: MidLine| {
                 if flipped {
                     MidLine {
                         x_px: w as f64 - m.x_px,
@@ -516,19 +519,44 @@ fn spawn_vision(
                 } else {
                     m
                 }
-            });
-            let confidence = target.map_or(0.0, |r| r.confidence as f64);
+            };
+            let told = *to_vision.lock().expect("vision lock");
             let pose = pose_at(&link, &view, time_s);
             let height = pose.as_ref().and_then(|(_, ned)| {
-                let panel = (*panel_down.lock().expect("panel lock"))?;
+                let panel = told.panel_down?;
                 rangefinder_height(&view, time_s).or(Some(panel - ned[2]))
             });
-            let sighting = match (mid, &pose, height) {
-                (Some(m), Some((att, _)), Some(hgt)) if hgt > 0.5 => {
-                    sight_row(&m, w, h, &scaled(&camera, w, h), hgt, att)
+            let cam = scaled(&camera, w, h);
+            let sight = |r: &RowInView| match (&pose, height) {
+                (Some((att, _)), Some(hgt)) if hgt > 0.5 => {
+                    sight_row(&oriented(r.midline), w, h, &cam, hgt, att)
                 }
                 _ => None,
             };
+            // On a row, the row to follow is the one guidance expects, not
+            // the tracker's (guidance/row.rs explains why); elsewhere, and
+            // when guidance would take none of them, the tracker's.
+            let expected = match (told.expected, &pose) {
+                (Some(x), Some((_, ned))) => {
+                    let seen: Vec<(usize, (RowSighting, f64))> = (d.rows.iter().enumerate())
+                        .filter_map(|(i, r)| sight(r).map(|s| (i, (s, r.confidence as f64))))
+                        .collect();
+                    let candidates: Vec<_> = seen.iter().map(|(_, c)| *c).collect();
+                    x.choose([ned[0], ned[1]], &candidates).map(|k| seen[k].0)
+                }
+                _ => None,
+            };
+            let target = match expected {
+                Some(i) => {
+                    tracker.follow(&d.rows[i]);
+                    Some(i)
+                }
+                None => tracker.update(d),
+            }
+            .and_then(|i| d.rows.get(i));
+            let mid = target.map(|r| oriented(r.midline));
+            let confidence = target.map_or(0.0, |r| r.confidence as f64);
+            let sighting = target.and_then(sight);
             let msg = DetectionMsg {
                 v: DetectionMsg::VERSION,
                 time_s,

@@ -25,7 +25,8 @@ use rowpilot_core::{EndAction, GeoPoint, Mission};
 
 use crate::config::{AgentConfig, CorrectionMode};
 use crate::guidance::{
-    GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance, RowSighting, SightingUse,
+    ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance, RowSighting,
+    SightingUse,
 };
 use crate::link::{FlightMode, PositionTarget};
 
@@ -348,6 +349,13 @@ impl Runner {
         self.guidance.as_ref()
     }
 
+    /// Where guidance expects the row being flown; `None` off a row.
+    pub fn expected_row(&self) -> Option<ExpectedRow> {
+        matches!(self.phase, Phase::OnRow { .. })
+            .then(|| self.guidance.as_ref().map(RowGuidance::expected))
+            .flatten()
+    }
+
     pub fn compensator(&self) -> CompensatorState {
         self.guidance
             .as_ref()
@@ -601,11 +609,41 @@ impl Runner {
         -self.carry_ne[0] * course.sin() + self.carry_ne[1] * course.cos()
     }
 
+    /// Centre-to-centre distance from row `i` to the nearest other row of
+    /// the mission that runs alongside it (within 10 degrees of its
+    /// direction and overlapping it along the row), metres; `None` for a
+    /// lone row. Rows of the plant outside the mission are not known here,
+    /// so for a mission that skips rows this is a multiple of the pitch.
+    fn row_pitch(&self, i: usize) -> Option<f64> {
+        let (a, b) = self.row_line(i);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        if len < 1e-6 {
+            return None;
+        }
+        let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        let along = |p: [f64; 2]| (p[0] - a[0]) * u[0] + (p[1] - a[1]) * u[1];
+        let across = |p: [f64; 2]| -(p[0] - a[0]) * u[1] + (p[1] - a[1]) * u[0];
+        (0..self.rows.len())
+            .filter(|&j| j != i)
+            .filter_map(|j| {
+                let (c, d) = self.row_line(j);
+                let lj = (d[0] - c[0]).hypot(d[1] - c[1]);
+                let cos = ((d[0] - c[0]) * u[0] + (d[1] - c[1]) * u[1]) / lj.max(1e-9);
+                let (s0, s1) = (along(c).min(along(d)), along(c).max(along(d)));
+                let parallel = cos.abs() >= 10f64.to_radians().cos();
+                let overlaps = s1 > 0.0 && s0 < len;
+                let mid = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
+                (parallel && overlaps).then(|| across(mid).abs())
+            })
+            .filter(|p| *p > 0.1)
+            .min_by(f64::total_cmp)
+    }
+
     fn start_row(&mut self, i: usize) {
         let m = self.mission.as_ref().expect("mission");
         let (a, b) = self.row_line(i);
         let init = self.carry_lateral(i);
-        self.guidance = Some(RowGuidance::new(
+        let mut g = RowGuidance::new(
             &self.guidance_cfg,
             a,
             b,
@@ -614,7 +652,11 @@ impl Runner {
             m.run_in_m,
             m.run_out_m,
             init,
-        ));
+        );
+        if let Some(p) = self.row_pitch(i) {
+            g = g.with_row_pitch(p);
+        }
+        self.guidance = Some(g);
         self.row_correction = self.applied;
         self.last_obs_along = None;
         self.line_lost = false;

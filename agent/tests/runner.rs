@@ -19,7 +19,7 @@
 //! ticks), so runs in milliseconds.
 
 use rowpilot_agent::config::{AgentConfig, CorrectionMode};
-use rowpilot_agent::guidance::RowSighting;
+use rowpilot_agent::guidance::{RejectReason, RowSighting, SightingUse};
 use rowpilot_agent::link::{FlightMode, PositionTarget};
 use rowpilot_agent::runner::{Action, Runner, VehicleNow};
 use rowpilot_core::protocol::{
@@ -486,6 +486,43 @@ fn a_two_row_mission_flies_over_the_true_rows_and_lands() {
         let w = s.worst_xtrack_second_half(row);
         assert!(w < 0.25, "row {row}: true cross-track up to {w:.2} m");
     }
+}
+
+#[test]
+fn a_row_is_acquired_where_it_is_expected_not_where_a_neighbour_is() {
+    let cfg = AgentConfig::default();
+    let mut s = Sim::new(&cfg, mission(3), 0.0);
+    s.vision = false;
+    s.command("c1", CommandKind::Start);
+    assert!(s.run_until(100.0, |s| s.runner.state() == MissionState::OnRow));
+    assert_eq!(s.runner.current_row().map(|r| r.0), Some(0));
+    // R1 is flown north on the map line east 0; R2 is 7.5 m east. A line
+    // 4.3 m east of the map line is nearer where R2 is expected.
+    let v = [s.pos[0], s.pos[1]];
+    let far = sighting(v, [0.0, 4.3], 0.0);
+    match s.runner.on_sighting(s.t, v, &far, 0.9) {
+        Some(SightingUse::Rejected(RejectReason::NearerNeighbour { miss_m })) => {
+            assert!((miss_m - 4.3).abs() < 0.05, "{miss_m}")
+        }
+        other => panic!("{other:?}"),
+    }
+    // Both lines in view soon after, the vehicle pushed 1 m east: the line at 4.3 is
+    // nearer the nadir (3.3 m against 4.3 m), but the one to follow is at
+    // -3.3, nearer the row's expected place.
+    let x = s.runner.expected_row().expect("on a row");
+    let pushed = [v[0], v[1] + 1.0];
+    let candidates = [
+        (sighting(pushed, [0.0, 4.3], 0.0), 0.9),
+        (sighting(pushed, [0.0, -3.3], 0.0), 0.9),
+    ];
+    assert_eq!(x.choose(pushed, &candidates), Some(1));
+    assert_eq!(
+        s.runner.on_sighting(s.t, pushed, &candidates[1].0, 0.9),
+        Some(SightingUse::Accepted)
+    );
+    let x = s.runner.expected_row().expect("on a row");
+    assert!(x.acquired());
+    assert!((x.offset_m() + 3.3).abs() < 0.05, "{}", x.offset_m());
 }
 
 #[test]

@@ -22,7 +22,7 @@ pub mod row;
 pub use compensator::{Pi, PiConfig};
 pub use map_fit::{MapCorrection, MapFit, MapObservation};
 pub use observe::{sight_row, sight_row_small_angle, Attitude, RowSighting};
-pub use row::{GuidanceConfig, RejectReason, RowGuidance, RowSetpoint, SightingUse};
+pub use row::{ExpectedRow, GuidanceConfig, RejectReason, RowGuidance, RowSetpoint, SightingUse};
 
 use thiserror::Error;
 

@@ -15,6 +15,14 @@
 //! equals the true row's offset from the map plus the GNSS bias across the
 //! row. The set-point is a carrot on that line `speed * lookahead_s` ahead of
 //! the vehicle's along-track projection.
+//!
+//! Which row in view is the one to follow is decided here too, through
+//! [`ExpectedRow`]: the row whose offset from the row line is nearest the
+//! offset the loop expects (the filtered one once the row is acquired, before
+//! that the correction carried from the rows flown). The vehicle's own
+//! position plays no part: a vehicle still converging on the line, or pushed
+//! by a gust, is for a while nearer a neighbouring row than the planned one,
+//! and the row nearest the image centre would then be the wrong one.
 
 use rowpilot_core::protocol::CompensatorState;
 use serde::{Deserialize, Serialize};
@@ -196,6 +204,11 @@ pub enum RejectReason {
     /// The line is further from the filtered estimate than
     /// `max_sighting_jump_m` (a neighbouring row).
     Jump { jump_m: f64 },
+    /// Before the row is acquired: the line is more than half the row pitch
+    /// from the expected offset, so nearer where a neighbouring row is
+    /// expected than this one, and has not been the only line seen for
+    /// long enough to be taken.
+    NearerNeighbour { miss_m: f64 },
 }
 
 /// What [`RowGuidance::on_sighting`] did with a sighting.
@@ -235,21 +248,142 @@ pub struct RowSetpoint {
 /// position loop approaches a fixed set-point only asymptotically.
 pub const FINISH_TOLERANCE_M: f64 = 0.5;
 
+/// Before a row is acquired, a line nearer where a neighbouring row is
+/// expected than where this one is waits this long (message time) for a
+/// line nearer this row's place; if none comes, it is taken: the map may
+/// be off by more than half the pitch, and then it is this row. A second is
+/// 15 frames at the SITL's rate: the row nearer its expected place, when in
+/// view, is seen in that time.
+const FAR_ACQUIRE_S: f64 = 1.0;
+
 /// Bandwidth of the first-order filter on the observed row offset used to
 /// gate jumps, 1/s: a few frames, enough to smooth detector noise while
 /// following the slow drift of the offset along a rotated row.
 const OFFSET_FILTER_GAIN: f64 = 2.0;
 
-/// Row following: see the module docs.
-#[derive(Debug, Clone)]
-pub struct RowGuidance {
-    cfg: GuidanceConfig,
+/// A row line in the autopilot's local NED frame, with its flight sense:
+/// the geometry [`RowGuidance`] and [`ExpectedRow`] measure sightings
+/// against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RowLine {
     entry: [f64; 2],
     /// Unit vector along the flight direction and its right normal.
     along: [f64; 2],
     right: [f64; 2],
-    length_m: f64,
     course_rad: f64,
+}
+
+/// A sighting measured against a [`RowLine`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Measured {
+    /// The observed line's direction, its sense along the flight direction.
+    direction_rad: f64,
+    /// The observed line's lateral offset from the row line at the
+    /// vehicle's along-track position, right positive, metres.
+    offset_m: f64,
+    /// The vehicle's cross-track to the observed line, right positive.
+    cross_track_m: f64,
+}
+
+impl RowLine {
+    fn along_of(&self, p: [f64; 2]) -> f64 {
+        (p[0] - self.entry[0]) * self.along[0] + (p[1] - self.entry[1]) * self.along[1]
+    }
+
+    fn right_of(&self, p: [f64; 2]) -> f64 {
+        (p[0] - self.entry[0]) * self.right[0] + (p[1] - self.entry[1]) * self.right[1]
+    }
+
+    /// The sighting `s` taken at `vehicle_ne`, measured against this line;
+    /// a line more than `max_offset_rad` off the row's direction is refused
+    /// with its direction offset in degrees.
+    fn measure(
+        &self,
+        vehicle_ne: [f64; 2],
+        s: &RowSighting,
+        max_offset_rad: f64,
+    ) -> Result<Measured, f64> {
+        let dpsi = wrap_half_pi(s.direction_rad - self.course_rad);
+        if dpsi.abs() > max_offset_rad {
+            return Err(dpsi.to_degrees());
+        }
+        // The observed line, its sense along the flight direction.
+        let dir = self.course_rad + dpsi;
+        let (u, r) = ([dir.cos(), dir.sin()], [-dir.sin(), dir.cos()]);
+        let p = [
+            vehicle_ne[0] + s.nearest_ne[0],
+            vehicle_ne[1] + s.nearest_ne[1],
+        ];
+        // Vehicle's cross-track to the observed line, right of the flight
+        // direction: the line's nearest point is on the vehicle's left when
+        // the vehicle is right of it.
+        let d = -(s.nearest_ne[0] * r[0] + s.nearest_ne[1] * r[1]);
+        // The observed line's lateral offset from this line, at the
+        // vehicle's along-track position (where the set-point acts).
+        let sv = self.along_of(vehicle_ne);
+        let t = (sv - self.along_of(p)) / (u[0] * self.along[0] + u[1] * self.along[1]);
+        Ok(Measured {
+            direction_rad: dir,
+            offset_m: self.right_of([p[0] + t * u[0], p[1] + t * u[1]]),
+            cross_track_m: d,
+        })
+    }
+}
+
+/// Where the loop expects the row it follows, handed to the vision side so
+/// that of the rows in view it follows the planned one, not the one nearest
+/// the image centre (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpectedRow {
+    line: RowLine,
+    offset_m: f64,
+    acquired: bool,
+    min_confidence: f64,
+    max_heading_offset_rad: f64,
+}
+
+impl ExpectedRow {
+    /// The expected lateral offset of the row from the row line the loop
+    /// flies, right of the flight direction positive, metres.
+    pub fn offset_m(&self) -> f64 {
+        self.offset_m
+    }
+
+    /// The row has been seen since it started: the expectation is the
+    /// filtered observation, not the correction carried from earlier rows.
+    pub fn acquired(&self) -> bool {
+        self.acquired
+    }
+
+    /// Of `candidates` (a sighting and its detector confidence each, all
+    /// taken with the vehicle at `vehicle_ne`), the index of the one to
+    /// follow: of those the loop would not refuse for their confidence or
+    /// direction, the one whose offset is nearest the expected. `None` when
+    /// none passes.
+    pub fn choose(&self, vehicle_ne: [f64; 2], candidates: &[(RowSighting, f64)]) -> Option<usize> {
+        candidates
+            .iter()
+            .enumerate()
+            .filter(|(_, (_, conf))| conf.is_finite() && *conf >= self.min_confidence)
+            .filter_map(|(i, (s, _))| {
+                let m = self
+                    .line
+                    .measure(vehicle_ne, s, self.max_heading_offset_rad)
+                    .ok()?;
+                let miss = (m.offset_m - self.offset_m).abs();
+                miss.is_finite().then_some((i, miss))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
+    }
+}
+
+/// Row following: see the module docs.
+#[derive(Debug, Clone)]
+pub struct RowGuidance {
+    cfg: GuidanceConfig,
+    line: RowLine,
+    length_m: f64,
     down_m: f64,
     speed_m_s: f64,
     run_in_m: f64,
@@ -265,6 +399,12 @@ pub struct RowGuidance {
     offset_filtered: Option<f64>,
     heading_filtered: Option<f64>,
     last_direction: Option<f64>,
+    /// Centre-to-centre distance to the nearest neighbouring row of the
+    /// mission, metres, when known: gates the acquisition.
+    row_pitch_m: Option<f64>,
+    /// When a line nearer a neighbour's place than this row's was first
+    /// seen, before acquisition.
+    far_since: Option<f64>,
 }
 
 fn wrap_pi(a: f64) -> f64 {
@@ -316,11 +456,13 @@ impl RowGuidance {
         pi.reset_to(initial_correction_m);
         RowGuidance {
             cfg: *cfg,
-            entry,
-            along: [un, ue],
-            right: [-ue, un],
+            line: RowLine {
+                entry,
+                along: [un, ue],
+                right: [-ue, un],
+                course_rad: ue.atan2(un),
+            },
             length_m,
-            course_rad: ue.atan2(un),
             down_m,
             speed_m_s: speed_m_s.max(0.0),
             run_in_m: run_in_m.max(0.0),
@@ -334,15 +476,30 @@ impl RowGuidance {
             offset_filtered: None,
             heading_filtered: None,
             last_direction: None,
+            row_pitch_m: None,
+            far_since: None,
         }
     }
 
-    fn along_of(&self, p: [f64; 2]) -> f64 {
-        (p[0] - self.entry[0]) * self.along[0] + (p[1] - self.entry[1]) * self.along[1]
+    /// The distance to the nearest neighbouring row (centre to centre),
+    /// metres: until the row is acquired, a line more than half of it from
+    /// the expected offset is refused ([`RejectReason::NearerNeighbour`])
+    /// for a while, in case a line nearer comes. Without it the first line
+    /// that passes direction and confidence is acquired.
+    pub fn with_row_pitch(mut self, pitch_m: f64) -> Self {
+        self.row_pitch_m = (pitch_m.is_finite() && pitch_m > 0.0).then_some(pitch_m);
+        self
     }
 
-    fn right_of(&self, p: [f64; 2]) -> f64 {
-        (p[0] - self.entry[0]) * self.right[0] + (p[1] - self.entry[1]) * self.right[1]
+    /// Where the loop expects the row (see [`ExpectedRow`]).
+    pub fn expected(&self) -> ExpectedRow {
+        ExpectedRow {
+            line: self.line,
+            offset_m: self.offset_filtered.unwrap_or_else(|| self.pi.output()),
+            acquired: self.offset_filtered.is_some(),
+            min_confidence: self.cfg.min_confidence,
+            max_heading_offset_rad: self.cfg.max_heading_offset_deg.to_radians(),
+        }
     }
 
     /// Advance the line-lost clock to `time_s`.
@@ -383,28 +540,14 @@ impl RowGuidance {
         if confidence < self.cfg.min_confidence {
             return SightingUse::Rejected(LowConfidence { confidence });
         }
-        let dpsi = wrap_half_pi(s.direction_rad - self.course_rad);
-        if dpsi.abs() > self.cfg.max_heading_offset_deg.to_radians() {
-            return SightingUse::Rejected(WrongDirection {
-                offset_deg: dpsi.to_degrees(),
-            });
-        }
-        // The observed line, its sense along the flight direction.
-        let dir = self.course_rad + dpsi;
-        let (u, r) = ([dir.cos(), dir.sin()], [-dir.sin(), dir.cos()]);
-        let p = [
-            vehicle_ne[0] + s.nearest_ne[0],
-            vehicle_ne[1] + s.nearest_ne[1],
-        ];
-        // Vehicle's cross-track to the true line, right of the flight
-        // direction: the line's nearest point is on the vehicle's left when
-        // the vehicle is right of it.
-        let d = -(s.nearest_ne[0] * r[0] + s.nearest_ne[1] * r[1]);
-        // The true line's lateral offset from the map line, at the vehicle's
-        // along-track position (where the set-point acts).
-        let sv = self.along_of(vehicle_ne);
-        let t = (sv - self.along_of(p)) / (u[0] * self.along[0] + u[1] * self.along[1]);
-        let offset = self.right_of([p[0] + t * u[0], p[1] + t * u[1]]);
+        let m = match self
+            .line
+            .measure(vehicle_ne, s, self.cfg.max_heading_offset_deg.to_radians())
+        {
+            Ok(m) => m,
+            Err(offset_deg) => return SightingUse::Rejected(WrongDirection { offset_deg }),
+        };
+        let (dir, offset, d) = (m.direction_rad, m.offset_m, m.cross_track_m);
         let was_lost = self.line_lost;
         let dt = match self.last_accepted {
             // After a loss, or a frame older than the last used, restart
@@ -420,11 +563,25 @@ impl RowGuidance {
             let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
             self.offset_filtered = Some(f + a * jump);
         } else {
-            // The first sighting of the row is gated by direction and
-            // confidence only: the map may be off by more than the jump gate.
-            // It also acquires the row: the correction starts at the offset
-            // seen, so the loop only has to follow what changes along the
-            // row (GNSS drift, the map's rotation), not the whole map error.
+            // The first sighting acquires the row: the correction starts at
+            // the offset seen, so the loop only has to follow what changes
+            // along the row (GNSS drift, the map's rotation), not the whole
+            // map error. The map may be off by more than the jump gate, so
+            // the gate here is wider: the line should be nearer where this
+            // row is expected (the correction carried from the rows flown)
+            // than where its neighbours are. Of the rows in view the vision side
+            // sends the one nearest the expected offset
+            // ([`ExpectedRow::choose`]).
+            // A line nearer a neighbour's place is taken only when no line
+            // nearer this row's has been seen for FAR_ACQUIRE_S since it
+            // first was: the map may be off by more than half the pitch.
+            let miss = offset - self.pi.output();
+            if self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0) {
+                let since = *self.far_since.get_or_insert(time_s);
+                if time_s - since < FAR_ACQUIRE_S {
+                    return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
+                }
+            }
             self.offset_filtered = Some(offset);
             self.pi.reset_to(offset);
         }
@@ -459,7 +616,7 @@ impl RowGuidance {
     /// e.g. 20 Hz) for the autopilot's estimated position `vehicle_ne`.
     pub fn setpoint(&mut self, time_s: f64, vehicle_ne: [f64; 2]) -> RowSetpoint {
         let c = self.pi.output();
-        let sv = self.along_of(vehicle_ne);
+        let sv = self.line.along_of(vehicle_ne);
         let sv = if sv.is_finite() { sv } else { -self.run_in_m };
         // The line-lost clock starts with the first sighting or at the
         // entry: during the run-in the row may not be in view yet.
@@ -470,15 +627,15 @@ impl RowGuidance {
         let carrot_dist = (self.speed_m_s * self.cfg.lookahead_s).max(1.0);
         let carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
         let ne = [
-            self.entry[0] + self.along[0] * carrot + self.right[0] * c,
-            self.entry[1] + self.along[1] * carrot + self.right[1] * c,
+            self.line.entry[0] + self.line.along[0] * carrot + self.line.right[0] * c,
+            self.line.entry[1] + self.line.along[1] * carrot + self.line.right[1] * c,
         ];
         let yaw = match self.heading_filtered {
             Some(h) if self.cfg.heading_from_vision => {
                 let lim = self.cfg.max_heading_offset_deg.to_radians();
-                wrap_pi(self.course_rad + wrap_pi(h - self.course_rad).clamp(-lim, lim))
+                wrap_pi(self.line.course_rad + wrap_pi(h - self.line.course_rad).clamp(-lim, lim))
             }
-            _ => self.course_rad,
+            _ => self.line.course_rad,
         };
         let ramp = ((end - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
@@ -491,7 +648,7 @@ impl RowGuidance {
             line_lost: self.line_lost,
             correction_m: c,
             carrot_along_m: carrot,
-            velocity_ne: [self.along[0] * v, self.along[1] * v],
+            velocity_ne: [self.line.along[0] * v, self.line.along[1] * v],
         }
     }
 
@@ -517,9 +674,9 @@ impl RowGuidance {
         let yaw = match self.heading_filtered {
             Some(h) if self.cfg.heading_from_vision => {
                 let lim = self.cfg.max_heading_offset_deg.to_radians();
-                self.course_rad + wrap_pi(h - self.course_rad).clamp(-lim, lim)
+                self.line.course_rad + wrap_pi(h - self.line.course_rad).clamp(-lim, lim)
             }
-            _ => self.course_rad,
+            _ => self.line.course_rad,
         };
         Some(wrap_pi(yaw - dir).to_degrees())
     }
@@ -548,7 +705,7 @@ impl RowGuidance {
 
     /// Flight direction along the map row, radians from North clockwise.
     pub fn course_rad(&self) -> f64 {
-        self.course_rad
+        self.line.course_rad
     }
 }
 
@@ -803,6 +960,79 @@ mod tests {
         // still the row: a line has no sense.
         let s = sighting(v, [0.0, 2.0], std::f64::consts::PI);
         assert_eq!(g.on_sighting(t, v, &s, 0.9), SightingUse::Accepted);
+    }
+
+    #[test]
+    fn the_row_chosen_is_the_one_nearest_where_it_is_expected_not_the_nadir() {
+        // Flying north along the map row at east 0, the row expected 2 m
+        // east of it (carried from the rows before). The vehicle is pushed
+        // to east 7: the neighbour at east 10 is nearer its nadir than the
+        // planned row at east 2.5.
+        let cfg = GuidanceConfig::default();
+        let g = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 2.0)
+            .with_row_pitch(7.5);
+        let x = g.expected();
+        assert!(!x.acquired());
+        assert_eq!(x.offset_m(), 2.0);
+        let v = [10.0, 7.0];
+        let candidates = [
+            (sighting(v, [0.0, 10.0], 0.0), 0.9),
+            // Nearer the expected offset, but too faint or across the row.
+            (sighting(v, [0.0, 2.1], 0.0), 0.2),
+            (sighting(v, [0.0, 2.0], 30f64.to_radians()), 0.9),
+            (sighting(v, [0.0, 2.5], 0.0), 0.8),
+            (sighting(v, [0.0, -5.0], 0.0), 0.9),
+        ];
+        assert_eq!(x.choose(v, &candidates), Some(3));
+        assert_eq!(x.choose(v, &candidates[..3]), Some(0));
+        assert_eq!(x.choose(v, &candidates[1..3]), None);
+        let mut g = g;
+        assert_eq!(
+            g.on_sighting(0.0, v, &candidates[3].0, 0.8),
+            SightingUse::Accepted
+        );
+        // Acquired: the expectation is now the row seen.
+        let x = g.expected();
+        assert!(x.acquired());
+        assert!((x.offset_m() - 2.5).abs() < 1e-9, "{}", x.offset_m());
+        assert!((g.correction_m() - 2.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn acquisition_waits_on_a_line_nearer_a_neighbours_place() {
+        // The map row at east 0, nothing carried; rows 7.5 m apart. A line
+        // 4.3 m east is nearer where the next row should be than this one.
+        let cfg = GuidanceConfig::default();
+        let v = [10.0, 0.5];
+        let far = sighting(v, [0.0, 4.3], 0.0);
+        let near = sighting(v, [0.0, -3.3], 0.0);
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0)
+            .with_row_pitch(7.5);
+        match g.on_sighting(0.0, v, &far, 0.9) {
+            SightingUse::Rejected(RejectReason::NearerNeighbour { miss_m }) => {
+                assert!((miss_m - 4.3).abs() < 1e-9, "{miss_m}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(!g.expected().acquired());
+        assert_eq!(g.correction_m(), 0.0);
+        let mut alone = g.clone();
+        assert_eq!(g.on_sighting(0.1, v, &near, 0.9), SightingUse::Accepted);
+        assert!((g.correction_m() + 3.3).abs() < 1e-9);
+        // Alone in view for FAR_ACQUIRE_S, it is taken: the map may be off
+        // by more than half the pitch.
+        assert!(matches!(
+            alone.on_sighting(0.9, v, &far, 0.9),
+            SightingUse::Rejected(RejectReason::NearerNeighbour { .. })
+        ));
+        assert_eq!(alone.on_sighting(1.0, v, &far, 0.9), SightingUse::Accepted);
+        assert!((alone.correction_m() - 4.3).abs() < 1e-9);
+        // A lone row (no pitch known) takes the first line it sees.
+        let mut lone = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0);
+        assert_eq!(lone.on_sighting(0.0, v, &far, 0.9), SightingUse::Accepted);
+        // A pitch that is no distance is no gate.
+        let lone = lone.with_row_pitch(f64::NAN);
+        assert_eq!(lone.row_pitch_m, None);
     }
 
     #[test]

@@ -3,7 +3,9 @@
 //! choice would jump to the neighbour row, and guidance would steer onto it.
 //! [`RowTracker`] instead follows the row it locked on while it stays
 //! plausible (near where it was, same direction, same width), and re-locks on
-//! the nearest row only after it has been lost for a few frames.
+//! the nearest row only after it has been lost for a few frames. While a row
+//! is being flown, guidance knows better which row in view is the planned
+//! one and the tracker only [`follows`](RowTracker::follow) its choice.
 
 use super::{Detection, RowInView};
 use rowpilot_core::MidLine;
@@ -107,6 +109,13 @@ impl RowTracker {
         let i = d.target?;
         self.lock(&d.rows[i]);
         Some(i)
+    }
+
+    /// Lock on `r`, chosen by someone who knows better where the row is
+    /// (guidance's [`ExpectedRow`](crate::guidance::ExpectedRow)), so that
+    /// when that choice is not available the tracker goes on from it.
+    pub fn follow(&mut self, r: &RowInView) {
+        self.lock(r);
     }
 
     fn lock(&mut self, r: &RowInView) {
