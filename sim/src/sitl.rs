@@ -385,14 +385,25 @@ pub struct ClockError(pub f64);
 /// a steady rate.
 pub const MAX_CATCH_UP: Duration = Duration::from_millis(250);
 
+/// The same bound in sim time: at `--speed N` the loop catches up at most
+/// this much sim time ([`MAX_CATCH_UP`] alone would allow 2.5 s at 10x).
+/// The agent runs on wall time: while the SITL bursts through seconds of
+/// sim time in a few milliseconds, the agent's 20 Hz set-points cannot
+/// follow, and the autopilot's offboard-loss failsafe (COM_OF_LOSS_T, 1 s
+/// of sim time) switched to Hold with nothing wrong in the agent; it did in
+/// 4 of 6 `sitl-bench --speed 10` flights on a loaded machine, and in none
+/// with this bound (docs/perf.md). A tenth of the failsafe's time keeps a
+/// burst well inside it.
+pub const MAX_CATCH_UP_SIM_S: f64 = 0.1;
+
 /// Real-time pacing of a sim-time loop at `speed` times real time.
 ///
 /// Pure logic: it is given the sim time reached and the wall time now (any
 /// monotonic origin, e.g. an `Instant` taken at start-up) and answers how
 /// long to sleep, so it is tested without sleeping. Sim time `t` is due at
 /// wall time `anchor_wall + (t - anchor_sim) / speed`; the anchor is the first
-/// call, and moves when the loop falls more than [`MAX_CATCH_UP`] behind
-/// (counted in [`Clock::slips`]). The real-time factor is measured from the
+/// call, and moves when the loop falls more than [`MAX_CATCH_UP`] behind,
+/// or [`MAX_CATCH_UP_SIM_S`] of sim time (counted in [`Clock::slips`]). The real-time factor is measured from the
 /// first call, through slips, so a slow machine shows up in it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Clock {
@@ -430,7 +441,10 @@ impl Clock {
         if ahead >= 0.0 {
             return Duration::from_secs_f64(ahead);
         }
-        if -ahead > MAX_CATCH_UP.as_secs_f64() {
+        let allowance = MAX_CATCH_UP
+            .as_secs_f64()
+            .min(MAX_CATCH_UP_SIM_S / self.speed);
+        if -ahead > allowance {
             self.anchor = Some((sim_s, wall));
             self.slips += 1;
         }
@@ -452,7 +466,7 @@ impl Clock {
             .is_some_and(|f| f < 0.95 * self.speed)
     }
 
-    /// Times the loop fell more than [`MAX_CATCH_UP`] behind and the
+    /// Times the loop fell more than its catch-up allowance behind and the
     /// schedule was moved.
     pub fn slips(&self) -> u64 {
         self.slips

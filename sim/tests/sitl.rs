@@ -348,6 +348,29 @@ fn clock_paces_sim_time_at_the_requested_speed() {
     assert!((next.as_secs_f64() - 0.01).abs() < 1e-9, "{next:?}");
 }
 
+#[test]
+fn the_clock_never_bursts_through_more_than_a_tenth_of_a_sim_second() {
+    // At 1x, 50 ms behind (0.05 s of sim) is caught up: no sleep, no slip.
+    let mut c = Clock::new(1.0).unwrap();
+    c.pace(0.0, Duration::ZERO);
+    assert_eq!(c.pace(1.0, Duration::from_millis(1050)), Duration::ZERO);
+    assert_eq!(c.slips(), 0);
+    assert!(c.pace(1.1, Duration::from_millis(1050)) > Duration::ZERO);
+    // At 10x, 50 ms of wall behind is 0.5 s of sim time, more than
+    // MAX_CATCH_UP_SIM_S (0.1 s), although less than MAX_CATCH_UP: the schedule
+    // restarts there, and the next period is paced, not burst through.
+    let mut c = Clock::new(10.0).unwrap();
+    c.pace(0.0, Duration::ZERO);
+    let late = Duration::from_millis(150);
+    assert_eq!(c.pace(1.0, late), Duration::ZERO);
+    assert_eq!(c.slips(), 1);
+    let next = c.pace(1.05, late);
+    assert!((next.as_secs_f64() - 0.005).abs() < 1e-9, "{next:?}");
+    // 5 ms behind at 10x (0.05 s of sim) is still caught up.
+    assert_eq!(c.pace(1.1, Duration::from_millis(165)), Duration::ZERO);
+    assert_eq!(c.slips(), 1);
+}
+
 /// The pacing of a real loop over the SITL, with the wall clock injected:
 /// each period costs `cost` of wall time to compute, then the loop sleeps
 /// what the clock asks.
