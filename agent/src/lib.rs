@@ -4,7 +4,8 @@
 //! line to the corrected set-point (seed, chapter 3); [`link`] the MAVLink
 //! link to PX4 or ArduPilot; [`source`] the camera sources; [`runner`] the
 //! mission state machine; [`run`] wires them with the Zenoh bus into the
-//! running agent; [`config`] is its configuration file. [`cli`] is the
+//! running agent, publishing through [`outbox`] so that the ground link
+//! never holds up the set-points; [`config`] is its configuration file. [`cli`] is the
 //! command line over library functions, so `main` is a thin wrapper and
 //! tests can call the same code.
 
@@ -12,6 +13,7 @@ pub mod cli;
 pub mod config;
 pub mod guidance;
 pub mod link;
+pub mod outbox;
 pub mod run;
 pub mod runner;
 pub mod source;

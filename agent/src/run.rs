@@ -39,6 +39,7 @@ use rowpilot_core::{CameraModel, GeoPoint, MidLine};
 use crate::config::AgentConfig;
 use crate::guidance::{sight_row, Attitude as GAttitude, ExpectedRow, RowSighting};
 use crate::link::{Link, VehicleView};
+use crate::outbox::{Outbox, OutboxStats};
 use crate::runner::{Action, Runner, VehicleNow};
 use crate::source::{self, FrameSource, SourceError};
 use crate::vision::{Detection, Detector, RowInView, RowTracker, TrackerConfig};
@@ -50,6 +51,8 @@ pub struct RunSummary {
     pub detections: u64,
     pub setpoints: u64,
     pub bad_messages: u64,
+    /// What the outbox put, skipped and failed.
+    pub published: OutboxStats,
 }
 
 /// What the control loop tells the vision thread, refreshed at each tick.
@@ -98,6 +101,7 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         sub(Topic::Decision)?,
     );
 
+    let (outbox, publisher) = Outbox::spawn(session.clone());
     let to_vision = Arc::new(Mutex::new(ToVision::default()));
     let local_stop = Arc::new(AtomicBool::new(false));
     let (seen_tx, seen_rx) = mpsc::sync_channel::<Seen>(16);
@@ -105,6 +109,7 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         Some(source) => Some(spawn_vision(
             cfg,
             &session,
+            &outbox,
             &id,
             source,
             link.clone(),
@@ -121,7 +126,7 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
     let mut control = Control {
         cfg,
         id: &id,
-        session: &session,
+        outbox: outbox.clone(),
         link: &link,
         runner: Runner::new(cfg),
         summary: RunSummary::default(),
@@ -139,15 +144,20 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
     drop(act_tx);
     let frames = vision.map_or(0, |v| v.join().unwrap_or(0));
     let _ = actions.join();
+    // What is still waiting is put before the session closes.
+    drop(control);
+    drop(outbox);
+    let published = publisher.join().unwrap_or_default();
     let mut summary = result?;
     summary.frames = frames;
+    summary.published = published;
     Ok(summary)
 }
 
 struct Control<'a> {
     cfg: &'a AgentConfig,
     id: &'a VehicleId,
-    session: &'a Session,
+    outbox: Outbox,
     link: &'a Link,
     runner: Runner,
     summary: RunSummary,
@@ -243,7 +253,7 @@ impl Control<'_> {
                     let _ = act_tx.send(a);
                 }
             }
-            self.publish(&view, &now)?;
+            self.publish(&view, &now);
         }
         Ok(self.summary.clone())
     }
@@ -304,16 +314,17 @@ impl Control<'_> {
             message: message.to_string(),
             ref_id: None,
         };
-        let _ = rowpilot_bus::put(self.session, &self.id.key(Topic::Event), &e);
+        self.outbox.must_arrive(&self.id.key(Topic::Event), &e);
     }
 
-    fn publish(&mut self, view: &VehicleView, now: &VehicleNow) -> anyhow::Result<()> {
+    /// Hands what is due to the outbox; never waits on the ground link.
+    fn publish(&mut self, view: &VehicleView, now: &VehicleNow) {
         let key = |t| self.id.key(t);
         for e in self.runner.take_events() {
-            rowpilot_bus::put(self.session, &key(Topic::Event), &e)?;
+            self.outbox.must_arrive(&key(Topic::Event), &e);
         }
         if let Some(p) = self.runner.take_proposal() {
-            rowpilot_bus::put(self.session, &key(Topic::Proposal), &p)?;
+            self.outbox.must_arrive(&key(Topic::Proposal), &p);
         }
         let t = now.time_s;
         let progress_due = self.last_progress.is_none_or(|l| t - l >= 1.0 || t < l);
@@ -331,7 +342,7 @@ impl Control<'_> {
                 rows_done: self.runner.rows_done(),
                 along_m: self.runner.along_m(),
             };
-            rowpilot_bus::put(self.session, &key(Topic::Progress), &p)?;
+            self.outbox.must_arrive(&key(Topic::Progress), &p);
         }
         let telemetry_due = self
             .last_telemetry
@@ -339,12 +350,8 @@ impl Control<'_> {
         if telemetry_due && view.time_boot_s.is_some() {
             self.last_telemetry = Some(t);
             let tm = telemetry(view, now, &self.runner);
-            let _ = self
-                .session
-                .put(key(Topic::Telemetry), protocol::encode(&tm))
-                .wait();
+            self.outbox.latest(&key(Topic::Telemetry), &tm);
         }
-        Ok(())
     }
 }
 
@@ -459,6 +466,7 @@ fn edges_of(d: &Detection) -> Vec<ImageLine> {
 fn spawn_vision(
     cfg: &AgentConfig,
     session: &Session,
+    outbox: &Outbox,
     id: &VehicleId,
     mut source: Box<dyn FrameSource>,
     link: Arc<Link>,
@@ -472,6 +480,7 @@ fn spawn_vision(
     let flipped = cfg.camera.yaw_offset_deg == 180.0;
     let publish = cfg.publish.clone();
     let session = session.clone();
+    let outbox = outbox.clone();
     let det_key = id.key(Topic::Detection);
     let frame_key = id.key(Topic::Frame);
     let event_key = id.key(Topic::Event);
@@ -496,7 +505,7 @@ fn spawn_vision(
                             message: format!("camera: {e} ({bad_frames} bad frames so far)"),
                             ref_id: None,
                         };
-                        let _ = rowpilot_bus::put(&session, &event_key, &ev);
+                        outbox.must_arrive(&event_key, &ev);
                     }
                     continue;
                 }

@@ -1,0 +1,188 @@
+//! The agent's publications to the ground station, put off the control
+//! loop.
+//!
+//! Events, proposals and progress must arrive, so they are put reliably and
+//! block under congestion ([`rowpilot_bus::put`]). Over a congested radio or
+//! LTE link that wait can last seconds (Zenoh closes a link blocked for 5 s
+//! by default), while the control loop must go on streaming set-points at
+//! 20 Hz whatever the ground link does: PX4 leaves OFFBOARD after
+//! COM_OF_LOSS_T (1 s) without them. [`Outbox`] hands every publication to
+//! one thread that puts them in the order given; the control loop only
+//! sends on a channel. Telemetry is a state, superseded by the next one: of
+//! the telemetry waiting on one key only the newest is put, and it is put
+//! dropping under congestion.
+
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::thread::JoinHandle;
+
+use rowpilot_bus::zenoh::qos::CongestionControl;
+use rowpilot_bus::zenoh::{Session, Wait};
+use rowpilot_core::protocol::{self, Payload};
+
+/// A publication waiting for the publisher thread.
+enum Outgoing {
+    /// Put reliably, in order, blocking under congestion.
+    MustArrive { key: String, payload: Vec<u8> },
+    /// Put dropping under congestion; skipped when a newer one for the same
+    /// key is already waiting.
+    Latest { key: String, payload: Vec<u8> },
+}
+
+/// What the publisher thread did, for the run's summary.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct OutboxStats {
+    /// Publications put.
+    pub put: u64,
+    /// Telemetry skipped because a newer one was waiting.
+    pub superseded: u64,
+    /// Puts Zenoh refused (a closed session).
+    pub failed: u64,
+}
+
+/// The sending side; clone it for each thread that publishes. The thread
+/// ends when every clone is dropped, after putting what is waiting.
+#[derive(Clone)]
+pub struct Outbox {
+    tx: Sender<Outgoing>,
+}
+
+impl Outbox {
+    /// Starts the publisher thread on `session`.
+    pub fn spawn(session: Session) -> (Outbox, JoinHandle<OutboxStats>) {
+        let (tx, rx) = mpsc::channel();
+        let handle = std::thread::spawn(move || publish_all(&session, rx));
+        (Outbox { tx }, handle)
+    }
+
+    /// `payload` on `key`, reliably and in order with the other
+    /// [`Outbox::must_arrive`] publications. Never waits.
+    pub fn must_arrive<P: Payload>(&self, key: &str, payload: &P) {
+        let _ = self.tx.send(Outgoing::MustArrive {
+            key: key.to_string(),
+            payload: protocol::encode(payload),
+        });
+    }
+
+    /// `payload` on `key`, a state that the next one supersedes. Never
+    /// waits.
+    pub fn latest<P: Payload>(&self, key: &str, payload: &P) {
+        let _ = self.tx.send(Outgoing::Latest {
+            key: key.to_string(),
+            payload: protocol::encode(payload),
+        });
+    }
+}
+
+fn publish_all(session: &Session, rx: Receiver<Outgoing>) -> OutboxStats {
+    let mut stats = OutboxStats::default();
+    while let Ok(first) = rx.recv() {
+        let batch: Vec<Outgoing> = std::iter::once(first).chain(rx.try_iter()).collect();
+        for (i, o) in batch.iter().enumerate() {
+            let (key, payload, congestion) = match o {
+                Outgoing::MustArrive { key, payload } => (key, payload, CongestionControl::Block),
+                Outgoing::Latest { key, payload } => {
+                    let newer = batch[i + 1..]
+                        .iter()
+                        .any(|n| matches!(n, Outgoing::Latest { key: k, .. } if k == key));
+                    if newer {
+                        stats.superseded += 1;
+                        continue;
+                    }
+                    (key, payload, CongestionControl::Drop)
+                }
+            };
+            match session
+                .put(key.as_str(), payload.clone())
+                .congestion_control(congestion)
+                .wait()
+            {
+                Ok(()) => stats.put += 1,
+                Err(_) => stats.failed += 1,
+            }
+        }
+    }
+    stats
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rowpilot_bus::BusConfig;
+    use rowpilot_core::protocol::{Event, EventKind};
+    use std::time::Duration;
+
+    fn event(i: usize) -> Event {
+        Event {
+            v: Event::VERSION,
+            time_s: i as f64,
+            kind: EventKind::Info,
+            message: format!("event {i}"),
+            ref_id: None,
+        }
+    }
+
+    #[test]
+    fn events_arrive_in_order_and_the_newest_telemetry_is_put() {
+        // Two real Zenoh peers on loopback: the outbox's and a listener's.
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .unwrap()
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let listener = rowpilot_bus::open(&BusConfig::peer(&[endpoint.as_str()], &[])).unwrap();
+        let events = listener
+            .declare_subscriber("test/outbox/event")
+            .wait()
+            .unwrap();
+        let states = listener
+            .declare_subscriber("test/outbox/state")
+            .wait()
+            .unwrap();
+        let session = rowpilot_bus::open(&BusConfig::peer(&[], &[endpoint.as_str()])).unwrap();
+        // The subscriptions are known to the publishing peer once a put
+        // reaches them.
+        let (outbox, publisher) = Outbox::spawn(session);
+        let mut warm = 0;
+        while events
+            .recv_timeout(Duration::from_millis(200))
+            .unwrap()
+            .is_none()
+        {
+            outbox.must_arrive("test/outbox/event", &event(0));
+            warm += 1;
+            assert!(warm < 50, "the listener never heard the outbox");
+        }
+        while events.try_recv().unwrap().is_some() {}
+
+        for i in 1..=200 {
+            outbox.latest("test/outbox/state", &event(i));
+            if i % 50 == 0 {
+                outbox.must_arrive("test/outbox/event", &event(i));
+            }
+        }
+        drop(outbox);
+        let stats = publisher.join().expect("publisher thread");
+
+        let mut got = Vec::new();
+        while let Ok(Some(s)) = events.recv_timeout(Duration::from_secs(5)) {
+            let e: Event = rowpilot_bus::decode_sample(&s).unwrap();
+            got.push(e.time_s as usize);
+            if got.len() == 4 {
+                break;
+            }
+        }
+        assert_eq!(got, [50, 100, 150, 200], "every event, in order");
+        let mut last = None;
+        while let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(500)) {
+            let e: Event = rowpilot_bus::decode_sample(&s).unwrap();
+            last = Some(e.time_s as usize);
+        }
+        assert_eq!(last, Some(200), "the newest state is put");
+        assert_eq!(stats.failed, 0);
+        assert_eq!(
+            stats.put + stats.superseded,
+            warm as u64 + 200 + 4,
+            "{stats:?}"
+        );
+    }
+}
