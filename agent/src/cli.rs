@@ -127,9 +127,11 @@ pub fn main() -> ExitCode {
         }
         Command::Run(args) => match run_agent(&args) {
             Ok(s) => {
+                let p = s.published;
                 eprintln!(
-                    "rowpilot-agent: stopped; {} frames, {} set-points, {} bad messages",
-                    s.frames, s.setpoints, s.bad_messages
+                    "rowpilot-agent: stopped; {} frames, {} set-points, {} bad messages; \
+                     {} publications ({} telemetry superseded, {} failed)",
+                    s.frames, s.setpoints, s.bad_messages, p.put, p.superseded, p.failed
                 );
                 ExitCode::SUCCESS
             }
