@@ -1741,9 +1741,7 @@ mod tests {
     mod mission_flight {
         use super::*;
         use crate::mission::Peer;
-        use mavlink::dialects::ardupilotmega::{
-            MavFrame, MavMissionResult, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
-        };
+        use mavlink::dialects::ardupilotmega::{MavMissionResult, MISSION_COUNT_DATA};
 
         const GCS: Peer = Peer {
             system_id: 255,
@@ -1752,18 +1750,8 @@ mod tests {
         };
 
         fn item(sitl: &Sitl, seq: u16, command: MavCmd, ne: [f64; 2], alt: f32) -> MavMessage {
-            let g = sitl.scenario().local_frame().to_geo([ne[0], ne[1], 0.0]);
-            MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
-                seq,
-                command,
-                x: (g.lat_deg * 1e7).round() as i32,
-                y: (g.lon_deg * 1e7).round() as i32,
-                z: alt,
-                param4: f32::NAN,
-                frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                autocontinue: 1,
-                ..Default::default()
-            })
+            let frame = sitl.scenario().local_frame();
+            MavMessage::MISSION_ITEM_INT(crate::mission::global_item(&frame, seq, command, ne, alt))
         }
 
         fn upload(ap: &mut Autopilot, sitl: &Sitl, items: &[MavMessage]) -> MavMissionResult {

@@ -578,6 +578,35 @@ impl MissionProtocol {
     }
 }
 
+/// A navigation item at (north, east) metres of `frame`, `alt_m` above
+/// home, as a ground station uploads it: MISSION_ITEM_INT in
+/// GLOBAL_RELATIVE_ALT with degE7 coordinates, no yaw (NaN param 4),
+/// autocontinue, to system 1 component 1, the first item current. What the
+/// tests and tools that fly the SITL's missions upload.
+pub fn global_item(
+    frame: &LocalFrame,
+    seq: u16,
+    command: MavCmd,
+    ne: [f64; 2],
+    alt_m: f32,
+) -> MISSION_ITEM_INT_DATA {
+    let g = frame.to_geo([ne[0], ne[1], 0.0]);
+    MISSION_ITEM_INT_DATA {
+        seq,
+        command,
+        x: (g.lat_deg * 1e7).round() as i32,
+        y: (g.lon_deg * 1e7).round() as i32,
+        z: alt_m,
+        param4: f32::NAN,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        target_system: 1,
+        target_component: 1,
+        current: u8::from(seq == 0),
+        autocontinue: 1,
+        ..Default::default()
+    }
+}
+
 /// Validates one item and converts it.
 pub fn validate(frame: &LocalFrame, item: &MISSION_ITEM_INT_DATA) -> Result<NavItem, ItemError> {
     use MavFrame::{
@@ -819,20 +848,7 @@ mod tests {
 
     /// The item at (north, east) metres, `alt` above home.
     fn item(seq: u16, command: MavCmd, ne: [f64; 2], alt: f32) -> MISSION_ITEM_INT_DATA {
-        let g = frame().to_geo([ne[0], ne[1], 0.0]);
-        MISSION_ITEM_INT_DATA {
-            seq,
-            command,
-            x: (g.lat_deg * 1e7).round() as i32,
-            y: (g.lon_deg * 1e7).round() as i32,
-            z: alt,
-            param4: f32::NAN,
-            frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            target_system: 1,
-            target_component: 1,
-            autocontinue: 1,
-            ..Default::default()
-        }
+        global_item(&frame(), seq, command, ne, alt)
     }
 
     fn plan() -> Vec<MISSION_ITEM_INT_DATA> {

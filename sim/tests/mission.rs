@@ -12,10 +12,10 @@ use std::time::{Duration, Instant};
 
 use common::{px4_main_sub, Flight};
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavLandedState, MavMessage, MavMissionResult, MavModeFlag, MavResult,
-    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
-    MISSION_REQUEST_LIST_DATA,
+    MavCmd, MavLandedState, MavMessage, MavMissionResult, MavModeFlag, MavResult, MISSION_ACK_DATA,
+    MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
 };
+use rowpilot_sim::mission::global_item;
 use rowpilot_sim::scenario::Scenario;
 
 const SPEED: f64 = 5.0;
@@ -29,21 +29,7 @@ fn item(
     ne: [f64; 2],
     alt: f32,
 ) -> MISSION_ITEM_INT_DATA {
-    let g = scenario.local_frame().to_geo([ne[0], ne[1], 0.0]);
-    MISSION_ITEM_INT_DATA {
-        seq,
-        command,
-        x: (g.lat_deg * 1e7).round() as i32,
-        y: (g.lon_deg * 1e7).round() as i32,
-        z: alt,
-        param4: f32::NAN,
-        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        target_system: 1,
-        target_component: 1,
-        current: u8::from(seq == 0),
-        autocontinue: 1,
-        ..Default::default()
-    }
+    global_item(&scenario.local_frame(), seq, command, ne, alt)
 }
 
 #[test]
