@@ -13,6 +13,10 @@
 //! Not a timed test: it prints numbers for docs/perf.md and fails only when
 //! messages are lost.
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::{bearer_token, free_port};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -66,14 +70,6 @@ fn args() -> Args {
         }
     }
     a
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn cpu_ticks(pid: u32) -> f64 {
@@ -204,16 +200,7 @@ async fn server(zenoh_port: u16) -> Server {
         }
     };
     std::thread::spawn(move || lines.for_each(drop));
-    let login: Value = reqwest::Client::new()
-        .post(format!("{base}/api/login"))
-        .json(&serde_json::json!({"user": "bench", "password": "bench-password"}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let token = login["token"].as_str().expect("a token").to_string();
+    let token = bearer_token(&reqwest::Client::new(), &base, "bench", "bench-password").await;
     Server {
         child,
         base,

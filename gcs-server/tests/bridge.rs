@@ -3,6 +3,9 @@
 //! client. Every wait is a bounded poll on an observable state, never a
 //! sleep-and-hope (a subscription reaches the other peer asynchronously).
 
+mod common;
+
+use common::{bearer_token, free_port};
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
@@ -17,14 +20,6 @@ use rowpilot_gcs::store::Store;
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 type Subscriber = rowpilot_bus::zenoh::pubsub::Subscriber<
     rowpilot_bus::zenoh::handlers::FifoChannelHandler<rowpilot_bus::zenoh::sample::Sample>,
@@ -106,18 +101,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     .unwrap();
     let base = format!("http://{}", server.addr);
     let http = Client::new();
-    let token: String = http
-        .post(format!("{base}/api/login"))
-        .json(&json!({"user": "olga", "password": "secret-password"}))
-        .send()
-        .await
-        .unwrap()
-        .json::<Value>()
-        .await
-        .unwrap()["token"]
-        .as_str()
-        .unwrap()
-        .into();
+    let token = bearer_token(&http, &base, "olga", "secret-password").await;
     let get = |path: String| {
         let (http, token) = (http.clone(), token.clone());
         async move {

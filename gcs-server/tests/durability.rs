@@ -3,13 +3,16 @@
 //! several clients; the file is then reopened and every answered decision
 //! must be in it.
 
+mod common;
+
+use common::{bearer_token, free_port};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rowpilot_core::protocol::Proposal;
 use rowpilot_gcs::store::Store;
-use serde_json::{json, Value};
+use serde_json::json;
 
 const BIN: &str = env!("CARGO_BIN_EXE_rowpilot-gcs");
 const PROPOSALS: usize = 60;
@@ -45,11 +48,7 @@ async fn answered_decisions_survive_kill_9() {
             rows.push(s.insert_proposal("uav-1", &proposal(i), None).unwrap());
         }
     }
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let mut child = Command::new(BIN)
         .args([
             "serve",
@@ -73,18 +72,7 @@ async fn answered_decisions_survive_kill_9() {
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let token: String = http
-        .post(format!("{base}/api/login"))
-        .json(&json!({"user": "olga", "password": "secret-password"}))
-        .send()
-        .await
-        .unwrap()
-        .json::<Value>()
-        .await
-        .unwrap()["token"]
-        .as_str()
-        .unwrap()
-        .into();
+    let token = bearer_token(&http, &base, "olga", "secret-password").await;
 
     // Four clients decide in parallel; the server is killed once 20
     // decisions have been answered, with others still in flight.
