@@ -77,19 +77,12 @@ fn publish_all(session: &Session, rx: Receiver<Outgoing>) -> OutboxStats {
     let mut stats = OutboxStats::default();
     while let Ok(first) = rx.recv() {
         let batch: Vec<Outgoing> = std::iter::once(first).chain(rx.try_iter()).collect();
-        for (i, o) in batch.iter().enumerate() {
+        let keep = to_put(&batch);
+        stats.superseded += (batch.len() - keep.len()) as u64;
+        for o in keep.into_iter().map(|i| &batch[i]) {
             let (key, payload, congestion) = match o {
                 Outgoing::MustArrive { key, payload } => (key, payload, CongestionControl::Block),
-                Outgoing::Latest { key, payload } => {
-                    let newer = batch[i + 1..]
-                        .iter()
-                        .any(|n| matches!(n, Outgoing::Latest { key: k, .. } if k == key));
-                    if newer {
-                        stats.superseded += 1;
-                        continue;
-                    }
-                    (key, payload, CongestionControl::Drop)
-                }
+                Outgoing::Latest { key, payload } => (key, payload, CongestionControl::Drop),
             };
             match session
                 .put(key.as_str(), payload.clone())
@@ -102,6 +95,19 @@ fn publish_all(session: &Session, rx: Receiver<Outgoing>) -> OutboxStats {
         }
     }
     stats
+}
+
+/// The indices in `batch` to put, in order: every must-arrive publication,
+/// and of the [`Outgoing::Latest`] ones on a key only the last.
+fn to_put(batch: &[Outgoing]) -> Vec<usize> {
+    (0..batch.len())
+        .filter(|&i| match &batch[i] {
+            Outgoing::MustArrive { .. } => true,
+            Outgoing::Latest { key, .. } => !batch[i + 1..]
+                .iter()
+                .any(|n| matches!(n, Outgoing::Latest { key: k, .. } if k == key)),
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -122,7 +128,31 @@ mod tests {
     }
 
     #[test]
-    fn events_arrive_in_order_and_the_newest_telemetry_is_put() {
+    fn of_the_states_waiting_only_the_newest_per_key_is_put_and_nothing_else_is_skipped() {
+        let latest = |k: &str, n: u8| Outgoing::Latest {
+            key: k.into(),
+            payload: vec![n],
+        };
+        let must = |n: u8| Outgoing::MustArrive {
+            key: "e".into(),
+            payload: vec![n],
+        };
+        let batch = [
+            latest("a", 1),
+            must(1),
+            latest("b", 1),
+            latest("a", 2),
+            must(2),
+            must(3),
+            latest("a", 3),
+        ];
+        assert_eq!(to_put(&batch), [1, 2, 4, 5, 6]);
+        assert_eq!(to_put(&[]), Vec::<usize>::new());
+        assert_eq!(to_put(&[must(1), must(1)]), [0, 1]);
+    }
+
+    #[test]
+    fn events_arrive_in_order_over_zenoh() {
         // Two real Zenoh peers on loopback: the outbox's and a listener's.
         let port = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
@@ -152,7 +182,6 @@ mod tests {
             warm += 1;
             assert!(warm < 50, "the listener never heard the outbox");
         }
-        while events.try_recv().unwrap().is_some() {}
 
         for i in 1..=200 {
             outbox.latest("test/outbox/state", &event(i));
@@ -166,18 +195,24 @@ mod tests {
         let mut got = Vec::new();
         while let Ok(Some(s)) = events.recv_timeout(Duration::from_secs(5)) {
             let e: Event = rowpilot_bus::decode_sample(&s).unwrap();
-            got.push(e.time_s as usize);
+            // A warm-up event may still have been on its way.
+            if e.time_s > 0.0 {
+                got.push(e.time_s as usize);
+            }
             if got.len() == 4 {
                 break;
             }
         }
         assert_eq!(got, [50, 100, 150, 200], "every event, in order");
-        let mut last = None;
+        // States are dropped under congestion by design, so only their
+        // order is asserted here; which are put is `to_put`'s test.
+        let mut seen = Vec::new();
         while let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(500)) {
             let e: Event = rowpilot_bus::decode_sample(&s).unwrap();
-            last = Some(e.time_s as usize);
+            seen.push(e.time_s as usize);
         }
-        assert_eq!(last, Some(200), "the newest state is put");
+        assert!(!seen.is_empty(), "no state crossed");
+        assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
         assert_eq!(stats.failed, 0);
         assert_eq!(
             stats.put + stats.superseded,

@@ -61,14 +61,16 @@ fn frames_and_payloads_cross_between_peers() {
     let (m, bytes) = bus::frame_of(&first).unwrap();
     assert_eq!((m, bytes), (meta.clone(), vec![9u8; 8]));
 
-    bus::put_frame(&publisher, &bad, vec![9u8; 8]).unwrap();
+    // Frames are dropped under congestion by design (a late frame is worth
+    // less than the next), so the bad one too is sent until one arrives.
+    let end = Instant::now() + Duration::from_secs(10);
     let e = loop {
-        let s = cams
-            .recv_timeout(Duration::from_secs(5))
-            .unwrap()
-            .expect("bad frame arrives");
-        if bus::attachment_of::<FrameMeta>(&s).unwrap().seq == 8 {
-            break bus::frame_of(&s).unwrap_err().to_string();
+        assert!(Instant::now() < end, "no bad frame crossed in 10 s");
+        bus::put_frame(&publisher, &bad, vec![9u8; 8]).unwrap();
+        if let Ok(Some(s)) = cams.recv_timeout(Duration::from_millis(100)) {
+            if bus::attachment_of::<FrameMeta>(&s).unwrap().seq == 8 {
+                break bus::frame_of(&s).unwrap_err().to_string();
+            }
         }
     };
     assert!(
@@ -85,8 +87,19 @@ fn frames_and_payloads_cross_between_peers() {
         }
     };
     assert_eq!(bus::decode_sample::<Command>(&got).unwrap(), cmd);
-    a.put(&cmd_key, "{\"v\":9}").wait().unwrap();
-    let s = cmds.recv_timeout(Duration::from_secs(5)).unwrap().unwrap();
-    let e = bus::decode_sample::<Command>(&s).unwrap_err().to_string();
+    a.put(&cmd_key, "{\"v\":9}")
+        .congestion_control(bus::zenoh::qos::CongestionControl::Block)
+        .wait()
+        .unwrap();
+    // Repeats of the good command may still be on their way: skip them.
+    let e = loop {
+        let s = cmds
+            .recv_timeout(Duration::from_secs(5))
+            .unwrap()
+            .expect("the bad command arrives");
+        if let Err(e) = bus::decode_sample::<Command>(&s) {
+            break e.to_string();
+        }
+    };
     assert!(e.contains("v=9"), "{e}");
 }
