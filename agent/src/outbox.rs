@@ -79,13 +79,14 @@ fn publish_all(session: &Session, rx: Receiver<Outgoing>) -> OutboxStats {
         let batch: Vec<Outgoing> = std::iter::once(first).chain(rx.try_iter()).collect();
         let keep = to_put(&batch);
         stats.superseded += (batch.len() - keep.len()) as u64;
-        for o in keep.into_iter().map(|i| &batch[i]) {
+        let mut batch: Vec<Option<Outgoing>> = batch.into_iter().map(Some).collect();
+        for o in keep.into_iter().filter_map(|i| batch[i].take()) {
             let (key, payload, congestion) = match o {
                 Outgoing::MustArrive { key, payload } => (key, payload, CongestionControl::Block),
                 Outgoing::Latest { key, payload } => (key, payload, CongestionControl::Drop),
             };
             match session
-                .put(key.as_str(), payload.clone())
+                .put(key, payload)
                 .congestion_control(congestion)
                 .wait()
             {

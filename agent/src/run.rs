@@ -42,7 +42,7 @@ use crate::link::{Link, VehicleView};
 use crate::outbox::{Outbox, OutboxStats};
 use crate::runner::{Action, Runner, VehicleNow};
 use crate::source::{self, FrameSource, SourceError};
-use crate::vision::{Detection, Detector, RowInView, RowTracker, TrackerConfig};
+use crate::vision::{Detection, Detector, RowTracker, TrackerConfig};
 
 /// What a run did, for the caller's summary.
 #[derive(Debug, Clone, Default)]
@@ -536,36 +536,38 @@ fn spawn_vision(
                 rangefinder_height(&view, time_s).or(Some(panel - ned[2]))
             });
             let cam = scaled(&camera, w, h);
-            let sight = |r: &RowInView| match (&pose, height) {
-                (Some((att, _)), Some(hgt)) if hgt > 0.5 => {
-                    sight_row(&oriented(r.midline), w, h, &cam, hgt, att)
-                }
-                _ => None,
-            };
+            let sightings: Vec<Option<RowSighting>> = (d.rows.iter())
+                .map(|r| match (&pose, height) {
+                    (Some((att, _)), Some(hgt)) if hgt > 0.5 => {
+                        sight_row(&oriented(r.midline), w, h, &cam, hgt, att)
+                    }
+                    _ => None,
+                })
+                .collect();
             // On a row, the row to follow is the one guidance expects, not
             // the tracker's (guidance/row.rs explains why); elsewhere, and
             // when guidance would take none of them, the tracker's.
             let expected = match (told.expected, &pose) {
                 (Some(x), Some((_, ned))) => {
-                    let seen: Vec<(usize, (RowSighting, f64))> = (d.rows.iter().enumerate())
-                        .filter_map(|(i, r)| sight(r).map(|s| (i, (s, r.confidence as f64))))
+                    let seen: Vec<(usize, (RowSighting, f64))> = (sightings.iter().enumerate())
+                        .filter_map(|(i, s)| Some((i, ((*s)?, d.rows[i].confidence as f64))))
                         .collect();
                     let candidates: Vec<_> = seen.iter().map(|(_, c)| *c).collect();
                     x.choose([ned[0], ned[1]], &candidates).map(|k| seen[k].0)
                 }
                 _ => None,
             };
-            let target = match expected {
+            let target_index = match expected {
                 Some(i) => {
                     tracker.follow(&d.rows[i]);
                     Some(i)
                 }
                 None => tracker.update(d),
-            }
-            .and_then(|i| d.rows.get(i));
+            };
+            let target = target_index.and_then(|i| d.rows.get(i));
             let mid = target.map(|r| oriented(r.midline));
             let confidence = target.map_or(0.0, |r| r.confidence as f64);
-            let sighting = target.and_then(sight);
+            let sighting = target_index.and_then(|i| sightings.get(i).copied().flatten());
             let msg = DetectionMsg {
                 v: DetectionMsg::VERSION,
                 time_s,
