@@ -14,7 +14,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, State};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, FromRequestParts, Path, Query, State};
 use axum::http::header::{AUTHORIZATION, CONTENT_DISPOSITION, CONTENT_TYPE, COOKIE, SET_COOKIE};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode};
@@ -41,6 +41,12 @@ pub struct AppState {
     pub hub: crate::live::Hub,
     /// `None` when the server runs without a Zenoh session.
     pub bridge: Option<crate::bridge::Bridge>,
+    /// Where long work runs (off the async workers, bounded).
+    pub work: crate::work::Pools,
+    pub throttle: Arc<crate::throttle::Throttle>,
+    pub guard: crate::guard::Guard,
+    /// Digests of tokens just logged out: their WebSockets close.
+    pub logged_out: tokio::sync::broadcast::Sender<String>,
 }
 
 impl AppState {
@@ -57,6 +63,8 @@ pub struct ApiError {
     pub status: StatusCode,
     pub error: String,
     pub field: Option<String>,
+    /// Seconds for a `Retry-After` header (429, 503).
+    pub retry_after_s: Option<u64>,
 }
 
 impl ApiError {
@@ -65,7 +73,23 @@ impl ApiError {
             status,
             error: error.into(),
             field: None,
+            retry_after_s: None,
         }
+    }
+
+    /// A 500 whose detail stays in the server's log: clients learn that it
+    /// failed, not the database's or the parser's inner words.
+    pub fn internal(detail: impl std::fmt::Display) -> Self {
+        eprintln!("rowpilot-gcs: internal error: {detail}");
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal error: the server could not complete the request (see its log)",
+        )
+    }
+
+    pub fn retry_after(mut self, seconds: u64) -> Self {
+        self.retry_after_s = Some(seconds.max(1));
+        self
     }
 
     pub fn bad(error: impl Into<String>) -> Self {
@@ -84,18 +108,22 @@ impl IntoResponse for ApiError {
         if let Some(f) = self.field {
             body["field"] = json!(f);
         }
-        (self.status, Json(body)).into_response()
+        let mut resp = (self.status, Json(body)).into_response();
+        if let Some(s) = self.retry_after_s {
+            resp.headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, HeaderValue::from(s));
+        }
+        resp
     }
 }
 
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
-        let status = match &e {
-            StoreError::NotFound { .. } => StatusCode::NOT_FOUND,
-            StoreError::Conflict(_) => StatusCode::CONFLICT,
-            _ => StatusCode::INTERNAL_SERVER_ERROR,
-        };
-        ApiError::new(status, e.to_string())
+        match &e {
+            StoreError::NotFound { .. } => ApiError::new(StatusCode::NOT_FOUND, e.to_string()),
+            StoreError::Conflict(_) => ApiError::new(StatusCode::CONFLICT, e.to_string()),
+            _ => ApiError::internal(e),
+        }
     }
 }
 
@@ -175,6 +203,35 @@ fn parse<T: DeserializeOwned>(b: &[u8]) -> ApiResult<T> {
     })
 }
 
+/// A JSON request body: refused unless sent as `Content-Type:
+/// application/json`, which a cross-site HTML form cannot send (its
+/// `text/plain` would otherwise be parsed as JSON all the same).
+pub struct JsonBody(pub Bytes);
+
+impl axum::extract::FromRequest<AppState> for JsonBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: axum::extract::Request, state: &AppState) -> ApiResult<Self> {
+        let ct = req
+            .headers()
+            .get(CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("");
+        let essence = ct.split(';').next().unwrap_or("").trim();
+        if !essence.eq_ignore_ascii_case("application/json") {
+            return Err(ApiError::new(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                format!(
+                    "the body must be sent as Content-Type: application/json, not {:?}",
+                    if ct.is_empty() { "(none)" } else { ct }
+                ),
+            ));
+        }
+        let b = Bytes::from_request(req, state).await;
+        Ok(JsonBody(body(b)?))
+    }
+}
+
 fn text(b: &[u8]) -> ApiResult<&str> {
     std::str::from_utf8(b).map_err(|e| ApiError::bad(format!("body is not UTF-8 text: {e}")))
 }
@@ -183,6 +240,9 @@ fn text(b: &[u8]) -> ApiResult<&str> {
 pub struct Caller {
     pub user: UserRow,
     pub role: Role,
+    /// What the store keeps of the caller's token (a WebSocket watches
+    /// for its logout).
+    pub token_digest: String,
 }
 
 impl Caller {
@@ -232,12 +292,17 @@ impl FromRequestParts<AppState> for Caller {
             )
         };
         let token = token_of(&parts.headers).ok_or_else(unauth)?;
+        let token_digest = auth::token_digest(&token);
         let user = state
             .db()?
-            .user_by_token(&auth::token_digest(&token))?
+            .user_by_token(&token_digest)?
             .ok_or_else(unauth)?;
         let role = Role::parse(&user.role).unwrap_or(Role::Viewer);
-        Ok(Caller { user, role })
+        Ok(Caller {
+            user,
+            role,
+            token_digest,
+        })
     }
 }
 
@@ -581,6 +646,7 @@ async fn no_route() -> ApiError {
 }
 
 pub fn router(state: AppState) -> Router {
+    let guard = state.guard.clone();
     let routes = routes();
     let doc = Arc::new(openapi(&routes));
     let mut router = Router::new().route(
@@ -599,6 +665,10 @@ pub fn router(state: AppState) -> Router {
         .route("/api/{*rest}", axum::routing::any(no_route))
         .fallback(no_route)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .layer(axum::middleware::from_fn_with_state(
+            guard,
+            crate::guard::check,
+        ))
         .with_state(state)
 }
 
@@ -613,26 +683,54 @@ struct Login {
 
 async fn login(
     State(st): State<AppState>,
-    b: Result<Bytes, BytesRejection>,
+    ConnectInfo(peer): ConnectInfo<std::net::SocketAddr>,
+    JsonBody(b): JsonBody,
 ) -> ApiResult<Response> {
-    let l: Login = parse(&body(b)?)?;
+    let l: Login = parse(&b)?;
+    if l.user.len() > 64 {
+        return Err(ApiError::bad("user name is over 64 characters").field("user"));
+    }
+    if l.password.len() > auth::MAX_PASSWORD_BYTES {
+        return Err(ApiError::bad(format!(
+            "password is over {} bytes",
+            auth::MAX_PASSWORD_BYTES
+        ))
+        .field("password"));
+    }
+    // Throttled before any password is checked.
+    if let Err(r) = st.throttle.check(&l.user, peer.ip()) {
+        let s = r.retry_after().as_secs() + 1;
+        let who = match r {
+            crate::throttle::Refused::User { .. } => "for this user",
+            crate::throttle::Refused::Address { .. } => "from this address",
+        };
+        return Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            format!("too many failed logins {who}: try again in {s} s"),
+        )
+        .retry_after(s));
+    }
     let user = st.db()?.user_by_name(&l.user)?;
-    // Hash even for an unknown user, so that timing does not tell which
-    // names exist.
+    // An unknown user is checked against a real hash too: the same work,
+    // the same time, so timing does not tell which names exist.
     let hash = user
         .as_ref()
         .map(|u| u.password_hash.clone())
-        .unwrap_or_else(|| "$argon2id$v=19$m=19456,t=2,p=1$c2FsdHNhbHQ$".to_string());
+        .unwrap_or_else(|| auth::dummy_hash().to_string());
     let password = l.password.clone();
-    let ok = tokio::task::spawn_blocking(move || auth::verify_password(&hash, &password))
-        .await
-        .unwrap_or(false);
+    let ok = st
+        .work
+        .password
+        .run(move || auth::verify_password(&hash, &password))
+        .await?;
     let Some(user) = user.filter(|_| ok) else {
+        st.throttle.failed(&l.user, peer.ip());
         return Err(ApiError::new(
             StatusCode::UNAUTHORIZED,
             "unknown user or wrong password",
         ));
     };
+    st.throttle.succeeded(&l.user);
     let token = auth::new_token();
     st.db()?.add_token(
         &auth::token_digest(&token),
@@ -657,7 +755,10 @@ async fn login(
 
 async fn logout(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Response> {
     if let Some(t) = token_of(&headers) {
-        st.db()?.delete_token(&auth::token_digest(&t))?;
+        let digest = auth::token_digest(&t);
+        st.db()?.delete_token(&digest)?;
+        // No receiver (no socket open) is fine.
+        let _ = st.logged_out.send(digest);
     }
     let mut resp = Json(json!({"ok": true})).into_response();
     resp.headers_mut().insert(
@@ -684,10 +785,10 @@ async fn list_plants(_: Caller, State(st): State<AppState>) -> ApiResult<Json<Va
 async fn create_plant(
     c: Caller,
     State(st): State<AppState>,
-    b: Result<Bytes, BytesRejection>,
+    JsonBody(b): JsonBody,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
     c.require(Role::Operator)?;
-    let p: RegularParams = parse(&body(b)?)?;
+    let p: RegularParams = parse(&b)?;
     let content = plants::regular(&p)?;
     let v = st.db()?.create_plant(
         p.name.trim(),
@@ -719,7 +820,6 @@ async fn import_plant(
     c.require(Role::Operator)?;
     let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
     let b = body(b)?;
-    let t = text(&b)?;
     let opts = ImportOptions {
         width_m: q.width_m,
         panel_height_m: q.panel_height_m,
@@ -728,14 +828,26 @@ async fn import_plant(
     let ct = headers
         .get(CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .unwrap_or("");
-    let imported = if ct.contains("geo+json") || ct.contains("application/json") {
-        plants::import_geojson(t, &opts)?
-    } else if ct.contains("kml") {
-        plants::import_kml(t, &opts)?
-    } else {
-        plants::import_any(t, &opts)?
-    };
+        .unwrap_or("")
+        .to_string();
+    // Parsing and the geometry checks take time in the size of the file:
+    // off the async workers, bounded.
+    let imported = st
+        .work
+        .cpu
+        .run(move || -> ApiResult<plants::Imported> {
+            let t = text(&b)?;
+            Ok(
+                if ct.contains("geo+json") || ct.contains("application/json") {
+                    plants::import_geojson(t, &opts)?
+                } else if ct.contains("kml") {
+                    plants::import_kml(t, &opts)?
+                } else {
+                    plants::import_any(t, &opts)?
+                },
+            )
+        })
+        .await??;
     let name = q
         .name
         .or(imported.name.clone())
@@ -823,10 +935,10 @@ async fn edit_row(
     c: Caller,
     State(st): State<AppState>,
     Path((id, row_id)): Path<(i64, String)>,
-    b: Result<Bytes, BytesRejection>,
+    JsonBody(b): JsonBody,
 ) -> ApiResult<Json<Value>> {
     c.require(Role::Operator)?;
-    let e: RowEdit = parse(&body(b)?)?;
+    let e: RowEdit = parse(&b)?;
     let mut db = st.db()?;
     let latest = db.latest_plant_version(id)?;
     let mut content = latest.content.clone();
@@ -879,43 +991,148 @@ struct PlanRequest {
     params: PlanParams,
 }
 
-fn version_for(db: &Store, r: &PlanRequest) -> ApiResult<crate::store::PlantVersion> {
-    match (r.plant_version_id, r.plant_id) {
-        (Some(v), None) => Ok(db.plant_version(v)?),
-        (None, Some(p)) => Ok(db.latest_plant_version(p)?),
-        _ => Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "give exactly one of plant_version_id and plant_id",
-        )
-        .field("plant_version_id")),
-    }
+/// The plant version a plan request names, read from the store and parsed
+/// after letting go of it.
+async fn version_for(st: &AppState, r: &PlanRequest) -> ApiResult<crate::store::PlantVersion> {
+    let raw = {
+        let db = st.db()?;
+        match (r.plant_version_id, r.plant_id) {
+            (Some(v), None) => db.plant_version_raw(v)?,
+            (None, Some(p)) => db.latest_plant_version_raw(p)?,
+            _ => return Err(one_version()),
+        }
+    };
+    st.work
+        .cpu
+        .run(move || raw.parse().map_err(ApiError::from))
+        .await?
+}
+
+fn one_version() -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "give exactly one of plant_version_id and plant_id",
+    )
+    .field("plant_version_id")
+}
+
+/// A JSON body already serialised (built off the async workers).
+fn json_body(status: StatusCode, body: String) -> Response {
+    let mut resp = (status, body).into_response();
+    resp.headers_mut()
+        .insert(CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    resp
 }
 
 async fn preview_plan(
     c: Caller,
     State(st): State<AppState>,
-    b: Result<Bytes, BytesRejection>,
-) -> ApiResult<Json<Value>> {
+    JsonBody(b): JsonBody,
+) -> ApiResult<Response> {
     c.require(Role::Operator)?;
-    let r: PlanRequest = parse(&body(b)?)?;
-    let v = version_for(&*st.db()?, &r)?;
-    let plan = planner::plan(&v.content, &r.params, "preview")?;
-    Ok(Json(json!({"plant_version_id": v.id, "plan": plan})))
+    let r: PlanRequest = parse(&b)?;
+    let v = version_for(&st, &r).await?;
+    // Planning is linear in rows but a plant may have tens of thousands:
+    // off the async workers, bounded, and never holding the store.
+    let out = st
+        .work
+        .cpu
+        .run(move || -> ApiResult<String> {
+            let plan = planner::plan(&v.content, &r.params, "preview")?;
+            serde_json::to_string(&json!({"plant_version_id": v.id, "plan": plan}))
+                .map_err(ApiError::internal)
+        })
+        .await??;
+    Ok(json_body(StatusCode::OK, out))
 }
 
 async fn create_mission(
     c: Caller,
     State(st): State<AppState>,
-    b: Result<Bytes, BytesRejection>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+    JsonBody(b): JsonBody,
+) -> ApiResult<Response> {
     c.require(Role::Operator)?;
-    let r: PlanRequest = parse(&body(b)?)?;
-    let mut db = st.db()?;
-    let v = version_for(&db, &r)?;
-    let name = r.name.as_deref().unwrap_or("mission");
-    let id = store_planned_mission(&mut db, &v, &r.params, name, &c.user.name)?;
-    let m = db.mission(id)?;
-    Ok((StatusCode::CREATED, Json(json!(m))))
+    let r: PlanRequest = parse(&b)?;
+    let v = version_for(&st, &r).await?;
+    let name = r.name.clone().unwrap_or_else(|| "mission".into());
+    let author = c.user.name.clone();
+    let plan = {
+        let content = v.content.clone();
+        let params = r.params.clone();
+        st.work
+            .cpu
+            .run(move || planner::plan(&content, &params, "m"))
+            .await??
+    };
+    let planned = Planned {
+        plan: Arc::new(Mutex::new(plan)),
+        params: serde_json::to_string(&r.params).map_err(ApiError::internal)?,
+        plant_version_id: v.id,
+        name,
+        author,
+    };
+    // The plan names its missions after the store's id ("m<id>", what the
+    // agent sees): it is serialised with the id the store will most likely
+    // give, off the store, and stored under exactly that id; when another
+    // mission took it meanwhile, again with the next.
+    for _ in 0..8 {
+        let id = st.db()?.next_mission_id()?;
+        let p = planned.clone();
+        let created_at = crate::store::now();
+        let (plan_json, response) = st
+            .work
+            .cpu
+            .run(move || p.serialise(id, created_at))
+            .await??;
+        if st.db()?.insert_mission_at(
+            id,
+            &planned.name,
+            "planner",
+            Some(planned.plant_version_id),
+            Some(&planned.params),
+            &planned.author,
+            created_at,
+            &plan_json,
+        )? {
+            return Ok(json_body(StatusCode::CREATED, response));
+        }
+    }
+    Err(ApiError::new(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "missions are being created faster than this one could be stored: try again",
+    )
+    .retry_after(1))
+}
+
+/// A plan ready to store, waiting for its id.
+#[derive(Clone)]
+struct Planned {
+    plan: Arc<Mutex<planner::Plan>>,
+    params: String,
+    plant_version_id: i64,
+    name: String,
+    author: String,
+}
+
+impl Planned {
+    /// The stored plan's JSON and the whole mission as `GET
+    /// /api/missions/{id}` answers it, for mission `id`.
+    fn serialise(&self, id: i64, created_at: i64) -> ApiResult<(String, String)> {
+        let mut plan = self.plan.lock().unwrap_or_else(|p| p.into_inner());
+        plan.name_missions(&format!("m{id}"));
+        let plan_json = serde_json::to_string(&json!({"kind": "planned", "plan": &*plan}))
+            .map_err(ApiError::internal)?;
+        let head = |v: Value| v.to_string();
+        let response = format!(
+            "{{\"id\":{id},\"name\":{},\"source\":\"planner\",\"plant_version_id\":{},\
+             \"params\":{},\"plan\":{plan_json},\"created_by\":{},\"created_at\":{created_at}}}",
+            head(json!(self.name)),
+            self.plant_version_id,
+            self.params,
+            head(json!(self.author)),
+        );
+        Ok((plan_json, response))
+    }
 }
 
 /// Plans a mission on a plant version and stores it; its id. What
@@ -927,12 +1144,8 @@ pub fn store_planned_mission(
     name: &str,
     author: &str,
 ) -> ApiResult<i64> {
-    // Plan once to refuse an impossible plan before anything is written;
-    // then store it under the id the store gives ("m<id>", what the agent
-    // sees). The planner is deterministic: the second plan differs from
-    // the first only by that id.
-    let checked = planner::plan(&v.content, params, "m")?;
-    let json_params = serde_json::to_value(params).map_err(|e| ApiError::bad(e.to_string()))?;
+    let mut plan = planner::plan(&v.content, params, "m")?;
+    let json_params = serde_json::to_value(params).map_err(ApiError::internal)?;
     Ok(db.insert_mission_with(
         name,
         "planner",
@@ -940,7 +1153,7 @@ pub fn store_planned_mission(
         Some(&json_params),
         author,
         |id| {
-            let plan = planner::plan(&v.content, params, &format!("m{id}")).unwrap_or(checked);
+            plan.name_missions(&format!("m{id}"));
             json!({"kind": "planned", "plan": plan})
         },
     )?)
@@ -950,12 +1163,30 @@ async fn list_missions(_: Caller, State(st): State<AppState>) -> ApiResult<Json<
     Ok(Json(json!(st.db()?.list_missions()?)))
 }
 
+/// A stored mission, read from the store and parsed after letting go of it.
+async fn load_mission(st: &AppState, id: i64) -> ApiResult<crate::store::StoredMission> {
+    let raw = st.db()?.mission_raw(id)?;
+    st.work
+        .cpu
+        .run(move || raw.parse().map_err(ApiError::from))
+        .await?
+}
+
 async fn get_mission(
     _: Caller,
     State(st): State<AppState>,
     Path(id): Path<i64>,
-) -> ApiResult<Json<Value>> {
-    Ok(Json(json!(st.db()?.mission(id)?)))
+) -> ApiResult<Response> {
+    let raw = st.db()?.mission_raw(id)?;
+    let out = st
+        .work
+        .cpu
+        .run(move || {
+            let m = raw.parse()?;
+            serde_json::to_string(&m).map_err(crate::store::StoreError::from)
+        })
+        .await??;
+    Ok(json_body(StatusCode::OK, out))
 }
 
 #[derive(Deserialize)]
@@ -973,12 +1204,20 @@ async fn import_mission(
     c.require(Role::Operator)?;
     let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
     let b = body(b)?;
-    let (list, source) = interchange::import_any(text(&b)?)?;
+    let (list, source) = st
+        .work
+        .cpu
+        .run(move || -> ApiResult<_> { Ok(interchange::import_any(text(&b)?)?) })
+        .await??;
     let name = q.name.unwrap_or_else(|| "imported mission".into());
-    let mut db = st.db()?;
     let plan = json!({"kind": "imported", "items": list});
-    let id = db.insert_mission_with(&name, source, None, None, &c.user.name, |_| plan)?;
-    Ok((StatusCode::CREATED, Json(json!(db.mission(id)?))))
+    let id = st
+        .db()?
+        .insert_mission_with(&name, source, None, None, &c.user.name, |_| plan)?;
+    Ok((
+        StatusCode::CREATED,
+        Json(json!(load_mission(&st, id).await?)),
+    ))
 }
 
 #[derive(Deserialize)]
@@ -1010,18 +1249,8 @@ fn items_of(plan: &Value, sortie: usize) -> ApiResult<ItemList> {
             sorties[sortie - 1].get("items").cloned()
         }
     };
-    let v = v.ok_or_else(|| {
-        ApiError::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            "stored mission has no items",
-        )
-    })?;
-    serde_json::from_value(v).map_err(|e| {
-        ApiError::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("stored mission: {e}"),
-        )
-    })
+    let v = v.ok_or_else(|| ApiError::internal("stored mission has no items"))?;
+    serde_json::from_value(v).map_err(|e| ApiError::internal(format!("stored mission: {e}")))
 }
 
 async fn export_mission(
@@ -1031,39 +1260,46 @@ async fn export_mission(
     q: Result<Query<ExportQuery>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<Response> {
     let Query(q) = q.map_err(|e| ApiError::bad(e.body_text()))?;
-    let m = st.db()?.mission(id)?;
+    let m = load_mission(&st, id).await?;
     let sortie = q.sortie.unwrap_or(1);
-    let list = items_of(&m.plan, sortie)?;
     let stem = format!("mission-{id}-{sortie}");
-    let (ct, ext, body) = match format.as_str() {
-        "plan" => (
-            "application/json",
-            "plan",
-            serde_json::to_string_pretty(&interchange::to_qgc_plan(&list)).unwrap_or_default(),
-        ),
-        "waypoints" => (
-            "text/plain; charset=utf-8",
-            "waypoints",
-            interchange::to_wpl(&list),
-        ),
-        "kml" => (
-            "application/vnd.google-earth.kml+xml",
-            "kml",
-            interchange::to_kml(&m.name, &list),
-        ),
-        "geojson" => (
-            "application/geo+json",
-            "geojson",
-            interchange::to_geojson(&list).to_string(),
-        ),
-        other => {
-            return Err(ApiError::new(
-                StatusCode::NOT_FOUND,
-                format!("unknown export format {other:?}: plan, waypoints, kml or geojson"),
-            )
-            .field("format"))
-        }
-    };
+    let (ct, ext, body) = st
+        .work
+        .cpu
+        .run(move || -> ApiResult<(&'static str, &'static str, String)> {
+            let list = items_of(&m.plan, sortie)?;
+            Ok(match format.as_str() {
+                "plan" => (
+                    "application/json",
+                    "plan",
+                    serde_json::to_string_pretty(&interchange::to_qgc_plan(&list))
+                        .map_err(ApiError::internal)?,
+                ),
+                "waypoints" => (
+                    "text/plain; charset=utf-8",
+                    "waypoints",
+                    interchange::to_wpl(&list),
+                ),
+                "kml" => (
+                    "application/vnd.google-earth.kml+xml",
+                    "kml",
+                    interchange::to_kml(&m.name, &list),
+                ),
+                "geojson" => (
+                    "application/geo+json",
+                    "geojson",
+                    interchange::to_geojson(&list).to_string(),
+                ),
+                other => {
+                    return Err(ApiError::new(
+                        StatusCode::NOT_FOUND,
+                        format!("unknown export format {other:?}: plan, waypoints, kml or geojson"),
+                    )
+                    .field("format"))
+                }
+            })
+        })
+        .await??;
     let mut resp = body.into_response();
     let h = resp.headers_mut();
     h.insert(CONTENT_TYPE, HeaderValue::from_static(ct));
@@ -1208,7 +1444,8 @@ fn corrected_plant(
         .next()?
         .parse()
         .ok()?;
-    let m = db.mission(id).ok()?;
+    // Only its plant version: the plan itself is not parsed under the lock.
+    let m = db.mission_raw(id).ok()?;
     let v = db.plant_version(m.plant_version_id?).ok()?;
     Some((v.plant_id, apply_correction(&v.content, proposal)))
 }
@@ -1241,10 +1478,10 @@ async fn decide(
     c: Caller,
     State(st): State<AppState>,
     Path(id): Path<i64>,
-    b: Result<Bytes, BytesRejection>,
+    JsonBody(b): JsonBody,
 ) -> ApiResult<Json<Value>> {
     c.require(Role::Operator)?;
-    let d: DecisionBody = parse(&body(b)?)?;
+    let d: DecisionBody = parse(&b)?;
     if d.comment.len() > 2000 {
         return Err(ApiError::bad("comment is over 2000 characters").field("comment"));
     }
@@ -1252,12 +1489,8 @@ async fn decide(
         let mut db = st.db()?;
         let p = db.proposal(id)?;
         let proposal: rowpilot_core::protocol::Proposal =
-            serde_json::from_value(p.proposal.clone()).map_err(|e| {
-                ApiError::new(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    format!("stored proposal: {e}"),
-                )
-            })?;
+            serde_json::from_value(p.proposal.clone())
+                .map_err(|e| ApiError::internal(format!("stored proposal: {e}")))?;
         let corrected = if d.approved {
             corrected_plant(&db, &proposal)
         } else {
@@ -1320,13 +1553,13 @@ async fn send_mission(
     c: Caller,
     State(st): State<AppState>,
     Path(id): Path<String>,
-    b: Result<Bytes, BytesRejection>,
+    JsonBody(b): JsonBody,
 ) -> ApiResult<Json<Value>> {
     c.require(Role::Operator)?;
-    let r: SendMission = parse(&body(b)?)?;
+    let r: SendMission = parse(&b)?;
     let vehicle = vehicle_id(&id)?;
     let bridge = bridge_of(&st)?;
-    let m = st.db()?.mission(r.mission_id)?;
+    let m = load_mission(&st, r.mission_id).await?;
     if m.source != "planner" {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -1355,13 +1588,8 @@ async fn send_mission(
             )
             .field("sortie")
         })?;
-    let mission: rowpilot_core::Mission =
-        serde_json::from_value(s["mission"].clone()).map_err(|e| {
-            ApiError::new(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("stored mission: {e}"),
-            )
-        })?;
+    let mission: rowpilot_core::Mission = serde_json::from_value(s["mission"].clone())
+        .map_err(|e| ApiError::internal(format!("stored mission: {e}")))?;
     let mission_name = mission.id.clone();
     let flight = bridge
         .send_mission(&vehicle, mission, r.mission_id)
@@ -1382,10 +1610,10 @@ async fn send_command(
     c: Caller,
     State(st): State<AppState>,
     Path(id): Path<String>,
-    b: Result<Bytes, BytesRejection>,
+    JsonBody(b): JsonBody,
 ) -> ApiResult<Json<Value>> {
     c.require(Role::Operator)?;
-    let r: SendCommand = parse(&body(b)?)?;
+    let r: SendCommand = parse(&b)?;
     let vehicle = vehicle_id(&id)?;
     let cid = bridge_of(&st)?
         .send_command(&vehicle, r.command)
@@ -1398,24 +1626,79 @@ async fn live_stats(_: Caller, State(st): State<AppState>) -> Json<crate::live::
     Json(st.hub.stats())
 }
 
+/// Largest message a browser may send on the WebSocket (it sends none
+/// that the server reads; this bounds what a hostile one can make it hold).
+pub const WS_MAX_MESSAGE: usize = 64 * 1024;
+/// How often an open WebSocket checks that its token is still valid (it
+/// closes at once on logout, and within this after the token expires).
+pub const WS_TOKEN_CHECK: std::time::Duration = std::time::Duration::from_secs(30);
+
 async fn ws(
-    _: Caller,
+    c: Caller,
     State(st): State<AppState>,
     up: axum::extract::ws::WebSocketUpgrade,
 ) -> Response {
     let sub = st.hub.subscribe();
-    let hub = st.hub.clone();
-    up.on_upgrade(move |socket| pump(socket, sub, hub))
+    let session = Session {
+        st: st.clone(),
+        digest: c.token_digest,
+        logged_out: st.logged_out.subscribe(),
+    };
+    up.max_message_size(WS_MAX_MESSAGE)
+        .max_frame_size(WS_MAX_MESSAGE)
+        .on_upgrade(move |socket| pump(socket, sub, session))
 }
 
-/// One browser's socket: JSON first (never dropped), then the newest frame.
+/// What a socket needs to know when its login ends.
+struct Session {
+    st: AppState,
+    digest: String,
+    logged_out: tokio::sync::broadcast::Receiver<String>,
+}
+
+impl Session {
+    /// Completes when the socket's token is logged out or has expired.
+    async fn ended(&mut self) {
+        let mut check = tokio::time::interval(WS_TOKEN_CHECK);
+        check.tick().await;
+        loop {
+            tokio::select! {
+                m = self.logged_out.recv() => match m {
+                    Ok(d) if d == self.digest => return,
+                    Ok(_) => {}
+                    // Missed some: look the token up instead.
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {
+                        if !self.valid() { return; }
+                    }
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => return,
+                },
+                _ = check.tick() => if !self.valid() { return },
+            }
+        }
+    }
+
+    fn valid(&self) -> bool {
+        self.st
+            .db()
+            .ok()
+            .and_then(|db| db.user_by_token(&self.digest).ok())
+            .flatten()
+            .is_some()
+    }
+}
+
+/// One browser's socket: JSON first (never dropped), then the newest frame;
+/// closed when its login ends.
 async fn pump(
     mut socket: axum::extract::ws::WebSocket,
     mut sub: crate::live::Subscription,
-    hub: crate::live::Hub,
+    mut session: Session,
 ) {
     use crate::live::Sent;
-    use axum::extract::ws::Message;
+    use axum::extract::ws::{CloseFrame, Message};
+    let hub = session.st.hub.clone();
+    let ended = session.ended();
+    tokio::pin!(ended);
     loop {
         tokio::select! {
             biased;
@@ -1445,6 +1728,16 @@ async fn pump(
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
                 Some(Ok(_)) => {}
             },
+            _ = &mut ended => {
+                let _ = socket
+                    .send(Message::Close(Some(CloseFrame {
+                        // 4001: the application's "logged out".
+                        code: 4001,
+                        reason: "the session ended: log in again".into(),
+                    })))
+                    .await;
+                break;
+            }
         }
     }
 }

@@ -58,6 +58,18 @@ pub fn hash_password(password: &str) -> String {
         .to_string()
 }
 
+/// A real argon2id hash of a random password, made once: what a login for
+/// an unknown user is checked against, so that it costs the same time as
+/// one for a known user (a hash without its hash part fails at once, and
+/// the difference tells which names exist).
+pub fn dummy_hash() -> &'static str {
+    static DUMMY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    DUMMY.get_or_init(|| hash_password(&new_token()))
+}
+
+/// Longest password accepted at login, bytes (argon2 reads all of it).
+pub const MAX_PASSWORD_BYTES: usize = 1024;
+
 /// Whether `password` matches the PHC string `hash` (false on a malformed
 /// hash, never a panic).
 pub fn verify_password(hash: &str, password: &str) -> bool {
@@ -121,5 +133,8 @@ mod tests {
         assert!(Role::Viewer < Role::Operator && Role::Operator < Role::Admin);
         assert!(check_new_user("a b", "12345678").is_err());
         assert!(check_new_user("ab", "short").is_err());
+        // The dummy is a complete hash: checking against it does the work.
+        assert!(PasswordHash::new(dummy_hash()).unwrap().hash.is_some());
+        assert!(!verify_password(dummy_hash(), "anything"));
     }
 }

@@ -207,6 +207,12 @@ pub fn from_qgc_plan(text: &str) -> Result<ItemList, InterchangeError> {
             complex.join(", ")
         )));
     }
+    if items.len() > MAX_ITEMS {
+        return Err(fmt_err(format!(
+            "the mission has {} items, more than MAVLink's {MAX_ITEMS}",
+            items.len()
+        )));
+    }
     let mut out = Vec::with_capacity(items.len());
     for (index, it) in items.iter().enumerate() {
         let bad = |what: String| InterchangeError::Item { index, what };
@@ -239,7 +245,7 @@ pub fn from_qgc_plan(text: &str) -> Result<ItemList, InterchangeError> {
                 other => return Err(bad(format!("params[{k}] is {other}, not a number"))),
             };
         }
-        check_position(&p).map_err(bad)?;
+        check_params(&p).map_err(bad)?;
         out.push(MissionItem {
             command,
             frame,
@@ -256,7 +262,7 @@ pub fn from_qgc_plan(text: &str) -> Result<ItemList, InterchangeError> {
         .filter(|h| h.len() == 3)
         .and_then(|h| Some([h[0].as_f64()?, h[1].as_f64()?, h[2].as_f64().unwrap_or(0.0)]))
         .ok_or_else(|| fmt_err("mission has no plannedHomePosition [lat, lon, alt]"))?;
-    check_position(&[
+    check_params(&[
         None,
         None,
         None,
@@ -269,12 +275,32 @@ pub fn from_qgc_plan(text: &str) -> Result<ItemList, InterchangeError> {
     Ok(ItemList {
         home,
         items: out,
-        cruise_speed_m_s: m.get("cruiseSpeed").and_then(Value::as_f64),
-        hover_speed_m_s: m.get("hoverSpeed").and_then(Value::as_f64),
+        cruise_speed_m_s: speed(m, "cruiseSpeed")?,
+        hover_speed_m_s: speed(m, "hoverSpeed")?,
     })
 }
 
-fn check_position(p: &[Option<f64>; 7]) -> Result<(), String> {
+/// Most items in a mission (MAVLink numbers them with a u16).
+pub const MAX_ITEMS: usize = u16::MAX as usize;
+/// Altitudes an item may give, metres (relative or above sea level).
+pub const ITEM_ALT_RANGE_M: std::ops::RangeInclusive<f64> = -1000.0..=10_000.0;
+
+/// The checks on an item's parameters: finite (`None` is MAVLink's NaN)
+/// and within what MAVLink carries (32-bit floats); a position in range.
+/// An infinite number would be stored as JSON `null` and break every
+/// export of the mission.
+fn check_params(p: &[Option<f64>; 7]) -> Result<(), String> {
+    for (k, v) in p.iter().enumerate() {
+        if let Some(v) = *v {
+            if !(v.is_finite() && v.abs() <= f32::MAX as f64) {
+                return Err(format!(
+                    "param{} {} is not a finite 32-bit number (MAVLink's)",
+                    k + 1,
+                    crate::plants::short(v)
+                ));
+            }
+        }
+    }
     if let Some(lat) = p[4] {
         if !(-90.0..=90.0).contains(&lat) {
             return Err(format!("latitude {lat} is out of range [-90, 90]"));
@@ -285,7 +311,30 @@ fn check_position(p: &[Option<f64>; 7]) -> Result<(), String> {
             return Err(format!("longitude {lon} is out of range [-180, 180]"));
         }
     }
+    if let Some(alt) = p[6] {
+        if !ITEM_ALT_RANGE_M.contains(&alt) {
+            return Err(format!(
+                "altitude {} m is out of range [{}, {}]",
+                crate::plants::short(alt),
+                ITEM_ALT_RANGE_M.start(),
+                ITEM_ALT_RANGE_M.end()
+            ));
+        }
+    }
     Ok(())
+}
+
+/// A cruise or hover speed of a `.plan`: absent, or in (0, 100] m/s.
+fn speed(m: &Value, key: &str) -> Result<Option<f64>, InterchangeError> {
+    match m.get(key) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => match v.as_f64() {
+            Some(s) if s > 0.0 && s <= 100.0 => Ok(Some(s)),
+            _ => Err(fmt_err(format!(
+                "mission.{key} {v} is not a speed in (0, 100] m/s"
+            ))),
+        },
+    }
 }
 
 /// `QGC WPL 110` text: line 0 is the home position (as QGC writes it),
@@ -361,7 +410,7 @@ pub fn from_wpl(text: &str) -> Result<ItemList, InterchangeError> {
                 .map_err(|_| bad(format!("param{} {s:?} is not a number", k + 1)))?;
             *slot = (!v.is_nan()).then_some(v);
         }
-        check_position(&p).map_err(bad)?;
+        check_params(&p).map_err(bad)?;
         let auto_continue = int(11, "autocontinue")? != 0;
         if index as usize != items.len() + usize::from(home.is_some()) {
             return Err(bad(format!("index {index} is out of sequence")));
@@ -373,6 +422,9 @@ pub fn from_wpl(text: &str) -> Result<ItemList, InterchangeError> {
                 p[6].unwrap_or(0.0),
             ]);
             continue;
+        }
+        if items.len() >= MAX_ITEMS {
+            return Err(bad(format!("more than MAVLink's {MAX_ITEMS} items")));
         }
         items.push(MissionItem {
             command: command as u16,

@@ -11,11 +11,15 @@
 pub mod api;
 pub mod auth;
 pub mod bridge;
+pub mod guard;
 pub mod interchange;
 pub mod live;
 pub mod planner;
 pub mod plants;
+pub mod serve;
 pub mod store;
+pub mod throttle;
+pub mod work;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -34,6 +38,35 @@ pub struct Config {
     /// The Zenoh session to the agents; `None`: no bridge (the API still
     /// plans, stores and decides, but cannot send).
     pub zenoh: Option<rowpilot_bus::BusConfig>,
+}
+
+/// Bounds on what clients may make the server do: connections, time,
+/// concurrent password checks. The defaults suit a ground station on a
+/// field laptop; tests lower them to reach them quickly.
+#[derive(Debug, Clone)]
+pub struct Limits {
+    /// Concurrent password checks (argon2id takes 19 MiB each).
+    pub password_checks: usize,
+    pub login: throttle::LoginLimits,
+    pub connections: serve::ConnLimits,
+    /// Longest a request may take, body included (a client dribbling its
+    /// body holds a connection no longer than this).
+    pub request_timeout: std::time::Duration,
+    /// Origins besides the server's own that may send changes (a UI
+    /// served from another address), as browsers write them.
+    pub allowed_origins: Vec<String>,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            password_checks: 2,
+            login: throttle::LoginLimits::default(),
+            connections: serve::ConnLimits::default(),
+            request_timeout: std::time::Duration::from_secs(60),
+            allowed_origins: Vec::new(),
+        }
+    }
 }
 
 /// The default database file: `<data dir>/rowpilot/gcs.db`
@@ -111,9 +144,19 @@ pub struct Running {
     pub task: tokio::task::JoinHandle<std::io::Result<()>>,
 }
 
-/// Binds and starts serving in the background (port 0 picks a free one).
+/// Binds and starts serving in the background (port 0 picks a free one),
+/// with the default [`Limits`].
 pub async fn start(config: Config) -> anyhow::Result<Running> {
+    start_with(config, Limits::default()).await
+}
+
+/// [`start`] with other limits.
+pub async fn start_with(config: Config, limits: Limits) -> anyhow::Result<Running> {
     let store = open_store(&config.db)?;
+    // Made before the first login, so that it costs that login no time.
+    tokio::task::spawn_blocking(|| auth::dummy_hash().len())
+        .await
+        .context("making the dummy password hash")?;
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .with_context(|| format!("binding {}", config.listen))?;
@@ -128,20 +171,46 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         ),
         None => None,
     };
-    let app = app(&config, api::AppState { store, hub, bridge });
+    let app = app(
+        &config,
+        api::AppState {
+            store,
+            hub,
+            bridge,
+            work: work::Pools::new(limits.password_checks),
+            throttle: Arc::new(throttle::Throttle::new(limits.login.clone())),
+            logged_out: tokio::sync::broadcast::channel(256).0,
+            guard: guard::Guard {
+                request_timeout: limits.request_timeout,
+                allowed_origins: limits.allowed_origins.clone().into(),
+            },
+        },
+    );
     let task = tokio::spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async {
-                let _ = tokio::signal::ctrl_c().await;
-            })
-            .await
+        serve::serve(listener, app, limits.connections, async {
+            let _ = tokio::signal::ctrl_c().await;
+        })
+        .await
     });
     Ok(Running { addr, task })
 }
 
 /// Runs the server until Ctrl-C.
 pub async fn run(config: Config) -> anyhow::Result<()> {
-    let r = start(config).await?;
+    run_with(config, Limits::default()).await
+}
+
+/// [`run`] with other limits.
+pub async fn run_with(config: Config, limits: Limits) -> anyhow::Result<()> {
+    if let Some(z) = &config.zenoh {
+        // The agents' side is not authenticated yet: say so plainly.
+        eprintln!(
+            "rowpilot-gcs: Zenoh is open (no authentication): any peer that reaches {:?} or \
+             {:?} can publish as any vehicle; keep it on loopback or a trusted network",
+            z.listen, z.connect
+        );
+    }
+    let r = start_with(config, limits).await?;
     eprintln!("rowpilot-gcs: listening on http://{}", r.addr);
     r.task.await.context("server task")?.context("serving")?;
     Ok(())

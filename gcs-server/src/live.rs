@@ -10,6 +10,7 @@
 //! one-slot "latest" cell: a client that has not sent the previous frame
 //! yet gets only the newest, so slow clients drop frames, never JSON.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -32,6 +33,7 @@ pub struct Stamped<T> {
 }
 
 struct Client {
+    id: u64,
     json: mpsc::Sender<Stamped<Utf8Bytes>>,
     frame: watch::Sender<Option<Stamped<Bytes>>>,
 }
@@ -62,12 +64,22 @@ impl Default for Delays {
 pub struct Hub {
     clients: Arc<Mutex<Vec<Client>>>,
     delays: Arc<Mutex<Delays>>,
+    next_id: Arc<AtomicU64>,
 }
 
-/// One client's receiving ends.
+/// One client's receiving ends; dropping it (the socket closed) removes
+/// the client from the hub at once, whether or not anything is published.
 pub struct Subscription {
     pub json: mpsc::Receiver<Stamped<Utf8Bytes>>,
     pub frame: watch::Receiver<Option<Stamped<Bytes>>>,
+    hub: Hub,
+    id: u64,
+}
+
+impl Drop for Subscription {
+    fn drop(&mut self) {
+        lock(&self.hub.clients).retain(|c| c.id != self.id);
+    }
 }
 
 /// Which queue a sent message came from.
@@ -117,13 +129,17 @@ impl Hub {
     pub fn subscribe(&self) -> Subscription {
         let (jt, jr) = mpsc::channel(JSON_QUEUE);
         let (ft, fr) = watch::channel(None);
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         lock(&self.clients).push(Client {
+            id,
             json: jt,
             frame: ft,
         });
         Subscription {
             json: jr,
             frame: fr,
+            hub: self.clone(),
+            id,
         }
     }
 
@@ -253,6 +269,11 @@ mod tests {
         assert_eq!(hub.clients(), 1);
         assert_eq!(ok.json.recv().await.unwrap().body.as_str(), "one too many");
         drop(stuck);
+        // A client whose socket closed is gone without anything published.
+        let gone = hub.subscribe();
+        assert_eq!(hub.clients(), 2);
+        drop(gone);
+        assert_eq!(hub.clients(), 1);
         assert_eq!(frame_message(b"{}", b"JPG"), b"\0\0\0\x02{}JPG");
     }
 

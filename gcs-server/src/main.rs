@@ -41,6 +41,17 @@ enum Cmd {
         /// No Zenoh session: plan, store and decide only.
         #[arg(long, conflicts_with_all = ["zenoh_connect", "zenoh_listen", "zenoh_client"])]
         no_zenoh: bool,
+        /// An origin besides the server's own allowed to send changes (a UI
+        /// served elsewhere), as browsers write it: https://ui.example.org.
+        /// Repeatable.
+        #[arg(long)]
+        allow_origin: Vec<String>,
+        /// Most open HTTP connections (kept below the open-file limit).
+        #[arg(long, default_value_t = 512)]
+        max_connections: usize,
+        /// Most open HTTP connections from one client address.
+        #[arg(long, default_value_t = 128)]
+        max_connections_per_client: usize,
     },
     /// Manage users.
     User {
@@ -79,7 +90,24 @@ fn main() -> anyhow::Result<()> {
             zenoh_listen,
             zenoh_client,
             no_zenoh,
+            allow_origin,
+            max_connections,
+            max_connections_per_client,
         } => {
+            for o in &allow_origin {
+                if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
+                    bail!("--allow-origin {o:?}: expected scheme://host[:port], as a browser sends it");
+                }
+            }
+            let limits = rowpilot_gcs::Limits {
+                allowed_origins: allow_origin,
+                connections: rowpilot_gcs::serve::ConnLimits {
+                    max_connections,
+                    per_client: max_connections_per_client,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
             let zenoh = (!no_zenoh).then(|| {
                 let mut z = rowpilot_bus::BusConfig::default();
                 if !zenoh_connect.is_empty() {
@@ -107,7 +135,7 @@ fn main() -> anyhow::Result<()> {
                 .enable_all()
                 .build()
                 .context("starting the async runtime")?
-                .block_on(rowpilot_gcs::run(config))
+                .block_on(rowpilot_gcs::run_with(config, limits))
         }
         Cmd::User {
             cmd:

@@ -195,6 +195,10 @@ fn default_descent() -> f64 {
 fn default_turn() -> f64 {
     4.0
 }
+/// Highest altitude above home of any item of a mission, metres (the
+/// open category's 120 m).
+pub const MAX_ALTITUDE_M: f64 = 120.0;
+
 /// Row speed when none is given, m/s: what the vision loop follows well.
 pub const DEFAULT_SPEED_M_S: f64 = 3.0;
 
@@ -287,11 +291,12 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
             ))
         }
     };
-    if height > 120.0 {
+    if height > MAX_ALTITUDE_M {
         return Err(param(
             "height_m",
             format!(
-                "{height:.1} m above the panels is over the 120 m limit of open-category flight"
+                "{height:.1} m above the panels is over the {MAX_ALTITUDE_M} m limit of \
+                 open-category flight"
             ),
         ));
     }
@@ -388,14 +393,31 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
 
     let home = p.home.unwrap_or(plant.origin);
     home.validate().map_err(|e| param("home", e.to_string()))?;
+    if !crate::plants::ALT_RANGE_M.contains(&home.alt_m) {
+        return Err(param(
+            "home",
+            format!("altitude {} m is outside [-600, 9000] m", home.alt_m),
+        ));
+    }
     let frame = LocalFrame::new(plant.origin).map_err(|e| param("origin", e.to_string()))?;
     let h_ned = frame.to_ned(&home);
     let home_ne = [h_ned[0], h_ned[1]];
+    let away = home_ne[0].hypot(home_ne[1]);
+    if away > crate::plants::MAX_PLANT_RADIUS_M {
+        return Err(param(
+            "home",
+            format!(
+                "home is {:.1} km from the plant: take off within {} km",
+                away / 1000.0,
+                crate::plants::MAX_PLANT_RADIUS_M / 1000.0
+            ),
+        ));
+    }
 
-    let template = Mission {
+    let mut template = Mission {
         id: mission_id.to_string(),
         origin: plant.origin,
-        rows: rows.clone(),
+        rows,
         height_m: height,
         speed_m_s: speed,
         run_in_m: p.run_in_m,
@@ -407,6 +429,40 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         .validate()
         .map_err(|e| param(&field_of(&e), e.to_string()))?;
     let transit = template.transit_height();
+    // The mission's real altitudes, not only the height it reports: every
+    // item (take-off, transit, each row's line) within the limit.
+    if transit > MAX_ALTITUDE_M {
+        return Err(param(
+            if p.transit_height_m.is_some() {
+                "transit_height_m"
+            } else {
+                "height_m"
+            },
+            format!(
+                "the transit height {transit:.1} m above home is over the {MAX_ALTITUDE_M} m \
+                 limit of open-category flight"
+            ),
+        ));
+    }
+    if let Some(r) = template
+        .rows
+        .iter()
+        .find(|r| height + r.row.panel_height_m > MAX_ALTITUDE_M)
+    {
+        return Err(param(
+            "height_m",
+            format!(
+                "row {} would be flown {:.1} m above home ({height:.1} m above its {} m panels): \
+                 over the {MAX_ALTITUDE_M} m limit of open-category flight",
+                r.row.id,
+                height + r.row.panel_height_m,
+                r.row.panel_height_m
+            ),
+        ));
+    }
+    // Each sortie gets its own rows; the template keeps none, so that
+    // filling many sorties does not copy the whole plant into each.
+    let rows = std::mem::take(&mut template.rows);
     let ctx = Ctx {
         p,
         speed,
@@ -415,7 +471,9 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         home_ne,
     };
 
-    // Sorties: greedy on the battery budget, in flight order.
+    // Sorties: greedy on the battery budget, in flight order; the cost of
+    // a sortie is extended row by row (linear in rows, however many
+    // sorties).
     let budget = match &p.battery {
         Some(b) => {
             if !(b.flight_time_s.is_finite() && b.flight_time_s > 0.0) {
@@ -428,29 +486,34 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         }
         None => None,
     };
+    let too_long = |r: &MissionRow, t: f64| {
+        PlanError::Impossible(format!(
+            "row {} alone needs {t:.0} s of flight, more than the battery budget of {:.0} s \
+             (flight time less reserve)",
+            r.row.id,
+            budget.unwrap_or(0.0)
+        ))
+    };
     let mut groups: Vec<Vec<MissionRow>> = Vec::new();
     let mut current: Vec<MissionRow> = Vec::new();
+    let mut cost: Option<Partial> = None;
     for r in rows {
-        let mut trial = current.clone();
-        trial.push(r.clone());
-        let fits = match budget {
-            Some(b) => ctx.stats(&trial, EndAction::Rtl).1 <= b,
-            None => true,
+        let next = match &cost {
+            Some(c) => ctx.extend(c, &r),
+            None => ctx.begin(&r),
         };
-        if fits {
-            current = trial;
+        let fits = |c: &Partial| budget.is_none_or(|b| ctx.close(c, EndAction::Rtl).1 <= b);
+        if fits(&next) {
+            current.push(r);
+            cost = Some(next);
             continue;
         }
-        if current.is_empty() {
-            let t = ctx.stats(&trial, EndAction::Rtl).1;
-            return Err(PlanError::Impossible(format!(
-                "row {} alone needs {t:.0} s of flight, more than the battery budget of {:.0} s \
-                 (flight time less reserve)",
-                r.row.id,
-                budget.unwrap_or(0.0)
-            )));
+        let alone = ctx.begin(&r);
+        if current.is_empty() || !fits(&alone) {
+            return Err(too_long(&r, ctx.close(&alone, EndAction::Rtl).1));
         }
         groups.push(std::mem::replace(&mut current, vec![r]));
+        cost = Some(alone);
     }
     groups.push(current);
 
@@ -461,21 +524,18 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         // Only the last sortie may end elsewhere than home.
         let end = if last { p.end_action } else { EndAction::Rtl };
         let (length_m, flight_time_s) = ctx.stats(&group, end);
+        let items = ctx.items(&frame, home, &group, end);
+        let row_ids = group.iter().map(|r| r.row.id.clone()).collect();
         let mission = Mission {
-            id: if n == 1 {
-                mission_id.to_string()
-            } else {
-                format!("{mission_id}-s{}", k + 1)
-            },
-            rows: group.clone(),
+            id: sortie_id(mission_id, k, n),
+            rows: group,
             end_action: end,
             ..template.clone()
         };
-        let items = ctx.items(&frame, home, &group, end);
         sorties.push(Sortie {
             stats: SortieStats {
-                rows: group.len(),
-                row_ids: group.iter().map(|r| r.row.id.clone()).collect(),
+                rows: mission.rows.len(),
+                row_ids,
                 length_m,
                 flight_time_s,
             },
@@ -504,10 +564,40 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
     })
 }
 
+/// The id of sortie `k` (0-based) of `n`: the mission's own id when it is
+/// the only one, else `{id}-s1`, `-s2`, ...
+fn sortie_id(mission_id: &str, k: usize, n: usize) -> String {
+    if n == 1 {
+        mission_id.to_string()
+    } else {
+        format!("{mission_id}-s{}", k + 1)
+    }
+}
+
+impl Plan {
+    /// Names the plan's missions after `mission_id` (the store's id is
+    /// known only once the plan is stored; nothing else depends on it).
+    pub fn name_missions(&mut self, mission_id: &str) {
+        let n = self.sorties.len();
+        for (k, s) in self.sorties.iter_mut().enumerate() {
+            s.mission.id = sortie_id(mission_id, k, n);
+        }
+    }
+}
+
 /// `mission.speed_m_s: ...` -> `speed_m_s`.
 fn field_of(e: &rowpilot_core::MissionError) -> String {
     let rowpilot_core::MissionError::Field { field, .. } = e;
     field.clone()
+}
+
+/// A sortie's cost so far: horizontal length and time up to the end of
+/// its last row's run-out, where that is, and the row's height.
+struct Partial {
+    len: f64,
+    t: f64,
+    exit: [f64; 2],
+    alt: f64,
 }
 
 struct Ctx<'a> {
@@ -545,35 +635,57 @@ impl Ctx<'_> {
 
     /// (horizontal length m, flight time s) of a sortie over `rows`.
     fn stats(&self, rows: &[MissionRow], end: EndAction) -> (f64, f64) {
+        let first = self.begin(&rows[0]);
+        let all = rows[1..].iter().fold(first, |c, r| self.extend(&c, r));
+        self.close(&all, end)
+    }
+
+    /// The cost of a sortie whose first row is `first`: take-off, transit
+    /// to its run-in, descent, the row.
+    fn begin(&self, first: &MissionRow) -> Partial {
         let p = self.p;
-        let (first, last) = (&rows[0], &rows[rows.len() - 1]);
         let (a0, _) = self.ends(first);
-        let mut len = dist(self.home_ne, a0);
-        let mut t = self.transit / p.climb_rate_m_s
+        let len = dist(self.home_ne, a0);
+        let t = self.transit / p.climb_rate_m_s
             + len / p.transit_speed_m_s
             + (self.transit - self.row_alt(first)).abs() / p.descent_rate_m_s;
-        for (i, r) in rows.iter().enumerate() {
-            let (a, b) = self.ends(r);
-            let l = dist(a, b);
-            len += l;
-            t += l / self.speed;
-            if let Some(next) = rows.get(i + 1) {
-                let hop = dist(b, self.ends(next).0);
-                len += hop;
-                t += hop / self.speed + p.turn_time_s;
-            }
+        self.with_row(len, t, first)
+    }
+
+    /// `c` followed by the hop and turn to row `r`, and `r`.
+    fn extend(&self, c: &Partial, r: &MissionRow) -> Partial {
+        let hop = dist(c.exit, self.ends(r).0);
+        self.with_row(
+            c.len + hop,
+            c.t + (hop / self.speed + self.p.turn_time_s),
+            r,
+        )
+    }
+
+    fn with_row(&self, len: f64, t: f64, r: &MissionRow) -> Partial {
+        let (a, b) = self.ends(r);
+        let l = dist(a, b);
+        Partial {
+            len: len + l,
+            t: t + l / self.speed,
+            exit: b,
+            alt: self.row_alt(r),
         }
-        let (_, b_last) = self.ends(last);
-        let alt = self.row_alt(last);
+    }
+
+    /// (length, time) of the sortie `c` ended by `end`.
+    fn close(&self, c: &Partial, end: EndAction) -> (f64, f64) {
+        let p = self.p;
+        let (mut len, mut t) = (c.len, c.t);
         match end {
             EndAction::Rtl => {
-                let back = dist(b_last, self.home_ne);
+                let back = dist(c.exit, self.home_ne);
                 len += back;
-                t += (self.transit - alt).max(0.0) / p.climb_rate_m_s
+                t += (self.transit - c.alt).max(0.0) / p.climb_rate_m_s
                     + back / p.transit_speed_m_s
-                    + self.transit.max(alt) / p.descent_rate_m_s;
+                    + self.transit.max(c.alt) / p.descent_rate_m_s;
             }
-            EndAction::Land => t += alt / p.descent_rate_m_s,
+            EndAction::Land => t += c.alt / p.descent_rate_m_s,
         }
         (len, t)
     }
@@ -661,26 +773,29 @@ fn order_rows(plant: &PlantContent, p: &PlanParams) -> Result<Vec<MissionRow>, P
             if rows.is_empty() {
                 return Err(param("order.rows", "must name at least one row"));
             }
-            let mut out: Vec<MissionRow> = Vec::new();
+            let by_id: std::collections::HashMap<&str, &Row> =
+                plant.rows.iter().map(|r| (r.id.as_str(), r)).collect();
+            let mut listed = std::collections::HashSet::with_capacity(rows.len());
+            let mut out: Vec<MissionRow> = Vec::with_capacity(rows.len());
             for (i, r) in rows.iter().enumerate() {
                 let (id, reverse) = match r {
                     RowRef::Id(id) => (id, false),
                     RowRef::Directed { id, reverse } => (id, *reverse),
                 };
-                let row = plant.rows.iter().find(|x| &x.id == id).ok_or_else(|| {
+                let row = by_id.get(id.as_str()).ok_or_else(|| {
                     param(
                         &format!("order.rows[{i}]"),
                         format!("no row {id:?} in this plant version"),
                     )
                 })?;
-                if out.iter().any(|m| &m.row.id == id) {
+                if !listed.insert(id.as_str()) {
                     return Err(param(
                         &format!("order.rows[{i}]"),
                         format!("row {id:?} is listed twice"),
                     ));
                 }
                 out.push(MissionRow {
-                    row: row.clone(),
+                    row: (*row).clone(),
                     reverse,
                 });
             }

@@ -72,6 +72,27 @@ enum RawGeometry {
 /// between its ends: rows are straight, a bent line is a mistake.
 const MAX_BEND_M: f64 = 0.5;
 
+/// Deepest element nesting read from a KML file. Google Earth writes some
+/// ten levels (kml, Document, Folders, Placemark, Polygon, ...); the XML
+/// parser recurses once per level, so a file nested thousands deep would
+/// overflow its stack and end the process.
+pub const MAX_XML_DEPTH: usize = 100;
+/// Most corners of a row footprint: a PV row's outline has a handful; the
+/// self-intersection check is quadratic in them.
+pub const MAX_POLYGON_CORNERS: usize = 1000;
+/// Most rows in one plant version.
+pub const MAX_ROWS: usize = 50_000;
+/// Highest panel surface above the ground, metres (trackers and
+/// agrivoltaic plants stand a few metres high; roofs are not flown).
+pub const MAX_PANEL_HEIGHT_M: f64 = 30.0;
+/// Farthest a row end may lie from the plant's reference point, metres.
+pub const MAX_PLANT_RADIUS_M: f64 = 20_000.0;
+/// The reference point's altitude range, metres (the Dead Sea shore to the
+/// highest plateaus, with the geoid's undulation).
+pub const ALT_RANGE_M: std::ops::RangeInclusive<f64> = -600.0..=9000.0;
+/// Longest row id, characters.
+pub const MAX_ROW_ID: usize = 100;
+
 /// Reads GeoJSON or KML, told apart by its first non-blank character.
 pub fn import_any(text: &str, opts: &ImportOptions) -> Result<Imported, ImportError> {
     match text.trim_start().chars().next() {
@@ -215,6 +236,7 @@ fn check_lon_lat(lon: f64, lat: f64) -> Result<(), String> {
 /// Folder) with a LineString or a Polygon; `ExtendedData/Data` named
 /// `width_m` or `panel_height_m` give those values.
 pub fn import_kml(text: &str, opts: &ImportOptions) -> Result<Imported, ImportError> {
+    check_nesting(text)?;
     let doc = roxmltree::Document::parse(text).map_err(|e| ImportError::Xml(e.to_string()))?;
     if doc.root_element().tag_name().name() != "kml" {
         return Err(ImportError::Format(format!(
@@ -297,6 +319,38 @@ pub fn import_kml(text: &str, opts: &ImportOptions) -> Result<Imported, ImportEr
         content,
         warnings,
     })
+}
+
+/// Refuses XML nested deeper than [`MAX_XML_DEPTH`] before the (recursive)
+/// tree parser sees it; quick-xml reads events in a loop, so any depth is
+/// safe to measure.
+fn check_nesting(text: &str) -> Result<(), ImportError> {
+    use quick_xml::events::Event;
+    let mut reader = quick_xml::Reader::from_str(text);
+    let mut depth = 0usize;
+    loop {
+        match reader.read_event() {
+            Ok(Event::Start(_)) => {
+                depth += 1;
+                if depth > MAX_XML_DEPTH {
+                    return Err(ImportError::Xml(format!(
+                        "elements are nested more than {MAX_XML_DEPTH} deep (at byte {}): \
+                         not a plant's KML",
+                        reader.buffer_position()
+                    )));
+                }
+            }
+            Ok(Event::End(_)) => depth = depth.saturating_sub(1),
+            Ok(Event::Eof) => return Ok(()),
+            Ok(_) => {}
+            Err(e) => {
+                return Err(ImportError::Xml(format!(
+                    "{e} (at byte {})",
+                    reader.error_position()
+                )))
+            }
+        }
+    }
 }
 
 fn child<'a, 'i>(n: roxmltree::Node<'a, 'i>, name: &str) -> Option<roxmltree::Node<'a, 'i>> {
@@ -388,6 +442,13 @@ fn build(raws: Vec<RawRow>, opts: &ImportOptions) -> Result<PlantContent, Import
                 if local.len() < 3 {
                     return Err(bad("a Polygon needs at least three corners".into()));
                 }
+                if local.len() > MAX_POLYGON_CORNERS {
+                    return Err(bad(format!(
+                        "the polygon has {} corners, more than the {MAX_POLYGON_CORNERS} a row \
+                         footprint may have",
+                        local.len()
+                    )));
+                }
                 if let Some((i, j)) = self_intersection(&local) {
                     return Err(bad(format!(
                         "the polygon is self-intersecting (edges {i} and {j} cross)"
@@ -410,14 +471,31 @@ fn build(raws: Vec<RawRow>, opts: &ImportOptions) -> Result<PlantContent, Import
     Ok(content)
 }
 
-/// The checks of every stored plant: core's row checks, and unique ids.
+/// The checks of every stored plant: core's row checks, unique ids, and
+/// bounds on every number that reaches a mission (a panel height of 1e9 m
+/// would put waypoints in orbit).
 pub fn check(content: &PlantContent) -> Result<(), ImportError> {
     content
         .origin
         .validate()
         .map_err(|e| ImportError::Format(format!("origin: {e}")))?;
+    let alt = content.origin.alt_m;
+    if !ALT_RANGE_M.contains(&alt) {
+        return Err(ImportError::Format(format!(
+            "origin: altitude {} m is outside [{}, {}] m",
+            short(alt),
+            ALT_RANGE_M.start(),
+            ALT_RANGE_M.end()
+        )));
+    }
     if content.rows.is_empty() {
         return Err(ImportError::Empty);
+    }
+    if content.rows.len() > MAX_ROWS {
+        return Err(ImportError::Format(format!(
+            "rows: {} rows, more than the {MAX_ROWS} a plant version may hold",
+            content.rows.len()
+        )));
     }
     let plant = Plant {
         rows: content.rows.clone(),
@@ -433,23 +511,54 @@ pub fn check(content: &PlantContent) -> Result<(), ImportError> {
             },
         });
     }
+    let mut seen = std::collections::HashMap::with_capacity(content.rows.len());
     for (i, r) in content.rows.iter().enumerate() {
-        if r.width_m > 100.0 {
-            return Err(ImportError::Feature {
-                index: i,
-                id: format!(" ({})", r.id),
-                what: format!("width_m {} is over 100 m: not a PV row", r.width_m),
-            });
+        let bad = |what: String| ImportError::Feature {
+            index: i,
+            id: format!(" ({})", r.id),
+            what,
+        };
+        if r.id.trim().is_empty() || r.id.chars().count() > MAX_ROW_ID {
+            return Err(bad(format!(
+                "a row id must be 1 to {MAX_ROW_ID} characters"
+            )));
         }
-        if let Some(j) = content.rows[..i].iter().position(|o| o.id == r.id) {
-            return Err(ImportError::Feature {
-                index: i,
-                id: format!(" ({})", r.id),
-                what: format!("duplicate row id (also feature {j})"),
-            });
+        if r.width_m > 100.0 {
+            return Err(bad(format!(
+                "width_m {} is over 100 m: not a PV row",
+                r.width_m
+            )));
+        }
+        if r.panel_height_m > MAX_PANEL_HEIGHT_M {
+            return Err(bad(format!(
+                "panel_height_m {} is over {MAX_PANEL_HEIGHT_M} m: not a PV row's panel surface",
+                short(r.panel_height_m)
+            )));
+        }
+        let far = [r.start, r.end]
+            .iter()
+            .map(|p| p[0].hypot(p[1]))
+            .fold(0.0, f64::max);
+        if far > MAX_PLANT_RADIUS_M {
+            return Err(bad(format!(
+                "an end lies {far:.0} m from the plant's reference point, over \
+                 {MAX_PLANT_RADIUS_M} m"
+            )));
+        }
+        if let Some(j) = seen.insert(r.id.as_str(), i) {
+            return Err(bad(format!("duplicate row id (also feature {j})")));
         }
     }
     Ok(())
+}
+
+/// A number as a person reads it: 1e300, not three hundred digits.
+pub fn short(v: f64) -> String {
+    if v.is_finite() && v.abs() >= 1e7 {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
 }
 
 fn distance_to_line(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -632,6 +741,15 @@ pub fn regular(p: &RegularParams) -> Result<PlantContent, ImportError> {
     }
     if !p.heading_deg.is_finite() {
         return Err(field("heading_deg", "must be finite".into()));
+    }
+    if !(p.panel_height_m.is_finite() && (0.0..=MAX_PANEL_HEIGHT_M).contains(&p.panel_height_m)) {
+        return Err(field(
+            "panel_height_m",
+            format!(
+                "must be in [0, {MAX_PANEL_HEIGHT_M}] m, got {}",
+                short(p.panel_height_m)
+            ),
+        ));
     }
     p.origin
         .validate()

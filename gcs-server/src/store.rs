@@ -196,6 +196,67 @@ pub struct StoredMission {
     pub created_at: i64,
 }
 
+/// A plant version with its rows as JSON text.
+#[derive(Debug, Clone)]
+pub struct RawPlantVersion {
+    pub id: i64,
+    pub plant_id: i64,
+    pub version: i64,
+    pub origin: GeoPoint,
+    pub rows_json: String,
+    pub note: String,
+    pub created_by: String,
+    pub created_at: i64,
+}
+
+impl RawPlantVersion {
+    pub fn parse(self) -> Result<PlantVersion> {
+        Ok(PlantVersion {
+            id: self.id,
+            plant_id: self.plant_id,
+            version: self.version,
+            note: self.note,
+            created_by: self.created_by,
+            created_at: self.created_at,
+            content: PlantContent {
+                origin: self.origin,
+                rows: serde_json::from_str(&self.rows_json)?,
+            },
+        })
+    }
+}
+
+/// A stored mission with its JSON columns as text.
+#[derive(Debug, Clone)]
+pub struct RawMission {
+    pub id: i64,
+    pub name: String,
+    pub source: String,
+    pub plant_version_id: Option<i64>,
+    pub params_json: Option<String>,
+    pub plan_json: String,
+    pub created_by: String,
+    pub created_at: i64,
+}
+
+impl RawMission {
+    pub fn parse(self) -> Result<StoredMission> {
+        Ok(StoredMission {
+            id: self.id,
+            name: self.name,
+            source: self.source,
+            plant_version_id: self.plant_version_id,
+            params: self
+                .params_json
+                .map(|p| serde_json::from_str(&p))
+                .transpose()?,
+            plan: serde_json::from_str(&self.plan_json)?,
+            created_by: self.created_by,
+            created_at: self.created_at,
+        })
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct VehicleRow {
     pub id: String,
@@ -353,8 +414,10 @@ impl Store {
     }
 
     pub fn list_plants(&self) -> Result<Vec<PlantSummary>> {
+        // The row count comes from SQLite's JSON functions: parsing every
+        // plant's rows here would hold the store for as long as that takes.
         let mut st = self.conn.prepare(
-            "SELECT p.id, p.name, p.created_at, v.version, v.rows_json
+            "SELECT p.id, p.name, p.created_at, v.version, json_array_length(v.rows_json)
              FROM plants p JOIN plant_versions v ON v.plant_id = p.id
              WHERE v.version = (SELECT MAX(version) FROM plant_versions WHERE plant_id = p.id)
              ORDER BY p.id",
@@ -365,19 +428,18 @@ impl Store {
                 r.get::<_, String>(1)?,
                 r.get::<_, i64>(2)?,
                 r.get::<_, i64>(3)?,
-                r.get::<_, String>(4)?,
+                r.get::<_, i64>(4)?,
             ))
         })?;
         let mut out = Vec::new();
         for row in rows {
-            let (id, name, created_at, latest_version, json) = row?;
-            let rows: Vec<Row> = serde_json::from_str(&json)?;
+            let (id, name, created_at, latest_version, rows) = row?;
             out.push(PlantSummary {
                 id,
                 name,
                 created_at,
                 latest_version,
-                rows: rows.len(),
+                rows: rows.max(0) as usize,
             });
         }
         Ok(out)
@@ -403,12 +465,17 @@ impl Store {
 
     /// The latest version of a plant.
     pub fn latest_plant_version(&self, plant_id: i64) -> Result<PlantVersion> {
-        let versions = self.plant_versions(plant_id)?;
-        Ok(versions.into_iter().last().expect("checked non-empty"))
+        self.latest_plant_version_raw(plant_id)?.parse()
     }
 
     /// A plant version by its own id.
     pub fn plant_version(&self, id: i64) -> Result<PlantVersion> {
+        self.plant_version_raw(id)?.parse()
+    }
+
+    /// A plant version with its rows as stored JSON text, to be parsed
+    /// after letting go of the store (a large plant takes a while).
+    pub fn plant_version_raw(&self, id: i64) -> Result<RawPlantVersion> {
         let v = self
             .conn
             .query_row(
@@ -417,42 +484,46 @@ impl Store {
                  FROM plant_versions WHERE id = ?1",
                 [id],
                 |r| {
-                    Ok((
-                        r.get::<_, i64>(0)?,
-                        r.get::<_, i64>(1)?,
-                        r.get::<_, f64>(2)?,
-                        r.get::<_, f64>(3)?,
-                        r.get::<_, f64>(4)?,
-                        r.get::<_, String>(5)?,
-                        r.get::<_, String>(6)?,
-                        r.get::<_, String>(7)?,
-                        r.get::<_, i64>(8)?,
-                    ))
+                    Ok(RawPlantVersion {
+                        id,
+                        plant_id: r.get(0)?,
+                        version: r.get(1)?,
+                        origin: GeoPoint {
+                            lat_deg: r.get(2)?,
+                            lon_deg: r.get(3)?,
+                            alt_m: r.get(4)?,
+                        },
+                        rows_json: r.get(5)?,
+                        note: r.get(6)?,
+                        created_by: r.get(7)?,
+                        created_at: r.get(8)?,
+                    })
                 },
             )
             .optional()?;
-        let Some((plant_id, version, lat, lon, alt, json, note, created_by, created_at)) = v else {
-            return Err(StoreError::NotFound {
-                what: "plant version",
-                id: id.to_string(),
-            });
-        };
-        Ok(PlantVersion {
-            id,
-            plant_id,
-            version,
-            note,
-            created_by,
-            created_at,
-            content: PlantContent {
-                origin: GeoPoint {
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: alt,
-                },
-                rows: serde_json::from_str(&json)?,
-            },
+        v.ok_or_else(|| StoreError::NotFound {
+            what: "plant version",
+            id: id.to_string(),
         })
+    }
+
+    /// The latest version of a plant, its rows unparsed.
+    pub fn latest_plant_version_raw(&self, plant_id: i64) -> Result<RawPlantVersion> {
+        let id: Option<i64> = self
+            .conn
+            .query_row(
+                "SELECT id FROM plant_versions WHERE plant_id = ?1 ORDER BY version DESC LIMIT 1",
+                [plant_id],
+                |r| r.get(0),
+            )
+            .optional()?;
+        match id {
+            Some(id) => self.plant_version_raw(id),
+            None => Err(StoreError::NotFound {
+                what: "plant",
+                id: plant_id.to_string(),
+            }),
+        }
     }
 
     // ---- missions ----
@@ -490,6 +561,78 @@ impl Store {
         )?;
         tx.commit()?;
         Ok(id)
+    }
+
+    /// The id the next stored mission will most likely get (its plan is
+    /// built with it, outside the store, then stored with
+    /// [`Store::insert_mission_at`]).
+    pub fn next_mission_id(&self) -> Result<i64> {
+        Ok(self
+            .conn
+            .query_row("SELECT COALESCE(MAX(id), 0) + 1 FROM missions", [], |r| {
+                r.get(0)
+            })?)
+    }
+
+    /// Stores a mission under `id` with its plan already serialised;
+    /// `false` (nothing written) when another mission took that id first.
+    #[allow(clippy::too_many_arguments)]
+    pub fn insert_mission_at(
+        &mut self,
+        id: i64,
+        name: &str,
+        source: &str,
+        plant_version_id: Option<i64>,
+        params: Option<&str>,
+        by: &str,
+        created_at: i64,
+        plan_json: &str,
+    ) -> Result<bool> {
+        let n = self.conn.execute(
+            "INSERT OR IGNORE INTO missions (id, name, source, plant_version_id, params_json,
+                                             plan_json, created_by, created_at)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            params![
+                id,
+                name,
+                source,
+                plant_version_id,
+                params,
+                plan_json,
+                by,
+                created_at
+            ],
+        )?;
+        Ok(n == 1)
+    }
+
+    /// A mission as stored, its JSON unparsed: callers parse it after
+    /// letting go of the store (a large plan takes a while to parse).
+    pub fn mission_raw(&self, id: i64) -> Result<RawMission> {
+        let m = self
+            .conn
+            .query_row(
+                "SELECT name, source, plant_version_id, params_json, plan_json, created_by,
+                        created_at FROM missions WHERE id = ?1",
+                [id],
+                |r| {
+                    Ok(RawMission {
+                        id,
+                        name: r.get(0)?,
+                        source: r.get(1)?,
+                        plant_version_id: r.get(2)?,
+                        params_json: r.get(3)?,
+                        plan_json: r.get(4)?,
+                        created_by: r.get(5)?,
+                        created_at: r.get(6)?,
+                    })
+                },
+            )
+            .optional()?;
+        m.ok_or_else(|| StoreError::NotFound {
+            what: "mission",
+            id: id.to_string(),
+        })
     }
 
     pub fn mission(&self, id: i64) -> Result<StoredMission> {
@@ -606,6 +749,7 @@ impl Store {
 
     /// A flight's events as `(time_s, kind, message, ref_id)`, in order.
     pub fn flight_events(&self, flight_id: i64) -> Result<Vec<EventRow>> {
+        self.flight_exists(flight_id)?;
         let mut st = self.conn.prepare(
             "SELECT time_s, kind, message, ref_id FROM events WHERE flight_id = ?1
              ORDER BY time_s, id",
@@ -668,8 +812,26 @@ impl Store {
         Ok(())
     }
 
+    /// Whether flight `id` exists (a NotFound otherwise).
+    pub fn flight_exists(&self, id: i64) -> Result<()> {
+        let found: bool = self.conn.query_row(
+            "SELECT EXISTS (SELECT 1 FROM flights WHERE id = ?1)",
+            [id],
+            |r| r.get(0),
+        )?;
+        if found {
+            Ok(())
+        } else {
+            Err(StoreError::NotFound {
+                what: "flight",
+                id: id.to_string(),
+            })
+        }
+    }
+
     /// A flight's track as `[time_s, north, east, down, cross_track_m]`.
     pub fn track(&self, flight_id: i64) -> Result<Vec<serde_json::Value>> {
+        self.flight_exists(flight_id)?;
         let mut st = self.conn.prepare(
             "SELECT time_s, lat, lon, alt, north, east, down, row_id, cross_track_m, line_lost
              FROM telemetry WHERE flight_id = ?1 ORDER BY time_s",
@@ -957,6 +1119,9 @@ impl Store {
 
     pub fn add_token(&mut self, sha256: &str, user_id: i64, kind: &str, ttl_s: i64) -> Result<()> {
         let t = now();
+        // Expired tokens go as new ones come: the table holds live ones.
+        self.conn
+            .execute("DELETE FROM tokens WHERE expires_at <= ?1", [t])?;
         self.conn.execute(
             "INSERT INTO tokens (token_sha256, user_id, kind, created_at, expires_at)
              VALUES (?1, ?2, ?3, ?4, ?5)",

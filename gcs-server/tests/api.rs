@@ -114,6 +114,11 @@ impl Server {
             rq = rq.bearer_auth(t);
         }
         if let Some(b) = body {
+            // JSON routes need their content type; file imports tell the
+            // format from the text itself.
+            if !path.contains("/import") {
+                rq = rq.header("content-type", "application/json");
+            }
             rq = rq.body(b);
         }
         let r = rq.send().await.unwrap();
@@ -625,6 +630,19 @@ fn user_add_refuses_bad_flags_and_duplicates() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
+    let out = Command::new(BIN)
+        .args([
+            "serve",
+            "--no-zenoh",
+            "--allow-origin",
+            "ui.example.org/",
+            "--db",
+        ])
+        .arg(&db)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--allow-origin \"ui.example.org/\""));
     let out = Command::new(BIN)
         .args(["serve", "--zenoh-connect", "udp:1", "--db"])
         .arg(&db)

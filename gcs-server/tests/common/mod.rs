@@ -4,6 +4,7 @@
 use serde_json::{json, Value};
 
 /// A TCP port free on 127.0.0.1 now (the OS picks it).
+#[allow(dead_code)] // not every test binary needs one
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
