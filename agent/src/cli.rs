@@ -4,7 +4,7 @@
 //! fields of which can be overridden by flags.
 
 use crate::config::AgentConfig;
-use crate::vision::{load, overlay, Detector, DetectorConfig};
+use crate::vision::{load, overlay, AnglePrior, Detector, DetectorConfig, GreyMethod};
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 use serde::Serialize;
@@ -84,6 +84,14 @@ pub struct DetectArgs {
     /// A TOML file whose `[detector]` table sets the detector parameters.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Report only rows at this mid-line angle (degrees from image-up,
+    /// clockwise positive), within --row-angle-tol; by default every
+    /// orientation is searched.
+    #[arg(long, allow_hyphen_values = true)]
+    pub row_angle: Option<f64>,
+    /// Tolerance of --row-angle, degrees, in [1, 90].
+    #[arg(long, default_value_t = 20.0, requires = "row_angle")]
+    pub row_angle_tol: f64,
     /// PNG, JPEG or TIFF images (8-bit, or 16-bit grey for thermal).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
@@ -107,6 +115,13 @@ pub struct DetectLine {
     pub rows_in_view: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ms: Option<f64>,
+    /// How the frame was made grey (`{"method": "palette", "palette":
+    /// "ironbow"}`, `{"method": "projection", ...}`, ...).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grey: Option<GreyMethod>,
+    /// Why no row could be looked for in a frame that was read.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unusable: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
 }
@@ -185,6 +200,11 @@ pub fn run_detect(args: &DetectArgs, out: &mut impl Write) -> anyhow::Result<boo
         std::fs::create_dir_all(dir).with_context(|| format!("--overlay {}", dir.display()))?;
     }
     let mut det = Detector::new(cfg)?;
+    if let Some(a) = args.row_angle {
+        let p = AnglePrior::new(a, args.row_angle_tol)
+            .map_err(|e| anyhow::anyhow!("--row-angle / --row-angle-tol: {e}"))?;
+        det.set_prior(Some(p))?;
+    }
     let mut all_ok = true;
     for path in &args.images {
         let file = path.display().to_string();
@@ -200,6 +220,8 @@ pub fn run_detect(args: &DetectArgs, out: &mut impl Write) -> anyhow::Result<boo
                     confidence: None,
                     rows_in_view: None,
                     ms: None,
+                    grey: None,
+                    unusable: None,
                     error: Some(e.to_string()),
                 }
             }
@@ -225,6 +247,8 @@ pub fn run_detect(args: &DetectArgs, out: &mut impl Write) -> anyhow::Result<boo
                     confidence: target.map(|r| round(r.confidence as f64, 3)),
                     rows_in_view: Some(d.rows.len()),
                     ms: Some(round(ms, 3)),
+                    grey: Some(d.grey),
+                    unusable: d.unusable.map(|u| u.to_string()),
                     error: None,
                 }
             }

@@ -38,11 +38,11 @@ use rowpilot_core::{CameraModel, GeoPoint, MidLine};
 
 use crate::config::AgentConfig;
 use crate::guidance::{sight_row, Attitude as GAttitude, ExpectedRow, RowSighting};
-use crate::link::{Link, VehicleView};
+use crate::link::{Answer, Link, VehicleView};
 use crate::outbox::{Outbox, OutboxStats};
 use crate::runner::{Action, Runner, VehicleNow};
 use crate::source::{self, FrameSource, SourceError};
-use crate::vision::{Detection, Detector, RowTracker, TrackerConfig};
+use crate::vision::{AnglePrior, Detection, Detector, RowTracker, TrackerConfig};
 
 /// What a run did, for the caller's summary.
 #[derive(Debug, Clone, Default)]
@@ -62,7 +62,15 @@ struct ToVision {
     panel_down: Option<f64>,
     /// Where guidance expects the row being flown, on a row.
     expected: Option<ExpectedRow>,
+    /// The course of the row being flown or flown to [rad]: the detector
+    /// looks for rows near that direction only.
+    row_course_rad: Option<f64>,
 }
+
+/// How far from the expected direction a row in view may lie [deg]: the
+/// vehicle's yaw follows the row within a few degrees on it; in transit,
+/// turning towards it, more.
+const ROW_ANGLE_TOLERANCE_DEG: f64 = 20.0;
 
 /// A sighting from the vision thread.
 struct Seen {
@@ -134,6 +142,8 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         last_telemetry: None,
         last_progress: None,
         link_was_ok: false,
+        streams_told: None,
+        missing_told: Vec::new(),
         status_texts_seen: 0,
         debug: std::env::var_os("ROWPILOT_DEBUG").is_some(),
     };
@@ -165,6 +175,10 @@ struct Control<'a> {
     last_telemetry: Option<f64>,
     last_progress: Option<f64>,
     link_was_ok: bool,
+    /// The boot whose stream answers were told.
+    streams_told: Option<u64>,
+    /// The required messages last said to be missing.
+    missing_told: Vec<&'static str>,
     status_texts_seen: u64,
     /// `ROWPILOT_DEBUG` set: every sighting and its use on stderr.
     debug: bool,
@@ -189,6 +203,7 @@ impl Control<'_> {
             let view = self.link.view();
             let now = vehicle_now(&view, self.link.heartbeat_ok());
             self.watch_link(&now);
+            self.watch_streams(&view, now.time_s);
             self.relay_status_texts(&view);
 
             while let Ok(Some(s)) = missions.try_recv() {
@@ -234,15 +249,19 @@ impl Control<'_> {
             }
 
             let period = 1.0 / self.cfg.safety.setpoint_hz;
-            let due = self
-                .last_tick
-                .is_none_or(|l| now.time_s - l >= period - 1e-6 || now.time_s < l);
+            // Vehicle time stands still while the autopilot is silent: a
+            // lost link is acted on by the wall clock, at once.
+            let due = !now.link_ok
+                || self
+                    .last_tick
+                    .is_none_or(|l| now.time_s - l >= period - 1e-6 || now.time_s < l);
             if now.ned.is_some() && due {
                 self.last_tick = Some(now.time_s);
                 let tick = self.runner.tick(now.clone());
                 *to_vision.lock().expect("vision lock") = ToVision {
                     panel_down: self.runner.panel_down(),
                     expected: self.runner.expected_row(),
+                    row_course_rad: self.runner.row_course_rad(),
                 };
                 if let Some(sp) = tick.setpoint {
                     if self.link.send_position_target(&sp).is_ok() {
@@ -279,6 +298,31 @@ impl Control<'_> {
             );
         }
         self.link_was_ok = now.link_ok;
+    }
+
+    /// Says what the autopilot answered to the stream requests, once all
+    /// were answered on a boot, and which required messages the agent
+    /// still waits for whenever that changes.
+    fn watch_streams(&mut self, view: &VehicleView, time_s: f64) {
+        if view.heartbeat.is_none() {
+            return;
+        }
+        let answered = (view.streams.status.iter()).all(|s| s.answer != Answer::NotAsked);
+        if answered && self.streams_told != Some(view.boots) {
+            self.streams_told = Some(view.boots);
+            let msg = format!("autopilot streams: {}", view.streams.summary());
+            self.event(time_s, EventKind::Info, &msg);
+        }
+        let missing = view.streams.missing(std::time::Instant::now());
+        if missing != self.missing_told {
+            let msg = if missing.is_empty() {
+                "autopilot telemetry complete".to_string()
+            } else {
+                format!("waiting for {} from the autopilot", missing.join(", "))
+            };
+            self.missing_told = missing;
+            self.event(time_s, EventKind::Info, &msg);
+        }
     }
 
     /// The autopilot's STATUSTEXTs (why an arming was refused, a failsafe)
@@ -372,6 +416,7 @@ fn vehicle_now(view: &VehicleView, link_ok: bool) -> VehicleNow {
         }),
         ardupilot: hb.is_some_and(|h| matches!(h.kind, crate::link::AutopilotKind::ArduPilot)),
         armable: view.prearm_ok.unwrap_or(true),
+        boot: view.boots,
     }
 }
 
@@ -517,6 +562,20 @@ fn spawn_vision(
             } else {
                 view.time_boot_s.unwrap_or(frame.time_s)
             };
+            let told = *to_vision.lock().expect("vision lock");
+            // The row's direction in the image: its course less the
+            // camera's heading (image-up is the body's forward, or its
+            // back for a camera mounted turned; a line's angle is the same
+            // modulo 180). Without a row to fly, every orientation.
+            let prior = told
+                .row_course_rad
+                .zip(link.attitude_at(time_s))
+                .and_then(|(c, a)| {
+                    let deg = (c - a.yaw_rad).to_degrees();
+                    AnglePrior::new(deg, ROW_ANGLE_TOLERANCE_DEG).ok()
+                });
+            // A prior that is refused leaves every orientation searched.
+            let _ = detector.set_prior(prior);
             let d = detector.detect_image(&frame.image);
             let (w, h) = (d.width, d.height);
             let oriented = |m: MidLine| {
@@ -529,7 +588,6 @@ fn spawn_vision(
                     m
                 }
             };
-            let told = *to_vision.lock().expect("vision lock");
             let pose = pose_at(&link, &view, time_s);
             let height = pose.as_ref().and_then(|(_, ned)| {
                 let panel = told.panel_down?;

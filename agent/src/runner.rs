@@ -12,7 +12,9 @@
 //!
 //! Safety rules it enforces: it streams only while it commands; when the
 //! autopilot leaves the commanded mode (the pilot took over, or a failsafe)
-//! or its heartbeat stops, it stops streaming and waits for `resume`; every
+//! or its heartbeat stops, it stops streaming and waits for `resume`; when
+//! the vehicle disarms or the autopilot reboots, the mission stops and
+//! nothing is streamed until a new `start`; every
 //! set-point is clamped into the mission's geofence; a plant-level map
 //! correction is applied only within `max_correction_m`, and in approval
 //! mode one larger than `auto_limit_m` only after the operator approved it.
@@ -61,6 +63,10 @@ pub struct VehicleNow {
     pub ardupilot: bool,
     /// The autopilot's pre-arm checks pass (`true` when it does not say).
     pub armable: bool,
+    /// Reboots of the autopilot seen since the link opened: a change means
+    /// the vehicle the mission was started on is gone (disarmed, new EKF
+    /// origin, new clock).
+    pub boot: u64,
 }
 
 /// The runner's answer to a tick.
@@ -218,6 +224,13 @@ impl Phase {
 /// Seconds of set-points streamed before asking for the offboard mode: PX4
 /// refuses it without a stream above 2 Hz.
 const PRESTREAM_S: f64 = 0.6;
+/// On a row the along-track reference advances at the feed-forward speed
+/// by itself (a trajectory, as an autopilot's own mission does), but never
+/// more than this far behind or this many seconds of speed ahead of the
+/// vehicle: a vehicle held back by wind or a pause is not chased by a
+/// reference that ran away.
+const ROW_REF_BEHIND_M: f64 = 1.0;
+const ROW_REF_AHEAD_S: f64 = 0.5;
 /// Grace after asking for the offboard mode before a different mode counts
 /// as the pilot's (the heartbeat reporting the new mode lags the ack).
 const MODE_GRACE_S: f64 = 2.0;
@@ -268,6 +281,10 @@ pub struct Runner {
     fit: MapFit,
     last_obs_along: Option<f64>,
     offboard_asked_s: Option<f64>,
+    /// The autopilot's boot the mission was started on.
+    boot: u64,
+    /// On a row: the along-track reference and the vehicle time it is for.
+    row_ref: Option<(f64, f64)>,
     line_lost: bool,
     events: Vec<Event>,
     now: VehicleNow,
@@ -303,6 +320,8 @@ impl Runner {
             fit: MapFit::new(10.0, 5.0),
             last_obs_along: None,
             offboard_asked_s: None,
+            boot: 0,
+            row_ref: None,
             line_lost: false,
             events: Vec::new(),
             now: VehicleNow::default(),
@@ -347,6 +366,15 @@ impl Runner {
 
     pub fn guidance(&self) -> Option<&RowGuidance> {
         self.guidance.as_ref()
+    }
+
+    /// The course of the row being flown or flown to, in the autopilot's
+    /// frame [rad from North]; `None` when no row is.
+    pub fn row_course_rad(&self) -> Option<f64> {
+        let (i, _) = self.current_row()?;
+        self.frames.as_ref()?;
+        let (a, b) = self.row_line(i);
+        Some((b[1] - a[1]).atan2(b[0] - a[0]))
     }
 
     /// Where guidance expects the row being flown; `None` off a row.
@@ -447,6 +475,15 @@ impl Runner {
     pub fn on_command(&mut self, id: &str, kind: CommandKind) {
         let phase = self.phase.clone();
         let outcome: Result<&str, String> = match (kind, phase) {
+            (CommandKind::Start, Phase::Ready | Phase::Done)
+                if self.mission.is_some() && self.now.armed =>
+            {
+                Err(
+                    "the vehicle is already armed: start needs it disarmed on the ground \
+                     (the agent does not take over a flight it did not start)"
+                        .to_string(),
+                )
+            }
             (CommandKind::Start, Phase::Ready | Phase::Done) if self.mission.is_some() => {
                 match self.prepare() {
                     Ok(()) => {
@@ -479,6 +516,11 @@ impl Runner {
             (CommandKind::Resume, Phase::Suspended { resume_to, .. }) => {
                 if !self.now.link_ok {
                     Err("the autopilot link is down".to_string())
+                } else if !self.now.armed {
+                    Err(
+                        "the vehicle is disarmed: nothing to resume; start the mission again"
+                            .into(),
+                    )
                 } else {
                     self.set_phase(Phase::Suspended {
                         resume_to,
@@ -515,6 +557,12 @@ impl Runner {
             .ok_or("no HOME_POSITION from the autopilot yet: cannot place the rows")?;
         if !self.now.link_ok {
             return Err("the autopilot link is down".into());
+        }
+        if self.now.ned.is_none() {
+            return Err(
+                "no LOCAL_POSITION_NED from the autopilot yet: its estimator has no position"
+                    .into(),
+            );
         }
         let frames = Frames {
             plant: LocalFrame::new(m.origin).map_err(|e| e.to_string())?,
@@ -563,6 +611,7 @@ impl Runner {
         self.carry_ne = [0.0; 2];
         self.guidance = None;
         self.offboard_asked_s = None;
+        self.boot = self.now.boot;
         Ok(())
     }
 
@@ -659,6 +708,9 @@ impl Runner {
         self.guidance = Some(g);
         self.row_correction = self.applied;
         self.last_obs_along = None;
+        // The last row's along-track position means nothing on this one.
+        self.last_along = None;
+        self.row_ref = None;
         self.line_lost = false;
         let id = self.rows[i].id.clone();
         self.event(EventKind::RowStarted, format!("row {id}"), Some(id));
@@ -699,7 +751,9 @@ impl Runner {
         let used = g.on_sighting(time_s, vehicle_ne, s, confidence);
         if matches!(used, SightingUse::Accepted) {
             if let Some(offset) = g.observed_offset_m() {
-                let along = self.last_along.unwrap_or(0.0);
+                // Where the vehicle was when the frame was taken, not where
+                // the last tick found it.
+                let along = g.along_m(vehicle_ne);
                 let far_enough = self
                     .last_obs_along
                     .is_none_or(|l| (along - l).abs() >= MAP_OBS_SPACING_M);
@@ -960,8 +1014,26 @@ impl Runner {
         };
         let t = self.now.time_s;
 
-        // Safety first: the link, then the mode.
-        if self.phase.commands() || matches!(self.phase, Phase::Arming { asked: true, .. }) {
+        // Safety first: the vehicle the mission was started on, the link,
+        // then the mode.
+        let arming = matches!(self.phase, Phase::Arming { .. });
+        let flying = self.phase.commands() || matches!(self.phase, Phase::Suspended { .. });
+        if (arming || flying) && self.now.boot != self.boot {
+            self.stop_mission("the autopilot rebooted");
+            return out;
+        }
+        if flying && !self.now.armed {
+            self.stop_mission(
+                "the vehicle disarmed (landed, stopped by the autopilot or the pilot)",
+            );
+            return out;
+        }
+        if arming && !self.now.link_ok {
+            self.event(EventKind::LinkLost, "autopilot heartbeat lost", None);
+            self.stop_mission("autopilot link lost before take-off");
+            return out;
+        }
+        if self.phase.commands() {
             if !self.now.link_ok {
                 let p = self.phase.clone();
                 self.event(EventKind::LinkLost, "autopilot heartbeat lost", None);
@@ -982,6 +1054,7 @@ impl Runner {
         }
 
         let hold = [ned[0], ned[1], ned[2]];
+        let mut velocity = None;
         let sp: Option<([f64; 3], f64)> = match self.phase.clone() {
             Phase::Idle | Phase::Ready | Phase::Done => None,
             Phase::Returning | Phase::Landing => {
@@ -993,7 +1066,9 @@ impl Runner {
                 None
             }
             Phase::Arming { since_s, asked } => {
-                if !asked && t - since_s >= PRESTREAM_S && self.now.armable {
+                // ArduPilot's GUIDED needs no stream to be entered.
+                let prestream = if self.now.ardupilot { 0.0 } else { PRESTREAM_S };
+                if !asked && t - since_s >= prestream && self.now.armable {
                     out.actions.push(Action::SetMode(FlightMode::Offboard));
                     out.actions.push(Action::Arm);
                     if self.now.ardupilot {
@@ -1013,7 +1088,9 @@ impl Runner {
                 } else {
                     hold[2]
                 };
-                Some(([hold[0], hold[1], down], self.now.yaw_rad))
+                // ArduPilot's GUIDED drops its take-off on any position
+                // target: it climbs on NAV_TAKEOFF alone.
+                (!self.now.ardupilot).then_some(([hold[0], hold[1], down], self.now.yaw_rad))
             }
             Phase::TakingOff => {
                 let (home, _) = self.home_xy();
@@ -1021,7 +1098,7 @@ impl Runner {
                 if (ned[2] - target[2]).abs() < VERTICAL_ACCEPT_M {
                     self.set_phase(Phase::Transit { row: 0 });
                 }
-                Some((target, self.now.yaw_rad))
+                (!self.now.ardupilot).then_some((target, self.now.yaw_rad))
             }
             Phase::Transit { row } => {
                 let (p, course) = self.run_in_point(row);
@@ -1034,6 +1111,7 @@ impl Runner {
             Phase::OnRow { row } => {
                 let g = self.guidance.as_mut().expect("on a row");
                 let s = g.setpoint(t, [ned[0], ned[1]]);
+                let course = g.course_rad();
                 self.last_along = Some(s.along_m);
                 if s.line_lost != self.line_lost {
                     self.line_lost = s.line_lost;
@@ -1079,7 +1157,28 @@ impl Runner {
                         }
                     }
                 }
-                Some(([s.ne[0], s.ne[1], s.down_m], s.yaw_rad))
+                // Flown at the row's speed by feed-forward, the position
+                // on the corrected line where the vehicle should be now:
+                // the autopilot's position gain holds the line and the
+                // place along it, the speed is not left to a carrot.
+                let v = (s.velocity_ne[0]).hypot(s.velocity_ne[1]);
+                let along_ref = match self.row_ref {
+                    Some((t0, a0)) if t >= t0 => a0 + v * (t - t0),
+                    _ => s.along_m,
+                }
+                .clamp(
+                    s.along_m - ROW_REF_BEHIND_M,
+                    s.along_m + v * ROW_REF_AHEAD_S,
+                )
+                .min(s.carrot_along_m);
+                self.row_ref = Some((t, along_ref));
+                let back = s.carrot_along_m - along_ref;
+                let (sn, cs) = course.sin_cos();
+                velocity = Some([s.velocity_ne[0], s.velocity_ne[1], 0.0]);
+                Some((
+                    [s.ne[0] - back * cs, s.ne[1] - back * sn, s.down_m],
+                    s.yaw_rad,
+                ))
             }
             Phase::Paused { hold, .. } => Some((hold, self.now.yaw_rad)),
             Phase::Suspended {
@@ -1112,10 +1211,23 @@ impl Runner {
             out.setpoint = Some(PositionTarget {
                 ned: p,
                 yaw_rad: Some(yaw),
-                velocity_ned: None,
+                // A clamped set-point holds at the fence, not beyond it.
+                velocity_ned: velocity.filter(|_| !clamped),
             });
         }
         out
+    }
+
+    /// Stops the mission: no set-point, nothing asked of the autopilot,
+    /// until a new `start` (the mission is kept).
+    fn stop_mission(&mut self, why: &str) {
+        self.finish_guidance();
+        self.event(
+            EventKind::Failsafe,
+            format!("{why}: mission stopped, not commanding; start it again when ready"),
+            self.mission.as_ref().map(|m| m.id.clone()),
+        );
+        self.set_phase(Phase::Ready);
     }
 
     fn home_xy(&self) -> ([f64; 2], f64) {

@@ -163,3 +163,48 @@ fn no_image_is_a_usage_error() {
     let out = agent().arg("detect").output().unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn the_row_angle_prior_restricts_and_bad_values_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.png");
+    band(640, 480).save(&good).unwrap();
+    // The band runs along image-up: a prior across it finds nothing.
+    for (angle, tol, found) in [("0", "10", true), ("-85", "20", false), ("90", "30", false)] {
+        let out = agent()
+            .args(["detect", "--row-angle", angle, "--row-angle-tol", tol])
+            .arg(&good)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let l = &lines(&out.stdout)[0];
+        assert_eq!(l["found"], found, "{angle} {tol}: {l}");
+        assert_eq!(l["grey"]["method"], "grey", "{l}");
+    }
+    for (angle, tol, what) in [
+        ("0", "0", "tolerance"),
+        ("0", "500", "tolerance"),
+        ("NaN", "10", "angle"),
+        ("inf", "10", "angle"),
+    ] {
+        let out = agent()
+            .args(["detect", "--row-angle", angle, "--row-angle-tol", tol])
+            .arg(&good)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{angle} {tol}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--row-angle") && err.contains(what), "{err}");
+    }
+    // A tolerance without an angle is a usage error.
+    let out = agent()
+        .args(["detect", "--row-angle-tol", "10"])
+        .arg(&good)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+}

@@ -41,6 +41,19 @@ struct Faults {
     drop_first_item: Option<u16>,
     /// Answer MISSION_COUNT with this error ACK.
     reject_upload: Option<MavMissionResult>,
+    /// Stream requests (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE) of these
+    /// message ids are answered UNSUPPORTED; every other one is accepted
+    /// at once, outside the faults above, which are about the commands a
+    /// test issues.
+    unsupported_streams: Vec<u32>,
+}
+
+/// Whether `c` is one of the stream keeper's requests.
+fn is_stream_request(c: &COMMAND_LONG_DATA) -> bool {
+    matches!(
+        c.command,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL | MavCmd::MAV_CMD_REQUEST_MESSAGE
+    )
 }
 
 #[derive(Default)]
@@ -66,6 +79,17 @@ struct Behaviour {
 impl Behaviour {
     fn on_message(&mut self, msg: &MavMessage, out: &mut Vec<MavMessage>) {
         match msg {
+            MavMessage::COMMAND_LONG(c) if is_stream_request(c) => {
+                let refused = self.faults.unsupported_streams.contains(&(c.param1 as u32));
+                out.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: c.command,
+                    result: if refused {
+                        MavResult::MAV_RESULT_UNSUPPORTED
+                    } else {
+                        MavResult::MAV_RESULT_ACCEPTED
+                    },
+                }));
+            }
             MavMessage::COMMAND_LONG(c) => {
                 self.commands_seen += 1;
                 if self.faults.never_answer || self.commands_seen <= self.faults.ignore_commands {
@@ -301,9 +325,18 @@ impl StandIn {
         }
     }
 
+    /// The commands received, less the stream keeper's requests.
     fn commands(&self) -> Vec<COMMAND_LONG_DATA> {
         self.wait_for(0, |m| match m {
-            MavMessage::COMMAND_LONG(c) => Some(c.clone()),
+            MavMessage::COMMAND_LONG(c) if !is_stream_request(c) => Some(c.clone()),
+            _ => None,
+        })
+    }
+
+    /// Waits for `n` stream requests; returns them.
+    fn stream_requests(&self, n: usize) -> Vec<COMMAND_LONG_DATA> {
+        self.wait_for(n, |m| match m {
+            MavMessage::COMMAND_LONG(c) if is_stream_request(c) => Some(c.clone()),
             _ => None,
         })
     }
@@ -407,7 +440,7 @@ fn a_command_never_answered_is_no_ack_after_retries_plus_one_attempts() {
     );
     assert!(t0.elapsed() >= Duration::from_millis(300));
     let c = px4.wait_for(3, |m| match m {
-        MavMessage::COMMAND_LONG(c) => Some(c.clone()),
+        MavMessage::COMMAND_LONG(c) if !is_stream_request(c) => Some(c.clone()),
         _ => None,
     });
     assert_eq!(
@@ -632,33 +665,228 @@ fn px4_position_targets_are_local_ned_with_position_and_yaw() {
 }
 
 #[test]
-fn ardupilot_position_targets_are_position_only_and_yaw_goes_by_condition_yaw() {
+fn ardupilot_position_targets_carry_yaw_and_velocity_in_the_message() {
+    // ArduPilot Copter's GUIDED flies the yaw of SET_POSITION_TARGET and
+    // resets it to its default on a target that ignores yaw, so the yaw
+    // goes in the message, never by a CONDITION_YAW the next target would
+    // override; the velocity feed-forward too, or the rows are flown slow.
     let ap = StandIn::ardupilot(Faults::default());
     let (link, _) = open(&ap.config());
-    for yaw_deg in [90.0f64, 91.0, 95.0] {
+    for (yaw_deg, v) in [(90.0f64, None), (91.0, Some([0.0, 3.0, 0.0]))] {
         link.send_position_target(&PositionTarget {
             ned: [3.0, 4.0, -20.0],
             yaw_rad: Some(yaw_deg.to_radians()),
-            velocity_ned: None,
+            velocity_ned: v,
         })
         .unwrap();
     }
-    let t = targets(&ap, 3);
-    assert_eq!(t.len(), 3);
-    for t in &t {
-        assert_eq!(t.type_mask.bits(), 3576);
-        assert_eq!(t.type_mask.bits(), 0b1101_1111_1000);
-        assert_eq!(t.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
-    }
-    // 90 degrees, then not for +1, then for +5.
-    let yaws = ap.wait_for(2, |m| match m {
-        MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_CONDITION_YAW => Some(c.param1),
-        _ => None,
-    });
-    assert_eq!(yaws.len(), 2, "{yaws:?}");
+    let t = targets(&ap, 2);
+    assert_eq!(t.len(), 2);
+    assert_eq!(t[0].type_mask.bits(), 2552);
+    assert_eq!(t[1].type_mask.bits(), 2496, "position, velocity and yaw");
+    assert!((t[1].yaw - 91f32.to_radians()).abs() < 1e-6);
+    assert_eq!(t[1].vy, 3.0);
+    assert!(t
+        .iter()
+        .all(|t| t.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED));
     assert!(
-        (yaws[0] - 90.0).abs() < 1e-3 && (yaws[1] - 95.0).abs() < 1e-3,
-        "{yaws:?}"
+        ap.commands().is_empty(),
+        "no CONDITION_YAW: {:?}",
+        ap.commands()
+    );
+}
+
+#[test]
+fn the_link_asks_for_every_stream_it_needs_and_says_what_was_refused() {
+    use rowpilot_agent::link::{Answer, NEEDED};
+    let ap = StandIn::ardupilot(Faults {
+        unsupported_streams: vec![132],
+        ..Faults::default()
+    });
+    let (link, _) = open(&ap.config());
+    // One SET_MESSAGE_INTERVAL per needed message at its rate, and
+    // HOME_POSITION at once with REQUEST_MESSAGE.
+    let reqs = ap.stream_requests(NEEDED.len() + 1);
+    for r in NEEDED {
+        let got = (reqs.iter())
+            .find(|c| c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && c.param1 == r.id as f32)
+            .unwrap_or_else(|| panic!("{} not asked for: {reqs:?}", r.name));
+        assert!(
+            (got.param2 as f64 - 1e6 / r.rate_hz).abs() < 1.0,
+            "{}: {got:?}",
+            r.name
+        );
+    }
+    assert!(reqs
+        .iter()
+        .any(|c| c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE && c.param1 == 242.0));
+    let end = Instant::now() + WAIT;
+    loop {
+        let v = link.view();
+        let all = v
+            .streams
+            .status
+            .iter()
+            .all(|s| s.answer != Answer::NotAsked);
+        if all {
+            let range = v
+                .streams
+                .status
+                .iter()
+                .find(|s| s.request.id == 132)
+                .unwrap();
+            assert!(matches!(
+                range.answer,
+                Answer::Refused(MavResult::MAV_RESULT_UNSUPPORTED)
+            ));
+            assert!(
+                v.streams.summary().contains("DISTANCE_SENSOR refused"),
+                "{}",
+                v.streams.summary()
+            );
+            // Nothing arrives from this stand-in: all four required are missing.
+            let missing = v.streams.missing(Instant::now());
+            assert!(missing.contains(&"LOCAL_POSITION_NED") && missing.contains(&"HOME_POSITION"));
+            break;
+        }
+        assert!(
+            Instant::now() < end,
+            "not all answered: {}",
+            v.streams.summary()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_vehicle_time_going_back_is_a_reboot_that_drops_home_and_asks_again() {
+    use mavlink::dialects::ardupilotmega::{HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA};
+    let ap = StandIn::ardupilot(Faults::default());
+    let (link, _) = open(&ap.config());
+    let first = ap.stream_requests(NEEDED_LEN + 1).len();
+    ap.send(&MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: 454_800_000,
+        longitude: 91_900_000,
+        altitude: 120_500,
+        ..Default::default()
+    }));
+    ap.send(&MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms: 95_000,
+        x: 3.0,
+        ..Default::default()
+    }));
+    ap.send(&attitude(95_020, 0.0));
+    wait_attitude(&link, 95_020);
+    let v = link.view();
+    assert!(v.home.is_some() && v.local_position.is_some());
+    assert_eq!(v.boots, 0);
+    // The autopilot reboots: its clock starts again.
+    ap.send(&attitude(1_200, 0.0));
+    let end = Instant::now() + WAIT;
+    while link.view().boots == 0 {
+        assert!(Instant::now() < end, "reboot not seen");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let v = link.view();
+    assert_eq!(v.boots, 1);
+    assert!(
+        v.home.is_none() && v.local_position.is_none(),
+        "old boot's state kept"
+    );
+    assert_eq!(v.time_boot_s, Some(1.2));
+    // Everything is asked for again on the new boot.
+    let again = ap.stream_requests(first + NEEDED_LEN);
+    assert!(
+        again.len() >= first + NEEDED_LEN,
+        "{} then {}",
+        first,
+        again.len()
+    );
+    // Messages a few milliseconds out of order are not a reboot.
+    ap.send(&attitude(1_300, 0.0));
+    ap.send(&attitude(1_290, 0.0));
+    wait_attitude(&link, 1_290);
+    std::thread::sleep(Duration::from_millis(50));
+    assert_eq!(link.view().boots, 1);
+}
+
+const NEEDED_LEN: usize = rowpilot_agent::link::NEEDED.len();
+
+#[test]
+fn a_tcp_link_talks_to_an_autopilot_server() {
+    use std::net::TcpListener;
+    // A TCP server speaking MAVLink 2, as ArduPilot SITL's serial ports and
+    // MAVProxy are: it beats, and answers a command with its ACK.
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || {
+        use mavlink::TcpConfig;
+        // Blocks until the link connects.
+        let conn: Arc<Conn> = Arc::new(
+            TcpConfig::from_listener(listener)
+                .unwrap()
+                .connect::<MavMessage>()
+                .unwrap(),
+        );
+        let done = Arc::new(AtomicBool::new(false));
+        let beater = {
+            let (conn, done) = (conn.clone(), done.clone());
+            std::thread::spawn(move || {
+                let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: 4,
+                    mavtype: MavType::MAV_TYPE_QUADROTOR,
+                    autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    system_status: MavState::MAV_STATE_STANDBY,
+                    mavlink_version: 3,
+                });
+                while !done.load(Ordering::Relaxed) {
+                    let _ = conn.send(&vehicle_header(), &hb);
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            })
+        };
+        let end = Instant::now() + WAIT;
+        let mut modes = 0;
+        while Instant::now() < end && modes == 0 {
+            if let Ok((_, MavMessage::COMMAND_LONG(c))) = conn.recv() {
+                let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: c.command,
+                    result: MavResult::MAV_RESULT_ACCEPTED,
+                });
+                conn.send(&vehicle_header(), &ack).unwrap();
+                if c.command == MavCmd::MAV_CMD_DO_SET_MODE {
+                    modes += 1;
+                }
+            }
+        }
+        done.store(true, Ordering::Relaxed);
+        beater.join().unwrap();
+        modes
+    });
+    let cfg = LinkConfig {
+        url: format!("tcp:127.0.0.1:{port}"),
+        ..LinkConfig::default()
+    };
+    let (link, kind) = open(&cfg);
+    assert_eq!(kind, AutopilotKind::ArduPilot);
+    assert_eq!(link.view().heartbeat.unwrap().mode, FlightMode::Offboard);
+    link.set_mode(FlightMode::Rtl).unwrap();
+    assert_eq!(server.join().unwrap(), 1);
+    // Nobody listening: a clear error naming the URL.
+    let dead = TcpListener::bind("127.0.0.1:0").unwrap();
+    let dead_port = dead.local_addr().unwrap().port();
+    drop(dead);
+    let e = Link::open(&LinkConfig {
+        url: format!("tcp:127.0.0.1:{dead_port}"),
+        ..LinkConfig::default()
+    })
+    .err()
+    .expect("nothing listens");
+    assert!(
+        e.to_string()
+            .contains(&format!("tcp:127.0.0.1:{dead_port}")),
+        "{e}"
     );
 }
 
@@ -688,9 +916,13 @@ fn udpin_link_answers_an_autopilot_that_speaks_first() {
         (AutopilotKind::Px4, FlightMode::Offboard)
     );
     link.set_message_interval(31, 50.0).unwrap();
-    let c = px4.commands();
-    assert_eq!(c[0].command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
-    assert_eq!((c[0].param1, c[0].param2), (31.0, 20_000.0));
+    let c = px4.stream_requests(0);
+    let asked = c
+        .iter()
+        .find(|c| c.param1 == 31.0)
+        .expect("message 31 asked for");
+    assert_eq!(asked.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+    assert_eq!(asked.param2, 20_000.0);
     // Our own HEARTBEAT reaches it as an onboard controller.
     let ours = px4.wait_for(1, |m| match m {
         MavMessage::HEARTBEAT(h) => Some(h.clone()),
@@ -714,7 +946,7 @@ fn drop_stops_the_threads_promptly() {
 #[test]
 fn a_bad_url_is_refused_naming_the_field() {
     for url in [
-        "tcp:127.0.0.1:5760",
+        "tcpin:127.0.0.1:5760",
         "udpout:127.0.0.1",
         "udpin:0.0.0.0:99999",
         "serial:/dev/ttyS1:fast",

@@ -93,8 +93,12 @@ fn bad_flags_are_refused_naming_the_field() {
     assert!(e.contains("flags"), "{e}");
     refused(&["run", "--vehicle", "sim"], &["vehicle", "reserved"]);
     refused(
-        &["run", "--mavlink", "tcp:127.0.0.1:14540"],
-        &["mavlink.url", "tcp:127.0.0.1:14540"],
+        &["run", "--mavlink", "tcpin:127.0.0.1:14540"],
+        &["mavlink.url", "tcpin:127.0.0.1:14540", "not supported"],
+    );
+    refused(
+        &["run", "--mavlink", "tcp:0.0.0.0:5760"],
+        &["mavlink.url", "the autopilot's address"],
     );
     refused(
         &["run", "--mavlink", "udpin:0.0.0.0:notaport"],

@@ -112,6 +112,13 @@ struct Sim {
     proposals: Vec<Proposal>,
     /// (t, row, true cross-track east, along on the row) while on a row.
     xtrack: Vec<(f64, usize, f64)>,
+    /// The autopilot is ArduPilot Copter: GUIDED needs no stream, takes off
+    /// on NAV_TAKEOFF alone and drops that take-off on any set-point.
+    ardupilot: bool,
+    /// ArduPilot's GUIDED take-off in progress: the height it climbs to.
+    takeoff_down: Option<f64>,
+    /// The autopilot's boot count (the link's reboot counter).
+    boot: u64,
 }
 
 impl Sim {
@@ -137,6 +144,9 @@ impl Sim {
             actions: Vec::new(),
             proposals: Vec::new(),
             xtrack: Vec::new(),
+            ardupilot: false,
+            takeoff_down: None,
+            boot: 0,
         };
         s.runner.observe(s.now());
         s.runner.on_mission(mission).expect("valid mission");
@@ -153,8 +163,9 @@ impl Sim {
             armed: self.armed,
             link_ok: self.link_ok,
             home: self.home,
-            ardupilot: false,
+            ardupilot: self.ardupilot,
             armable: true,
+            boot: self.boot,
         }
     }
 
@@ -207,11 +218,16 @@ impl Sim {
             // A stream cut by the link does not reach the autopilot.
             if self.link_ok {
                 self.last_sp = Some((self.t, target));
+                self.takeoff_down = None;
             }
         }
         for a in tick.actions {
             self.actions.push((self.t, a));
             let r = match a {
+                Action::SetMode(FlightMode::Offboard) if self.ardupilot => {
+                    self.set_mode(FlightMode::Offboard);
+                    Ok(())
+                }
                 Action::SetMode(FlightMode::Offboard) => {
                     // PX4 refuses offboard without a live set-point stream.
                     if self
@@ -230,6 +246,10 @@ impl Sim {
                 }
                 Action::Arm => {
                     self.armed = true;
+                    Ok(())
+                }
+                Action::Takeoff(h) if self.ardupilot => {
+                    self.takeoff_down = Some(self.pos[2] - h);
                     Ok(())
                 }
                 Action::Takeoff(_) => Ok(()),
@@ -255,19 +275,30 @@ impl Sim {
         if !self.armed {
             return;
         }
+        let guided_takeoff = self.ardupilot && self.mode == Some(FlightMode::Offboard);
+        if let (true, Some(down)) = (guided_takeoff, self.takeoff_down) {
+            // ArduPilot climbs on NAV_TAKEOFF where it is.
+            self.pos[2] += (down - self.pos[2]).clamp(-2.0 * DT, 2.0 * DT);
+            return;
+        }
         if self.mode == Some(FlightMode::Offboard)
+            && !self.ardupilot
             && self
                 .last_sp
                 .is_none_or(|(t, _)| self.t - t > OFFBOARD_LOSS_S)
         {
             self.set_mode(FlightMode::Hold);
         }
+        let mut feed_forward = [0.0; 3];
         let target = match self.mode {
+            // ArduPilot's GUIDED holds the last target when the stream stops.
+            Some(FlightMode::Offboard) if self.last_sp.is_none() => self.pos,
             Some(FlightMode::Offboard) => {
                 let (_, sp) = self.last_sp.expect("checked");
                 if let Some(y) = sp.yaw_rad {
                     self.yaw = y;
                 }
+                feed_forward = sp.velocity_ned.unwrap_or([0.0; 3]);
                 sp.ned
             }
             Some(FlightMode::Rtl) => {
@@ -283,7 +314,7 @@ impl Sim {
         };
         let mut v = [0.0; 3];
         for (i, vi) in v.iter_mut().enumerate() {
-            *vi = K * (target[i] - self.pos[i]);
+            *vi = K * (target[i] - self.pos[i]) + feed_forward[i];
         }
         let h = v[0].hypot(v[1]);
         if h > VMAX {
@@ -943,4 +974,162 @@ fn commands_in_the_wrong_state_and_bad_missions_are_refused() {
     assert_eq!(s.events.last().unwrap().kind, EventKind::CommandRejected);
     assert_eq!(s.runner.state(), MissionState::OnRow);
     assert_eq!(s.runner.mission().unwrap().rows.len(), 2);
+}
+
+#[test]
+fn rows_are_flown_at_their_speed_by_velocity_feed_forward() {
+    let cfg = AgentConfig::default();
+    let mut s = Sim::new(&cfg, mission(1), 0.5);
+    s.start();
+    s.run_for(3.0);
+    let (a0, t0) = (s.runner.along_m().unwrap(), s.t);
+    s.run_for(5.0);
+    let speed = (s.runner.along_m().unwrap() - a0) / (s.t - t0);
+    assert!(
+        (speed - 3.0).abs() < 0.15,
+        "flown at {speed:.2} m/s for 3.0"
+    );
+    // The set-points on the row carry the row's velocity, north at 3 m/s.
+    let on_row: Vec<_> = (s.setpoints.iter())
+        .filter(|sp| sp.state == MissionState::OnRow)
+        .collect();
+    let v = on_row
+        .last()
+        .unwrap()
+        .target
+        .velocity_ned
+        .expect("feed-forward");
+    assert!(
+        (v[0] - 3.0).abs() < 1e-6 && v[1].abs() < 1e-6 && v[2] == 0.0,
+        "{v:?}"
+    );
+    // Off the rows, none.
+    assert!(s
+        .setpoints
+        .iter()
+        .filter(|sp| sp.state != MissionState::OnRow)
+        .all(|sp| sp.target.velocity_ned.is_none()));
+}
+
+#[test]
+fn the_first_progress_of_a_row_is_on_that_row() {
+    let cfg = AgentConfig::default();
+    let mut s = Sim::new(&cfg, mission(2), 0.0);
+    s.start();
+    // Until the next row starts.
+    assert!(
+        s.run_until(120.0, |s| s.runner.state() == MissionState::Transit
+            && s.runner.rows_done() == 1)
+    );
+    assert!(s.run_until(60.0, |s| s.runner.state() == MissionState::OnRow));
+    // Before its first tick on the row, the along is unknown, not the
+    // last row's 45 m.
+    assert_eq!(s.runner.along_m(), None);
+    s.step();
+    let along = s.runner.along_m().unwrap();
+    assert!((-6.0..0.0).contains(&along), "row 2 starts at {along} m");
+}
+
+#[test]
+fn ardupilot_takes_off_on_its_command_alone_then_is_streamed_to() {
+    let cfg = AgentConfig::default();
+    let mut s = Sim::new(&cfg, mission(1), 0.0);
+    s.ardupilot = true;
+    s.command("c-start", CommandKind::Start);
+    assert!(s.run_until(60.0, |s| s.runner.state() == MissionState::Transit));
+    let acts: Vec<Action> = s.actions.iter().map(|a| a.1).collect();
+    assert!(
+        matches!(
+            acts[..],
+            [Action::SetMode(FlightMode::Offboard), Action::Arm, Action::Takeoff(h)] if (h - 11.2).abs() < 1e-6
+        ),
+        "{acts:?}"
+    );
+    // Nothing streamed before the take-off height: any position target
+    // would cancel ArduPilot's GUIDED take-off.
+    assert!(s.setpoints.is_empty(), "{:?}", s.setpoints.first());
+    assert!(s.pos[2] < -10.6, "climbed to {}", s.pos[2]);
+    assert!(s.run_until(60.0, |s| s.runner.state() == MissionState::OnRow));
+    assert!(!s.setpoints.is_empty());
+    assert!(s.run_until(200.0, |s| s.runner.state() == MissionState::Returning));
+}
+
+#[test]
+fn a_vehicle_that_disarms_in_flight_stops_the_mission() {
+    let cfg = AgentConfig::default();
+    let mut s = Sim::new(&cfg, mission(1), 0.0);
+    s.start();
+    s.run_for(2.0);
+    s.armed = false;
+    assert!(s.step().is_none(), "streamed to a disarmed vehicle");
+    assert_eq!(s.runner.state(), MissionState::Ready);
+    let f = s.events_of(EventKind::Failsafe);
+    assert!(f.last().unwrap().message.contains("disarmed"), "{f:?}");
+    for _ in 0..100 {
+        assert!(s.step().is_none());
+    }
+    // A start while it is armed again (in the air, say) is refused.
+    s.armed = true;
+    s.command("c-again", CommandKind::Start);
+    let r = s.events_of(EventKind::CommandRejected);
+    assert!(r.last().unwrap().message.contains("already armed"), "{r:?}");
+    assert_eq!(s.runner.state(), MissionState::Ready);
+}
+
+#[test]
+fn an_autopilot_reboot_stops_the_mission_and_resume_is_refused() {
+    let cfg = AgentConfig::default();
+    // On a row, the autopilot reboots while the link is up.
+    let mut s = Sim::new(&cfg, mission(1), 0.0);
+    s.start();
+    s.run_for(2.0);
+    s.boot += 1;
+    s.t = 3.0;
+    s.armed = false;
+    assert!(s.step().is_none());
+    assert_eq!(s.runner.state(), MissionState::Ready);
+    assert!(s
+        .events_of(EventKind::Failsafe)
+        .last()
+        .unwrap()
+        .message
+        .contains("rebooted"));
+    for _ in 0..50 {
+        assert!(s.step().is_none(), "set-point to a rebooted autopilot");
+    }
+    s.command("c-r", CommandKind::Resume);
+    assert!(s
+        .events_of(EventKind::CommandRejected)
+        .last()
+        .unwrap()
+        .message
+        .contains("nothing to resume"));
+
+    // Suspended by the pilot, then the vehicle disarms (landed, rebooted):
+    // resume is refused and the mission stops.
+    let mut s = Sim::new(&cfg, mission(1), 0.0);
+    s.start();
+    s.run_for(2.0);
+    s.set_mode(FlightMode::Hold);
+    s.run_for(3.0);
+    assert_eq!(s.runner.state(), MissionState::Suspended);
+    s.armed = false;
+    s.command("c-r", CommandKind::Resume);
+    assert!(s
+        .events_of(EventKind::CommandRejected)
+        .last()
+        .unwrap()
+        .message
+        .contains("disarmed"));
+    s.step();
+    assert_eq!(s.runner.state(), MissionState::Ready);
+    // A reboot before take-off (while arming) stops the start too.
+    s.armed = false;
+    s.mode = Some(FlightMode::Hold);
+    s.command("c-s", CommandKind::Start);
+    s.step();
+    assert_eq!(s.runner.state(), MissionState::Arming);
+    s.boot += 1;
+    s.step();
+    assert_eq!(s.runner.state(), MissionState::Ready);
 }

@@ -2,8 +2,8 @@
 //! on further frames of that size allocates nothing. Counted with a global
 //! allocator wrapper, in its own test binary so no other test interferes.
 
-use image::{DynamicImage, GrayImage, Luma, RgbImage};
-use rowpilot_agent::vision::{Detector, DetectorConfig};
+use image::{DynamicImage, GrayImage, Luma, Rgb, RgbImage};
+use rowpilot_agent::vision::{Detector, DetectorConfig, GreyMethod, KnownPalette};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -46,9 +46,24 @@ fn frame(shift: u32) -> GrayImage {
 fn detecting_on_same_sized_frames_allocates_nothing() {
     let mut det = Detector::new(DetectorConfig::default()).unwrap();
     let frames: Vec<GrayImage> = (0..4).map(|k| frame(7 * k)).collect();
+    // The three colour paths: grey saved as RGB (luminance), an ironbow
+    // thermal frame (palette inversion) and blue rows on green ground (the
+    // colours' principal component).
     let rgb: Vec<DynamicImage> = frames
         .iter()
-        .map(|g| DynamicImage::ImageRgb8(DynamicImage::ImageLuma8(g.clone()).to_rgb8()))
+        .enumerate()
+        .map(|(k, g)| {
+            DynamicImage::ImageRgb8(RgbImage::from_fn(640, 480, |x, y| {
+                let v = g.get_pixel(x, y)[0];
+                match k % 3 {
+                    0 => Rgb([v; 3]),
+                    1 => Rgb(KnownPalette::Ironbow
+                        .colour(v as f32 / 255.0)
+                        .map(|c| c.round() as u8)),
+                    _ => Rgb([v / 4, 40 + v / 8, v / 2]),
+                }
+            }))
+        })
         .collect();
     // Warm-up: buffers grow to this frame size and to the largest counts.
     for _ in 0..2 {
@@ -57,6 +72,16 @@ fn detecting_on_same_sized_frames_allocates_nothing() {
             assert!(det.detect_image(c).target.is_some());
         }
     }
+    let methods: Vec<GreyMethod> = rgb.iter().map(|c| det.detect_image(c).grey).collect();
+    assert!(matches!(methods[0], GreyMethod::Luminance), "{methods:?}");
+    assert!(
+        matches!(methods[1], GreyMethod::Palette { .. }),
+        "{methods:?}"
+    );
+    assert!(
+        matches!(methods[2], GreyMethod::Projection { .. }),
+        "{methods:?}"
+    );
     let before = ALLOCS.load(Ordering::Relaxed);
     for (g, c) in frames.iter().zip(&rgb) {
         std::hint::black_box(det.detect_gray(g).target);

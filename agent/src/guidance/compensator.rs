@@ -52,8 +52,8 @@ impl Default for PiConfig {
             kp: 0.2,
             ki: 1.2,
             kaw: 1.0,
-            max_correction_m: 6.0,
-            max_rate_m_s: 1.0,
+            max_correction_m: 12.0,
+            max_rate_m_s: 2.0,
         }
     }
 }
@@ -61,17 +61,7 @@ impl Default for PiConfig {
 impl PiConfig {
     /// Check every field; the error names it as `guidance.<field>`.
     pub fn validate(&self) -> Result<(), GuidanceError> {
-        let check = |field: &'static str, v: f64, ok: bool, what: &'static str| {
-            if v.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(GuidanceError::OutOfRange {
-                    field: format!("guidance.{field}"),
-                    what,
-                    value: v,
-                })
-            }
-        };
+        let check = super::check_field;
         check(
             "kp",
             self.kp,

@@ -5,8 +5,12 @@
 //! - [`observe`]: a detected mid-line (pixels) -> the row's centre line in
 //!   metres relative to the vehicle, in NED, with roll and pitch compensated
 //!   (seed 3.2.3, 3.2.4).
+//! - [`drift`]: the Kalman filter on the row's offset in the autopilot's
+//!   frame, through a model of the GNSS drift; predicts it to the
+//!   set-point's time (the default law).
 //! - [`compensator`]: the PI in the set-point path, with saturation,
-//!   back-calculation anti-windup and a rate limit (seed 3.3, 4.4).
+//!   back-calculation anti-windup and a rate limit (seed 3.3, 4.4; the
+//!   other law).
 //! - [`row`]: following one row: gating of sightings, the compensator on
 //!   the vision cross-track, the carrot set-point and line-lost handling.
 //! - [`map_fit`]: the plant-level map correction (translation + rotation)
@@ -15,14 +19,18 @@
 //! The theory, the frames and the tuning are in docs/guidance.md.
 
 pub mod compensator;
+pub mod drift;
 pub mod map_fit;
 pub mod observe;
 pub mod row;
 
 pub use compensator::{Pi, PiConfig};
+pub use drift::{DriftConfig, OffsetFilter};
 pub use map_fit::{MapCorrection, MapFit, MapObservation};
 pub use observe::{sight_row, sight_row_small_angle, Attitude, RowSighting};
-pub use row::{ExpectedRow, GuidanceConfig, RejectReason, RowGuidance, RowSetpoint, SightingUse};
+pub use row::{
+    ExpectedRow, GuidanceConfig, Law, RejectReason, RowGuidance, RowSetpoint, SightingUse,
+};
 
 use thiserror::Error;
 
@@ -36,4 +44,23 @@ pub enum GuidanceError {
         what: &'static str,
         value: f64,
     },
+}
+
+/// `Ok` when `v` is finite and `ok` holds, else the error naming
+/// `guidance.<field>`: the one range check of every `[guidance]` field.
+fn check_field(
+    field: &'static str,
+    v: f64,
+    ok: bool,
+    what: &'static str,
+) -> Result<(), GuidanceError> {
+    if v.is_finite() && ok {
+        Ok(())
+    } else {
+        Err(GuidanceError::OutOfRange {
+            field: format!("guidance.{field}"),
+            what,
+            value: v,
+        })
+    }
 }

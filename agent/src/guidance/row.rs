@@ -7,14 +7,19 @@
 //! neighbouring row), the filtered observed direction, and the line-lost
 //! clock. It never reads a clock: every time is a message timestamp.
 //!
-//! The law (docs/guidance.md, "Row following"; seed 1.2 and 3.3): the
-//! set-point line is the map row line shifted laterally by the correction
-//! `c`. Vision gives `d`, the vehicle's cross-track to the TRUE row (positive
-//! right of the flight direction), at the frame time; the compensator is
-//! driven by `e = -d`, so its integral settles where `d = 0`, i.e. where `c`
-//! equals the true row's offset from the map plus the GNSS bias across the
-//! row. The set-point is a carrot on that line `speed * lookahead_s` ahead of
-//! the vehicle's along-track projection.
+//! The law (docs/guidance.md, "Row following" and "Rejecting GNSS drift";
+//! seed 1.2 and 3.3): the set-point line is the map row line shifted
+//! laterally by the correction `c`. Each sighting gives `m`, the true row's
+//! offset from the map row line as the autopilot's estimate sees it (its
+//! estimated position at the frame's exposure time plus the line seen from
+//! there): the map's error plus the GNSS error across the row. The
+//! correction is `m` itself, estimated through a model of the GNSS drift
+//! ([`super::drift::OffsetFilter`], a Kalman filter) and predicted to the
+//! time the set-point is sent ([`Law::Kalman`], the default), or `m`
+//! followed by the PI of [`super::compensator`] ([`Law::Pi`]). Either way
+//! the autopilot, driving its estimate to the set-point, puts the true
+//! vehicle on the true row. The set-point is a carrot on that line
+//! `speed * lookahead_s` ahead of the vehicle's along-track projection.
 //!
 //! Which row in view is the one to follow is decided here too, through
 //! [`ExpectedRow`]: the row whose offset from the row line is nearest the
@@ -28,6 +33,7 @@ use rowpilot_core::protocol::CompensatorState;
 use serde::{Deserialize, Serialize};
 
 use super::compensator::{Pi, PiConfig};
+use super::drift::{DriftConfig, OffsetFilter};
 use super::observe::RowSighting;
 use super::GuidanceError;
 
@@ -36,7 +42,12 @@ use super::GuidanceError;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(from = "GuidanceToml", into = "GuidanceToml")]
 pub struct GuidanceConfig {
+    /// How the correction follows the offset seen.
+    pub law: Law,
+    /// The PI's gains ([`Law::Pi`]) and the correction's limits (both laws).
     pub pi: PiConfig,
+    /// The drift model of the Kalman filter ([`Law::Kalman`]).
+    pub drift: DriftConfig,
     /// Carrot distance = speed * lookahead_s (at least 1 m), seconds.
     pub lookahead_s: f64,
     /// No accepted sighting for this long (message time) => line lost, s.
@@ -55,10 +66,25 @@ pub struct GuidanceConfig {
     pub max_sighting_jump_m: f64,
 }
 
+/// How the lateral correction follows the row's offset seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Law {
+    /// The offset estimated by a Kalman filter on the GNSS drift and
+    /// predicted to the set-point's time (docs/guidance.md, "Rejecting GNSS
+    /// drift").
+    #[default]
+    Kalman,
+    /// The offset followed by a PI: a first-order lag of `(1 + kp) / ki`.
+    Pi,
+}
+
 impl Default for GuidanceConfig {
     fn default() -> Self {
         Self {
+            law: Law::default(),
             pi: PiConfig::default(),
+            drift: DriftConfig::default(),
             lookahead_s: 1.0,
             line_lost_s: 1.0,
             min_confidence: 0.4,
@@ -75,6 +101,12 @@ impl Default for GuidanceConfig {
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct GuidanceToml {
+    law: Law,
+    drift_sigma_m: f64,
+    drift_tau_s: f64,
+    estimate_lag_s: f64,
+    offset_walk_m2_s: f64,
+    sighting_sigma_m: f64,
     kp: f64,
     ki: f64,
     kaw: f64,
@@ -98,6 +130,14 @@ impl Default for GuidanceToml {
 impl From<GuidanceToml> for GuidanceConfig {
     fn from(t: GuidanceToml) -> Self {
         Self {
+            law: t.law,
+            drift: DriftConfig {
+                drift_sigma_m: t.drift_sigma_m,
+                drift_tau_s: t.drift_tau_s,
+                estimate_lag_s: t.estimate_lag_s,
+                offset_walk_m2_s: t.offset_walk_m2_s,
+                sighting_sigma_m: t.sighting_sigma_m,
+            },
             pi: PiConfig {
                 kp: t.kp,
                 ki: t.ki,
@@ -119,6 +159,12 @@ impl From<GuidanceToml> for GuidanceConfig {
 impl From<GuidanceConfig> for GuidanceToml {
     fn from(c: GuidanceConfig) -> Self {
         Self {
+            law: c.law,
+            drift_sigma_m: c.drift.drift_sigma_m,
+            drift_tau_s: c.drift.drift_tau_s,
+            estimate_lag_s: c.drift.estimate_lag_s,
+            offset_walk_m2_s: c.drift.offset_walk_m2_s,
+            sighting_sigma_m: c.drift.sighting_sigma_m,
             kp: c.pi.kp,
             ki: c.pi.ki,
             kaw: c.pi.kaw,
@@ -139,17 +185,8 @@ impl GuidanceConfig {
     /// Check every field; the error names it as `guidance.<field>`.
     pub fn validate(&self) -> Result<(), GuidanceError> {
         self.pi.validate()?;
-        let check = |field: &'static str, v: f64, ok: bool, what: &'static str| {
-            if v.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(GuidanceError::OutOfRange {
-                    field: format!("guidance.{field}"),
-                    what,
-                    value: v,
-                })
-            }
-        };
+        self.drift.validate()?;
+        let check = super::check_field;
         let c = self;
         check(
             "lookahead_s",
@@ -378,6 +415,152 @@ impl ExpectedRow {
     }
 }
 
+/// The lateral correction and what produces it, per [`Law`].
+#[derive(Debug, Clone)]
+enum Lateral {
+    Pi(Pi),
+    Kalman {
+        /// Started by the row's first accepted sighting.
+        filter: Option<OffsetFilter>,
+        limits: PiConfig,
+        /// The correction in force, and the time it was set.
+        out: f64,
+        at: Option<f64>,
+        saturated: bool,
+        frozen: bool,
+    },
+}
+
+impl Lateral {
+    fn new(cfg: &GuidanceConfig, initial_m: f64) -> Lateral {
+        match cfg.law {
+            Law::Pi => {
+                let mut pi = Pi::new(cfg.pi);
+                pi.reset_to(initial_m);
+                Lateral::Pi(pi)
+            }
+            Law::Kalman => Lateral::Kalman {
+                filter: None,
+                limits: cfg.pi,
+                out: clamp_finite(initial_m, cfg.pi.max_correction_m),
+                at: None,
+                saturated: false,
+                frozen: false,
+            },
+        }
+    }
+
+    fn output(&self) -> f64 {
+        match self {
+            Lateral::Pi(pi) => pi.output(),
+            Lateral::Kalman { out, .. } => *out,
+        }
+    }
+
+    /// The row acquired: the correction starts at the offset seen.
+    fn acquire(&mut self, drift: &DriftConfig, time_s: f64, offset_m: f64) {
+        match self {
+            Lateral::Pi(pi) => pi.reset_to(offset_m),
+            Lateral::Kalman {
+                filter,
+                limits,
+                out,
+                at,
+                ..
+            } => {
+                *filter = Some(OffsetFilter::new(*drift, time_s, offset_m));
+                *out = clamp_finite(offset_m, limits.max_correction_m);
+                *at = Some(time_s);
+            }
+        }
+    }
+
+    /// An accepted sighting of the offset, `dt_s` after the previous one
+    /// (0 after a loss).
+    fn on_offset(&mut self, time_s: f64, offset_m: f64, dt_s: f64) {
+        match self {
+            Lateral::Pi(pi) => {
+                let e = offset_m - pi.output();
+                pi.update(e, dt_s);
+            }
+            Lateral::Kalman { filter, .. } => {
+                if let Some(f) = filter {
+                    f.update(time_s, offset_m);
+                }
+            }
+        }
+    }
+
+    /// At a set-point (vehicle time `time_s`): the Kalman law's correction
+    /// is the offset predicted to now, saturated and rate limited.
+    fn at_setpoint(&mut self, time_s: f64) {
+        if let Lateral::Kalman {
+            filter: Some(f),
+            limits,
+            out,
+            at,
+            saturated,
+            frozen: false,
+        } = self
+        {
+            if !time_s.is_finite() {
+                return;
+            }
+            let target = f.predict(time_s);
+            let sat = clamp_finite(target, limits.max_correction_m);
+            let dt = at.map_or(0.0, |a| (time_s - a).max(0.0));
+            let step = limits.max_rate_m_s * dt;
+            let applied = sat.clamp(*out - step, *out + step);
+            *saturated = (applied - target).abs() > 1e-9;
+            *out = applied;
+            *at = Some(time_s);
+        }
+    }
+
+    fn freeze(&mut self, on: bool) {
+        match self {
+            Lateral::Pi(pi) => pi.freeze(on),
+            Lateral::Kalman { frozen, at, .. } => {
+                *frozen = on;
+                // The rate limit restarts when the line is found again.
+                *at = None;
+            }
+        }
+    }
+
+    fn state(&self) -> CompensatorState {
+        match self {
+            Lateral::Pi(pi) => pi.state(),
+            // For the filter: the offset estimated at the last sighting
+            // (`i_m`) and what the correction adds to it, the prediction to
+            // the set-point's time and the limits (`p_m`).
+            Lateral::Kalman {
+                filter,
+                out,
+                saturated,
+                frozen,
+                ..
+            } => {
+                let m = filter.as_ref().map_or(*out, OffsetFilter::offset_m);
+                CompensatorState {
+                    p_m: *out - m,
+                    i_m: m,
+                    saturated: *saturated,
+                    frozen: *frozen,
+                }
+            }
+        }
+    }
+}
+
+fn clamp_finite(v: f64, max: f64) -> f64 {
+    if v.is_finite() {
+        v.clamp(-max, max)
+    } else {
+        0.0
+    }
+}
+
 /// Row following: see the module docs.
 #[derive(Debug, Clone)]
 pub struct RowGuidance {
@@ -388,7 +571,7 @@ pub struct RowGuidance {
     speed_m_s: f64,
     run_in_m: f64,
     run_out_m: f64,
-    pi: Pi,
+    lateral: Lateral,
     /// Time the line-lost clock starts from: the latest accepted sighting,
     /// or the first message seen.
     clock_from: Option<f64>,
@@ -452,8 +635,6 @@ impl RowGuidance {
         } else {
             (1.0, 0.0)
         };
-        let mut pi = Pi::new(cfg.pi);
-        pi.reset_to(initial_correction_m);
         RowGuidance {
             cfg: *cfg,
             line: RowLine {
@@ -467,7 +648,7 @@ impl RowGuidance {
             speed_m_s: speed_m_s.max(0.0),
             run_in_m: run_in_m.max(0.0),
             run_out_m: run_out_m.max(0.0),
-            pi,
+            lateral: Lateral::new(cfg, initial_correction_m),
             clock_from: None,
             last_accepted: None,
             line_lost: false,
@@ -495,7 +676,9 @@ impl RowGuidance {
     pub fn expected(&self) -> ExpectedRow {
         ExpectedRow {
             line: self.line,
-            offset_m: self.offset_filtered.unwrap_or_else(|| self.pi.output()),
+            offset_m: self
+                .offset_filtered
+                .unwrap_or_else(|| self.lateral.output()),
             acquired: self.offset_filtered.is_some(),
             min_confidence: self.cfg.min_confidence,
             max_heading_offset_rad: self.cfg.max_heading_offset_deg.to_radians(),
@@ -507,7 +690,7 @@ impl RowGuidance {
         let from = *self.clock_from.get_or_insert(time_s);
         if !self.line_lost && time_s - from > self.cfg.line_lost_s {
             self.line_lost = true;
-            self.pi.freeze(true);
+            self.lateral.freeze(true);
         }
     }
 
@@ -557,7 +740,12 @@ impl RowGuidance {
         };
         if let Some(f) = self.offset_filtered {
             let jump = offset - f;
-            if jump.abs() > self.cfg.max_sighting_jump_m {
+            // A neighbouring row is a pitch away: half of it is a jump too
+            // (with rows closer than twice the configured jump).
+            let gate = self.row_pitch_m.map_or(self.cfg.max_sighting_jump_m, |p| {
+                self.cfg.max_sighting_jump_m.min(p / 2.0)
+            });
+            if jump.abs() > gate {
                 return SightingUse::Rejected(Jump { jump_m: jump });
             }
             let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
@@ -575,7 +763,7 @@ impl RowGuidance {
             // A line nearer a neighbour's place is taken only when no line
             // nearer this row's has been seen for FAR_ACQUIRE_S since it
             // first was: the map may be off by more than half the pitch.
-            let miss = offset - self.pi.output();
+            let miss = offset - self.lateral.output();
             if self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0) {
                 let since = *self.far_since.get_or_insert(time_s);
                 if time_s - since < FAR_ACQUIRE_S {
@@ -583,7 +771,7 @@ impl RowGuidance {
                 }
             }
             self.offset_filtered = Some(offset);
-            self.pi.reset_to(offset);
+            self.lateral.acquire(&self.cfg.drift, time_s, offset);
         }
         self.heading_filtered = Some(match self.heading_filtered {
             Some(h) if dt > 0.0 => {
@@ -595,15 +783,14 @@ impl RowGuidance {
         });
         if was_lost {
             self.line_lost = false;
-            self.pi.freeze(false);
+            self.lateral.freeze(false);
         }
-        // The compensator drives the correction to the true line's offset
-        // from the map line, as seen now (docs/guidance.md): its input does
-        // not depend on where the vehicle is, so the loop does not couple
-        // with the autopilot's position loop, and the vehicle's own GNSS
-        // error, which is in the offset, is removed at the loop's bandwidth.
-        let e = offset - self.pi.output();
-        self.pi.update(e, dt);
+        // The correction follows the true line's offset from the map line,
+        // as seen at the frame's time (docs/guidance.md): it does not
+        // depend on where the vehicle is, so the loop does not couple with
+        // the autopilot's position loop, and the vehicle's own GNSS error,
+        // which is in the offset, is removed.
+        self.lateral.on_offset(time_s, offset, dt);
         self.last_accepted = Some(time_s);
         self.clock_from = Some(time_s);
         self.cross_track = Some(d);
@@ -615,7 +802,6 @@ impl RowGuidance {
     /// The set-point at `time_s` (vehicle time; call at the set-point rate,
     /// e.g. 20 Hz) for the autopilot's estimated position `vehicle_ne`.
     pub fn setpoint(&mut self, time_s: f64, vehicle_ne: [f64; 2]) -> RowSetpoint {
-        let c = self.pi.output();
         let sv = self.line.along_of(vehicle_ne);
         let sv = if sv.is_finite() { sv } else { -self.run_in_m };
         // The line-lost clock starts with the first sighting or at the
@@ -623,6 +809,8 @@ impl RowGuidance {
         if time_s.is_finite() && (self.clock_from.is_some() || sv >= 0.0) {
             self.tick(time_s);
         }
+        self.lateral.at_setpoint(time_s);
+        let c = self.lateral.output();
         let end = self.length_m + self.run_out_m;
         let carrot_dist = (self.speed_m_s * self.cfg.lookahead_s).max(1.0);
         let carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
@@ -652,10 +840,16 @@ impl RowGuidance {
         }
     }
 
+    /// The along-track position of `ne` (autopilot frame) from the row's
+    /// entry, metres (negative before it).
+    pub fn along_m(&self, ne: [f64; 2]) -> f64 {
+        self.line.along_of(ne)
+    }
+
     /// Lateral correction in force, metres, positive to the right of the
     /// flight direction.
     pub fn correction_m(&self) -> f64 {
-        self.pi.output()
+        self.lateral.output()
     }
 
     /// Latest vision estimate of the vehicle's distance from the TRUE row
@@ -686,7 +880,7 @@ impl RowGuidance {
     }
 
     pub fn compensator(&self) -> CompensatorState {
-        self.pi.state()
+        self.lateral.state()
     }
 
     /// The true row's lateral displacement from the map row line (right of
@@ -856,8 +1050,11 @@ mod tests {
     }
 
     fn steady_row() -> (RowGuidance, f64) {
-        let cfg = GuidanceConfig::default();
-        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0);
+        steady_row_with(&GuidanceConfig::default())
+    }
+
+    fn steady_row_with(cfg: &GuidanceConfig) -> (RowGuidance, f64) {
+        let mut g = RowGuidance::new(cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0);
         // The true row 2 m east of the map row (to the right going north),
         // the vehicle on the map row.
         let mut t = 0.0;
@@ -891,8 +1088,17 @@ mod tests {
 
     #[test]
     fn line_lost_freezes_and_is_found_again() {
-        let (mut g, t0) = steady_row();
-        let cfg = GuidanceConfig::default();
+        for law in [Law::Kalman, Law::Pi] {
+            line_lost_case(law);
+        }
+    }
+
+    fn line_lost_case(law: Law) {
+        let cfg = GuidanceConfig {
+            law,
+            ..GuidanceConfig::default()
+        };
+        let (mut g, t0) = steady_row_with(&cfg);
         assert!(!g.line_lost());
         assert!((g.cross_track_m().unwrap() + 2.0).abs() < 1e-9);
         assert!((g.observed_offset_m().unwrap() - 2.0).abs() < 1e-9);
@@ -921,10 +1127,13 @@ mod tests {
             SightingUse::Rejected(RejectReason::LowConfidence { .. })
         ));
         assert!(g.line_lost());
-        // The next accepted one does, without integrating across the gap.
+        // The next accepted one does; the PI without integrating across
+        // the gap.
         assert_eq!(g.on_sighting(t1, v, &s, 0.9), SightingUse::Accepted);
         assert!(!g.line_lost() && !g.compensator().frozen);
-        assert_eq!(g.compensator().i_m, i);
+        if law == Law::Pi {
+            assert_eq!(g.compensator().i_m, i);
+        }
     }
 
     #[test]
@@ -1076,6 +1285,107 @@ mod tests {
         assert!((g2.heading_error_deg().unwrap() + 2.0).abs() < 1e-9);
     }
 
+    /// A 200 s row flown north at 3 m/s, the true row 1 m east of the map
+    /// row. The autopilot's estimate is the SITL's (docs/sim.md): GNSS
+    /// fixes at 10 Hz with a Gauss-Markov bias (`sigma`, `tau`) across the
+    /// row and 0.3 m white noise, through the complementary filter
+    /// (k1 0.7, k2 0.25); the autopilot a first-order loop `x' = K (r - x)`
+    /// on that estimate. A 15 fps camera sees the true row with 5 cm noise,
+    /// each frame delivered 0.15 s after its exposure with the estimate of
+    /// that time; set-points at 20 Hz. Returns the RMS of the true
+    /// cross-track after the first 20 s.
+    fn drift_case(law: Law, sigma: f64, tau: f64, seed: u64) -> f64 {
+        use crate::guidance::drift::tests::Normal;
+        let cfg = GuidanceConfig {
+            law,
+            ..GuidanceConfig::default()
+        };
+        let (speed, length, o) = (3.0, 600.0, 1.0);
+        let mut g = RowGuidance::new(
+            &cfg,
+            [0.0, 0.0],
+            [length, 0.0],
+            -15.0,
+            speed,
+            10.0,
+            5.0,
+            0.0,
+        );
+        let mut n = Normal::new(seed);
+        let (k1, k2, fix_dt) = (0.7, 0.25, 0.1);
+        let mut bias = sigma * n.next();
+        let (mut e, mut ve) = (bias, 0.0);
+        let mut y = [-10.0, 0.0];
+        let mut sp = y;
+        let (h, mut t) = (0.004, 0.0);
+        let (mut next_fix, mut next_frame, mut next_sp) = (0.0, 0.0, 0.0);
+        let mut queue: std::collections::VecDeque<(f64, f64, [f64; 2], RowSighting)> =
+            Default::default();
+        let (mut sum, mut count) = (0.0, 0);
+        while t < 200.0 {
+            if t >= next_fix - 1e-9 {
+                let a = (-fix_dt / tau).exp();
+                bias = a * bias + sigma * (1.0 - a * a).sqrt() * n.next();
+                let innovation = bias + 0.3 * n.next() - e;
+                e += k1 * fix_dt * innovation;
+                ve += k2 * fix_dt * innovation;
+                next_fix += fix_dt;
+            }
+            let est = [y[0], y[1] + e];
+            if t >= next_frame - 1e-9 {
+                let mut s = sighting(y, [0.0, o], 0.0);
+                let noise = 0.05 * n.next();
+                s.nearest_ne[1] += noise;
+                s.right_m += noise;
+                queue.push_back((t + 0.15, t, est, s));
+                next_frame += 1.0 / 15.0;
+            }
+            while queue.front().is_some_and(|f| f.0 <= t + 1e-9) {
+                let (_, tf, ef, s) = queue.pop_front().unwrap();
+                g.on_sighting(tf, ef, &s, 0.9);
+            }
+            if t >= next_sp - 1e-9 {
+                sp = g.setpoint(t, est).ne;
+                next_sp += 0.05;
+            }
+            y = [
+                y[0] + K * (sp[0] - est[0]) * h,
+                y[1] + K * (sp[1] - est[1]) * h,
+            ];
+            e += ve * h;
+            if t > 20.0 {
+                sum += (y[1] - o).powi(2);
+                count += 1;
+            }
+            t += h;
+        }
+        (sum / count as f64).sqrt()
+    }
+
+    #[test]
+    fn the_kalman_law_rejects_gnss_drift_the_pi_does_not() {
+        let mean =
+            |law, sigma, tau| (1..=3).map(|k| drift_case(law, sigma, tau, k)).sum::<f64>() / 3.0;
+        let mut worst = (0.0f64, 0.0f64);
+        for (sigma, tau) in [
+            (0.5, 300.0),
+            (1.5, 120.0),
+            (1.0, 30.0),
+            (3.0, 100.0),
+            (3.0, 30.0),
+        ] {
+            let (kf, pi) = (mean(Law::Kalman, sigma, tau), mean(Law::Pi, sigma, tau));
+            let d = 2.0 * sigma * sigma / tau;
+            eprintln!(
+                "drift sigma {sigma} m, tau {tau} s (2 sigma^2/tau {d:.3} m^2/s): \
+                 cross-track RMS Kalman {kf:.3} m, PI {pi:.3} m"
+            );
+            worst = (worst.0.max(kf), worst.1.max(pi));
+        }
+        assert!(worst.0 < 0.12, "Kalman law, worst RMS {:.3} m", worst.0);
+        assert!(worst.1 > 0.25, "PI law, worst RMS {:.3} m", worst.1);
+    }
+
     #[test]
     fn config_is_flat_and_checked() {
         let c: GuidanceConfig = toml::from_str("kp = 0.5\nlookahead_s = 2.0").unwrap();
@@ -1087,6 +1397,10 @@ mod tests {
         let back: GuidanceConfig =
             toml::from_str(&toml::to_string(&GuidanceConfig::default()).unwrap()).unwrap();
         assert_eq!(back, GuidanceConfig::default());
+        let c: GuidanceConfig = toml::from_str("law = \"pi\"\ndrift_sigma_m = 1.0").unwrap();
+        assert_eq!((c.law, c.drift.drift_sigma_m), (Law::Pi, 1.0));
+        let err = toml::from_str::<GuidanceConfig>("law = \"lqr\"").unwrap_err();
+        assert!(err.to_string().contains("lqr"), "{err}");
         GuidanceConfig::default().validate().unwrap();
         let d = GuidanceConfig::default();
         let bad = [
@@ -1138,6 +1452,16 @@ mod tests {
                     ..d
                 },
                 "guidance.ki",
+            ),
+            (
+                GuidanceConfig {
+                    drift: DriftConfig {
+                        drift_tau_s: 0.0,
+                        ..d.drift
+                    },
+                    ..d
+                },
+                "guidance.drift_tau_s",
             ),
         ];
         for (cfg, field) in bad {

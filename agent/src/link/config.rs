@@ -14,7 +14,9 @@ use super::LinkError;
 pub struct LinkConfig {
     /// Where the autopilot is. Default `"udpin:0.0.0.0:14540"`: listen where
     /// PX4 SITL (and a real PX4's onboard link) sends. Also
-    /// `"udpout:127.0.0.1:14580"` (send to a fixed address) and
+    /// `"udpout:127.0.0.1:14580"` (send to a fixed address),
+    /// `"tcp:127.0.0.1:5762"` (connect to a TCP server: ArduPilot SITL's
+    /// serial ports, MAVProxy, mavlink-router) and
     /// `"serial:/dev/ttyS1:921600"` (a TELEM port, device and baud rate).
     pub url: String,
     /// Our MAVLink system id. Default 1: the same system as the autopilot,
@@ -70,6 +72,8 @@ pub enum LinkUrl {
     UdpIn { host: String, port: u16 },
     /// Send to `addr` from an ephemeral port.
     UdpOut { host: String, port: u16 },
+    /// Connect to a TCP server at `addr`.
+    Tcp { host: String, port: u16 },
     /// A serial device.
     Serial { device: String, baud: u32 },
 }
@@ -84,7 +88,7 @@ impl LinkUrl {
         };
         let (scheme, rest) = url.split_once(':').ok_or_else(|| {
             bad(format!(
-                "{url:?} has no scheme; expected udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD"
+                "{url:?} has no scheme; expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD"
             ))
         })?;
         // Both parts split at the last ':' so that a device path or an
@@ -93,7 +97,7 @@ impl LinkUrl {
             .rsplit_once(':')
             .ok_or_else(|| bad(format!("{url:?}: expected {scheme}:HOST:PORT")))?;
         match scheme {
-            "udpin" | "udpout" => {
+            "udpin" | "udpout" | "tcp" => {
                 if head.is_empty() {
                     return Err(bad(format!("{url:?}: the host is empty")));
                 }
@@ -102,17 +106,20 @@ impl LinkUrl {
                     .map_err(|_| bad(format!("{url:?}: port {tail:?} is not a number 0..65535")))?;
                 let host = head.to_string();
                 if scheme == "udpin" {
-                    Ok(LinkUrl::UdpIn { host, port })
+                    return Ok(LinkUrl::UdpIn { host, port });
+                }
+                // Nobody can be reached at port 0 or at "any address".
+                if port == 0 {
+                    return Err(bad(format!("{url:?}: {scheme} needs a port other than 0")));
+                }
+                if head == "0.0.0.0" || head == "[::]" {
+                    return Err(bad(format!(
+                        "{url:?}: {scheme} needs the autopilot's address, not {head}"
+                    )));
+                }
+                if scheme == "tcp" {
+                    Ok(LinkUrl::Tcp { host, port })
                 } else {
-                    // Datagrams cannot be sent to port 0 or to "any address".
-                    if port == 0 {
-                        return Err(bad(format!("{url:?}: udpout needs a port other than 0")));
-                    }
-                    if head == "0.0.0.0" || head == "[::]" {
-                        return Err(bad(format!(
-                            "{url:?}: udpout needs the autopilot's address, not {head}"
-                        )));
-                    }
                     Ok(LinkUrl::UdpOut { host, port })
                 }
             }
@@ -131,17 +138,17 @@ impl LinkUrl {
                 })
             }
             other => Err(bad(format!(
-                "{url:?}: scheme {other:?} is not supported; use udpin, udpout or serial"
+                "{url:?}: scheme {other:?} is not supported; use udpin, udpout, tcp or serial"
             ))),
         }
     }
 
-    /// `host:port` of a UDP URL, to resolve.
+    /// `host:port` of a UDP or TCP URL, to resolve.
     pub(crate) fn socket_addr_text(&self) -> Option<String> {
         match self {
-            LinkUrl::UdpIn { host, port } | LinkUrl::UdpOut { host, port } => {
-                Some(format!("{host}:{port}"))
-            }
+            LinkUrl::UdpIn { host, port }
+            | LinkUrl::UdpOut { host, port }
+            | LinkUrl::Tcp { host, port } => Some(format!("{host}:{port}")),
             LinkUrl::Serial { .. } => None,
         }
     }
@@ -229,6 +236,22 @@ mod tests {
 
     #[test]
     fn urls_parse_by_scheme() {
+        assert_eq!(
+            LinkUrl::parse("tcp:127.0.0.1:5762").unwrap(),
+            LinkUrl::Tcp {
+                host: "127.0.0.1".into(),
+                port: 5762
+            }
+        );
+        for bad in [
+            "tcp:0.0.0.0:5762",
+            "tcp:127.0.0.1:0",
+            "tcp:127.0.0.1:x",
+            "tcp::5760",
+        ] {
+            let e = LinkUrl::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("mavlink.url"), "{bad}: {e}");
+        }
         assert_eq!(
             LinkUrl::parse("udpout:127.0.0.1:14580").unwrap(),
             LinkUrl::UdpOut {

@@ -1,15 +1,20 @@
 //! The agent's MAVLink link to PX4 or ArduPilot, as an onboard computer.
 //!
-//! [`Link`] owns the connection (UDP or serial, through the `mavlink`
-//! crate) and two threads: a reader that owns the receive side, decodes
+//! [`Link`] owns the connection (UDP, TCP or serial, through the `mavlink`
+//! crate) and three threads: a reader that owns the receive side, decodes
 //! the autopilot's telemetry into the shared [`VehicleView`] and hands
-//! COMMAND_ACKs and mission messages to whoever is waiting for them, and a
-//! 1 Hz HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER. Everything else is a
+//! COMMAND_ACKs and mission messages to whoever is waiting for them; a
+//! 1 Hz HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER; and the stream keeper,
+//! which asks the autopilot for the telemetry the agent needs
+//! (`streams.rs`) when it is first heard, after it rebooted, and whenever
+//! a stream stops. A vehicle time going back is a reboot: the view drops
+//! what belonged to the old boot (home, positions) and counts the boot.
+//! Everything else is a
 //! call on `&self` from any thread: set-points
 //! ([`Link::send_position_target`]), commands with the COMMAND_ACK
 //! protocol ([`Link::command`] and the helpers over it), and the mission
 //! protocol ([`Link::upload_mission`], [`Link::download_mission`], in
-//! `mission.rs`). Dropping the link stops and joins both threads.
+//! `mission.rs`). Dropping the link stops and joins its threads.
 //!
 //! The reader never blocks a caller: a caller waits on a condition
 //! variable the reader signals after each message, so telemetry keeps
@@ -19,12 +24,14 @@ mod config;
 mod error;
 mod mission;
 mod mode;
+mod streams;
 mod view;
 
 pub use config::{LinkConfig, LinkUrl};
 pub use error::LinkError;
 pub use mission::MissionItem;
 pub use mode::{AutopilotKind, FlightMode};
+pub use streams::{Answer, StreamRequest, StreamStatus, Streams, NEEDED};
 pub use view::{
     Attitude, AttitudeHistory, Battery, GlobalPosition, Gps, Heartbeat, Home, LinkStats,
     LocalPosition, Rangefinder, StatusText, VehicleView, ATTITUDE_HISTORY_S, ATTITUDE_NEAREST_S,
@@ -49,7 +56,10 @@ use mavlink::dialects::ardupilotmega::{
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::error::MessageReadError;
-use mavlink::{Connectable, MavConnection, MavHeader, Message, SerialConfig, UdpConfig, UdpMode};
+use mavlink::{
+    Connectable, MavConnection, MavHeader, Message, SerialConfig, TcpConfig, TcpMode, UdpConfig,
+    UdpMode,
+};
 
 /// How often the reader looks at the stop flag when nothing arrives.
 const READ_TIMEOUT: Duration = Duration::from_millis(50);
@@ -64,8 +74,14 @@ const MISSION_QUEUE: usize = 64;
 /// MAV_COMP_ID_AUTOPILOT1, the component commands go to until a HEARTBEAT
 /// tells us the autopilot's.
 const AUTOPILOT_COMPONENT: u8 = 1;
-/// ArduPilot: a yaw change below this is not worth a CONDITION_YAW.
-const YAW_RESEND_RAD: f64 = 2.0 * std::f64::consts::PI / 180.0;
+/// How often the stream keeper looks at the streams.
+const STREAMS_PERIOD: Duration = Duration::from_millis(250);
+/// A stream request waits this long for its ACK, once: the keeper must not
+/// hold the command lock for seconds while a mode change waits.
+const STREAM_REQUEST_TIMEOUT: Duration = Duration::from_millis(500);
+/// A vehicle time this far behind the latest is a reboot, not reordering
+/// (messages of one tick carry times a few milliseconds apart).
+const REBOOT_BACKSTEP_S: f64 = 0.5;
 
 /// Type-mask bits of SET_POSITION_TARGET_LOCAL_NED; each set bit means
 /// "ignore this field".
@@ -81,10 +97,14 @@ pub mod type_mask {
     pub const AZ: u16 = 256;
     pub const YAW: u16 = 1024;
     pub const YAW_RATE: u16 = 2048;
-    /// Position + yaw (PX4): 0b0000_1001_1111_1000 = 2552.
+    /// Position + yaw: 0b0000_1001_1111_1000 = 2552. PX4 OFFBOARD and
+    /// ArduPilot Copter GUIDED both fly the yaw given here.
     pub const POSITION_YAW: u16 = VX | VY | VZ | AX | AY | AZ | YAW_RATE;
-    /// Position only (ArduPilot Copter GUIDED): 0b1101_1111_1000 = 3576.
+    /// Position only: 0b1101_1111_1000 = 3576 (the autopilot keeps its own
+    /// yaw rule; ArduPilot then turns to its default heading).
     pub const POSITION: u16 = POSITION_YAW | YAW;
+    /// Position, velocity feed-forward and yaw: 0b1001_1100_0000 = 2496.
+    pub const POSITION_VELOCITY_YAW: u16 = AX | AY | AZ | YAW_RATE;
 }
 
 /// A local NED set-point for Offboard / GUIDED.
@@ -94,19 +114,18 @@ pub struct PositionTarget {
     pub ned: [f64; 3],
     /// Heading from North, clockwise [rad]; `None` keeps the current one.
     pub yaw_rad: Option<f64>,
-    /// Velocity feed-forward NED [m/s] (PX4 only; ArduPilot is sent
-    /// position only).
+    /// Velocity feed-forward NED [m/s]: the autopilot adds it to what its
+    /// position loop asks, so a moving set-point is flown at its speed
+    /// rather than chased.
     pub velocity_ned: Option<[f64; 3]>,
 }
 
 impl PositionTarget {
-    /// The type mask of this set-point for `kind`.
-    pub fn type_mask(&self, kind: Option<AutopilotKind>) -> u16 {
+    /// The type mask of this set-point; the same for PX4 and ArduPilot,
+    /// which both honour position, velocity and yaw in
+    /// SET_POSITION_TARGET_LOCAL_NED.
+    pub fn type_mask(&self) -> u16 {
         use type_mask as m;
-        if kind == Some(AutopilotKind::ArduPilot) {
-            // Yaw goes by CONDITION_YAW there (see send_position_target).
-            return m::POSITION;
-        }
         let mut mask = m::POSITION_YAW;
         if self.velocity_ned.is_some() {
             mask &= !(m::VX | m::VY | m::VZ);
@@ -148,8 +167,6 @@ struct Inner {
     /// One COMMAND_LONG waiting for its ACK at a time: two waiters for the
     /// same command could not tell their ACKs apart.
     command_lock: Mutex<()>,
-    /// ArduPilot: the last yaw sent by CONDITION_YAW.
-    last_yaw_cmd: Mutex<Option<f64>>,
 }
 
 /// The MAVLink link. See the module documentation.
@@ -157,8 +174,11 @@ pub struct Link {
     inner: Arc<Inner>,
     reader: Option<JoinHandle<()>>,
     heartbeat: Option<JoinHandle<()>>,
-    /// Dropped to wake the heartbeat thread at once on shutdown.
+    streams: Option<JoinHandle<()>>,
+    /// Dropped to wake the heartbeat and stream threads at once on
+    /// shutdown.
     heartbeat_stop: Option<mpsc::Sender<()>>,
+    streams_stop: Option<mpsc::Sender<()>>,
 }
 
 impl Inner {
@@ -203,6 +223,13 @@ impl Link {
                     .map_err(open_err)?;
                 (conn, true, udpin)
             }
+            LinkUrl::Tcp { .. } => {
+                let addr = url.socket_addr_text().expect("a TCP url has an address");
+                let conn = TcpConfig::new(addr, TcpMode::TcpOut)
+                    .connect::<MavMessage>()
+                    .map_err(open_err)?;
+                (conn, true, false)
+            }
             LinkUrl::Serial { device, baud } => {
                 let conn = SerialConfig::new(device.clone(), *baud)
                     .timeout(READ_TIMEOUT)
@@ -233,7 +260,6 @@ impl Link {
             stop: AtomicBool::new(false),
             mission_rx: Mutex::new(mission_rx),
             command_lock: Mutex::new(()),
-            last_yaw_cmd: Mutex::new(None),
         });
         let reader = {
             let inner = inner.clone();
@@ -250,11 +276,21 @@ impl Link {
                 .spawn(move || heartbeat_loop(&inner, stopped))
                 .map_err(open_err)?
         };
+        let (streams_stop, stopped) = mpsc::channel::<()>();
+        let streams = {
+            let inner = inner.clone();
+            std::thread::Builder::new()
+                .name("mavlink-streams".into())
+                .spawn(move || streams_loop(&inner, stopped))
+                .map_err(open_err)?
+        };
         Ok(Link {
             inner,
             reader: Some(reader),
             heartbeat: Some(heartbeat),
+            streams: Some(streams),
             heartbeat_stop: Some(heartbeat_stop),
+            streams_stop: Some(streams_stop),
         })
     }
 
@@ -334,11 +370,10 @@ impl Link {
     }
 
     /// Sends one SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED,
-    /// stamped with the latest vehicle time). PX4 gets position + yaw (+
-    /// velocity when given); ArduPilot gets position only (type mask 3576)
-    /// and, when the yaw moved by more than 2 degrees since the last one,
-    /// a MAV_CMD_CONDITION_YAW whose ACK is not waited for, so the stream
-    /// never stalls.
+    /// stamped with the latest vehicle time): position and yaw, and the
+    /// velocity feed-forward when given. PX4 and ArduPilot Copter take the
+    /// same message and mask; a yaw sent any other way (CONDITION_YAW)
+    /// would be overridden by the next set-point on ArduPilot.
     pub fn send_position_target(&self, t: &PositionTarget) -> Result<(), LinkError> {
         let finite = t.ned.iter().all(|v| v.is_finite())
             && t.yaw_rad.is_none_or(f64::is_finite)
@@ -350,19 +385,14 @@ impl Link {
                 problem: format!("not finite: {t:?}"),
             });
         }
-        let (kind, time_ms, (sys, comp)) = {
+        let (time_ms, (sys, comp)) = {
             let st = lock(&self.inner.state);
             let time_ms = st
                 .view
                 .time_boot_s
                 .map_or(0, |s| (s * 1000.0).round() as u32);
-            (
-                st.view.heartbeat.as_ref().map(|h| h.kind),
-                time_ms,
-                target_of(&st)?,
-            )
+            (time_ms, target_of(&st)?)
         };
-        let mask = t.type_mask(kind);
         let v = t.velocity_ned.unwrap_or([0.0; 3]);
         let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms: time_ms,
@@ -373,30 +403,13 @@ impl Link {
             vy: v[1] as f32,
             vz: v[2] as f32,
             yaw: t.yaw_rad.unwrap_or(0.0) as f32,
-            type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+            type_mask: PositionTargetTypemask::from_bits_truncate(t.type_mask()),
             target_system: sys,
             target_component: comp,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
             ..Default::default()
         });
-        self.send("SET_POSITION_TARGET_LOCAL_NED", &msg)?;
-        if let (Some(AutopilotKind::ArduPilot), Some(yaw)) = (kind, t.yaw_rad) {
-            let mut last = lock(&self.inner.last_yaw_cmd);
-            let moved = last.is_none_or(|l| view::angle_diff(yaw, l).abs() > YAW_RESEND_RAD);
-            if moved {
-                // Absolute heading in degrees [0, 360), default rate,
-                // shortest way round.
-                let deg = yaw.to_degrees().rem_euclid(360.0) as f32;
-                self.send_command_long(
-                    (sys, comp),
-                    MavCmd::MAV_CMD_CONDITION_YAW,
-                    [deg, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                    0,
-                )?;
-                *last = Some(yaw);
-            }
-        }
-        Ok(())
+        self.send("SET_POSITION_TARGET_LOCAL_NED", &msg)
     }
 
     /// COMMAND_LONG to the autopilot, and the result of the COMMAND_ACK for
@@ -406,41 +419,14 @@ impl Link {
     /// re-send. Any final result, accepted or not, is `Ok` (the caller
     /// decides); no final ACK at all is [`LinkError::NoAck`].
     pub fn command(&self, cmd: MavCmd, params: [f32; 7]) -> Result<MavResult, LinkError> {
-        let _one = lock(&self.inner.command_lock);
-        let target = target_of(&lock(&self.inner.state))?;
-        let timeout = Duration::from_millis(self.inner.cfg.command_timeout_ms);
-        let attempts = self.inner.cfg.command_retries.saturating_add(1);
-        let mut seen = lock(&self.inner.state).acks_received;
-        for attempt in 0..attempts {
-            let confirmation = attempt.min(255) as u8;
-            self.send_command_long(target, cmd, params, confirmation)?;
-            let mut deadline = Instant::now() + timeout;
-            let mut st = lock(&self.inner.state);
-            loop {
-                let fresh: Vec<_> = st
-                    .acks
-                    .iter()
-                    .filter(|(n, _)| *n > seen)
-                    .map(|(n, a)| (*n, a.clone()))
-                    .collect();
-                for (n, ack) in fresh {
-                    seen = n;
-                    if ack.command != cmd {
-                        continue;
-                    }
-                    if ack.result == MavResult::MAV_RESULT_IN_PROGRESS {
-                        deadline = Instant::now() + timeout;
-                    } else {
-                        return Ok(ack.result);
-                    }
-                }
-                let Some(left) = deadline.checked_duration_since(Instant::now()) else {
-                    break;
-                };
-                st = self.inner.wait_changed(st, left);
-            }
-        }
-        Err(LinkError::NoAck { cmd, attempts })
+        let cfg = &self.inner.cfg;
+        command(
+            &self.inner,
+            cmd,
+            params,
+            Duration::from_millis(cfg.command_timeout_ms),
+            cfg.command_retries.saturating_add(1),
+        )
     }
 
     /// [`Link::command`], with anything but MAV_RESULT_ACCEPTED an error.
@@ -554,52 +540,12 @@ impl Link {
     /// MAV_CMD_SET_MESSAGE_INTERVAL: `message_id` at `rate_hz`; 0 Hz
     /// stops the stream.
     pub fn set_message_interval(&self, message_id: u32, rate_hz: f64) -> Result<(), LinkError> {
-        let interval_us = if rate_hz == 0.0 {
-            -1.0
-        } else if rate_hz.is_finite() && rate_hz > 0.0 {
-            1e6 / rate_hz
-        } else {
-            return Err(LinkError::InvalidArgument {
-                name: "message rate",
-                problem: format!("must be >= 0 Hz, got {rate_hz}"),
-            });
-        };
+        let us = interval_us(rate_hz)?;
         self.command_accepted(
             format!("message interval of message {message_id}"),
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [
-                message_id as f32,
-                interval_us as f32,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
+            [message_id as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
         )
-    }
-
-    fn send_command_long(
-        &self,
-        (sys, comp): (u8, u8),
-        cmd: MavCmd,
-        p: [f32; 7],
-        confirmation: u8,
-    ) -> Result<(), LinkError> {
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command: cmd,
-            target_system: sys,
-            target_component: comp,
-            confirmation,
-        });
-        self.send("COMMAND_LONG", &msg)
     }
 
     /// The autopilot's (system, component), for the mission protocol.
@@ -616,9 +562,14 @@ impl Drop for Link {
     fn drop(&mut self) {
         self.inner.stop.store(true, Ordering::Relaxed);
         self.heartbeat_stop.take();
-        for t in [self.heartbeat.take(), self.reader.take()]
-            .into_iter()
-            .flatten()
+        self.streams_stop.take();
+        for t in [
+            self.streams.take(),
+            self.heartbeat.take(),
+            self.reader.take(),
+        ]
+        .into_iter()
+        .flatten()
         {
             let _ = t.join();
         }
@@ -630,6 +581,155 @@ fn target_of(st: &State) -> Result<(u8, u8), LinkError> {
         need: "the autopilot's system id",
     })?;
     Ok((sys, st.target_component.unwrap_or(AUTOPILOT_COMPONENT)))
+}
+
+/// COMMAND_LONG `cmd` and the result of its COMMAND_ACK: each of
+/// `attempts` waits `timeout`, re-sent with confirmation + 1;
+/// MAV_RESULT_IN_PROGRESS restarts the wait without a re-send.
+fn command(
+    inner: &Inner,
+    cmd: MavCmd,
+    params: [f32; 7],
+    timeout: Duration,
+    attempts: u32,
+) -> Result<MavResult, LinkError> {
+    let _one = lock(&inner.command_lock);
+    let target = target_of(&lock(&inner.state))?;
+    let mut seen = lock(&inner.state).acks_received;
+    for attempt in 0..attempts {
+        let confirmation = attempt.min(255) as u8;
+        send_command_long(inner, target, cmd, params, confirmation)?;
+        let mut deadline = Instant::now() + timeout;
+        let mut st = lock(&inner.state);
+        loop {
+            let fresh: Vec<_> = st
+                .acks
+                .iter()
+                .filter(|(n, _)| *n > seen)
+                .map(|(n, a)| (*n, a.clone()))
+                .collect();
+            for (n, ack) in fresh {
+                seen = n;
+                if ack.command != cmd {
+                    continue;
+                }
+                if ack.result == MavResult::MAV_RESULT_IN_PROGRESS {
+                    deadline = Instant::now() + timeout;
+                } else {
+                    return Ok(ack.result);
+                }
+            }
+            let Some(left) = deadline.checked_duration_since(Instant::now()) else {
+                break;
+            };
+            st = inner.wait_changed(st, left);
+        }
+    }
+    Err(LinkError::NoAck { cmd, attempts })
+}
+
+fn send_command_long(
+    inner: &Inner,
+    (sys, comp): (u8, u8),
+    cmd: MavCmd,
+    p: [f32; 7],
+    confirmation: u8,
+) -> Result<(), LinkError> {
+    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command: cmd,
+        target_system: sys,
+        target_component: comp,
+        confirmation,
+    });
+    send(inner, "COMMAND_LONG", &msg)
+}
+
+/// MAV_CMD_SET_MESSAGE_INTERVAL's second parameter for `rate_hz`: -1
+/// stops the stream.
+fn interval_us(rate_hz: f64) -> Result<f32, LinkError> {
+    if rate_hz == 0.0 {
+        Ok(-1.0)
+    } else if rate_hz.is_finite() && rate_hz > 0.0 {
+        Ok((1e6 / rate_hz) as f32)
+    } else {
+        Err(LinkError::InvalidArgument {
+            name: "message rate",
+            problem: format!("must be >= 0 Hz, got {rate_hz}"),
+        })
+    }
+}
+
+/// The stream keeper: asks for each stream of [`NEEDED`] that is due
+/// (`streams.rs`), once the autopilot is heard, one request at a time and
+/// never holding the command lock for long. HOME_POSITION is also asked
+/// for at once with MAV_CMD_REQUEST_MESSAGE while home is unknown.
+fn streams_loop(inner: &Inner, stopped: Receiver<()>) {
+    let mut home_asked: Option<Instant> = None;
+    loop {
+        match stopped.recv_timeout(STREAMS_PERIOD) {
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            _ => return,
+        }
+        let (due, home_known) = {
+            let st = lock(&inner.state);
+            if st.view.heartbeat.is_none() {
+                continue;
+            }
+            let now = Instant::now();
+            let due: Vec<StreamRequest> = (st.view.streams.status.iter())
+                .filter(|s| s.due(now))
+                .map(|s| s.request)
+                .collect();
+            (due, st.view.home.is_some())
+        };
+        for r in due {
+            if inner.stop.load(Ordering::Relaxed) {
+                return;
+            }
+            let Ok(us) = interval_us(r.rate_hz) else {
+                continue;
+            };
+            let p = [r.id as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0];
+            let cmd = MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL;
+            let answer = match command(inner, cmd, p, STREAM_REQUEST_TIMEOUT, 1) {
+                Ok(MavResult::MAV_RESULT_ACCEPTED) => Answer::Accepted,
+                Ok(other) => Answer::Refused(other),
+                Err(LinkError::NoAck { .. }) => Answer::Unanswered,
+                // Nobody to send to yet, or the link is closing.
+                Err(_) => continue,
+            };
+            let mut st = lock(&inner.state);
+            if let Some(s) = (st.view.streams.status.iter_mut()).find(|s| s.request.id == r.id) {
+                s.answer = answer;
+                s.asked = Some(Instant::now());
+                s.requests += 1;
+            }
+        }
+        let ask_home =
+            !home_known && home_asked.is_none_or(|t| t.elapsed() > Duration::from_secs(2));
+        if ask_home {
+            home_asked = Some(Instant::now());
+            let p = [
+                streams::HOME_POSITION_ID as f32,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ];
+            let cmd = MavCmd::MAV_CMD_REQUEST_MESSAGE;
+            let _ = command(inner, cmd, p, STREAM_REQUEST_TIMEOUT, 1);
+        }
+        inner.changed.notify_all();
+    }
 }
 
 fn send(inner: &Inner, what: &'static str, msg: &MavMessage) -> Result<(), LinkError> {
@@ -734,6 +834,7 @@ fn handle(inner: &Inner, header: MavHeader, msg: MavMessage, mission_tx: &SyncSe
             let _ = mission_tx.try_send(msg);
         }
     } else {
+        st.view.streams.seen(msg.message_id(), Instant::now());
         update(&mut st, msg);
     }
     st.seq += 1;
@@ -874,6 +975,33 @@ fn update(st: &mut State, msg: MavMessage) {
         _ => {}
     }
     if let Some(t) = time_ms {
-        st.view.time_boot_s = Some(ms(t));
+        let t = ms(t);
+        if st
+            .view
+            .time_boot_s
+            .is_some_and(|last| t < last - REBOOT_BACKSTEP_S)
+        {
+            rebooted(st);
+        }
+        st.view.time_boot_s = Some(t);
     }
+}
+
+/// The autopilot's clock went back: it rebooted. What belonged to the old
+/// boot (home, positions, the EKF origin they are in, the pre-arm state)
+/// is dropped, every stream is asked for again, and the boot is counted so
+/// that the runner can tell.
+fn rebooted(st: &mut State) {
+    let v = &mut st.view;
+    v.boots += 1;
+    v.home = None;
+    v.local_position = None;
+    v.global_position = None;
+    v.distance_sensor = None;
+    v.prearm_ok = None;
+    v.landed_state = None;
+    v.mission_current = None;
+    v.mission_reached = None;
+    v.streams.forget_answers();
+    st.attitude = AttitudeHistory::new();
 }

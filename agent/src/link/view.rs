@@ -16,6 +16,7 @@ use std::time::Instant;
 use mavlink::dialects::ardupilotmega::{MavLandedState, MavState, MavType};
 
 use super::mode::{AutopilotKind, FlightMode};
+use super::streams::Streams;
 
 /// The autopilot's latest HEARTBEAT, decoded.
 #[derive(Debug, Clone, PartialEq)]
@@ -163,6 +164,11 @@ pub struct VehicleView {
     pub mission_current: Option<u16>,
     /// The last MISSION_ITEM_REACHED.seq.
     pub mission_reached: Option<u16>,
+    /// Reboots of the autopilot seen (its vehicle time went back) since
+    /// the link opened.
+    pub boots: u64,
+    /// What was asked of the autopilot's streams and what it answered.
+    pub streams: Streams,
     pub stats: LinkStats,
 }
 
@@ -201,11 +207,6 @@ fn wrap_pi(a: f64) -> f64 {
     } else {
         w
     }
-}
-
-/// `a - b` the shorter way round, in (-pi, pi].
-pub(crate) fn angle_diff(a: f64, b: f64) -> f64 {
-    wrap_pi(a - b)
 }
 
 impl AttitudeHistory {

@@ -1,5 +1,5 @@
-//! Reading camera frames from files and turning any frame into the 8-bit
-//! grey image the detector works on.
+//! Reading camera frames from files, and the plain conversions to 8-bit grey
+//! (luminance, the 16-bit stretch) that [`super::colour`] builds on.
 //!
 //! Files are checked before they are decoded: an empty file, a file that is
 //! no PNG/JPEG/TIFF, or a header announcing more pixels than a camera has is
@@ -102,8 +102,9 @@ pub fn decode_image(path: &Path, bytes: &[u8]) -> Result<DynamicImage, LoadError
     })
 }
 
-/// Convert any frame to 8-bit grey into `out`, reusing its buffer when the
-/// size is unchanged. RGB: integer Rec. 601 luminance. 16-bit grey
+/// Convert any frame to 8-bit grey into `out` by its luminance, reusing its
+/// buffer when the size is unchanged (the detector itself chooses per frame,
+/// [`super::colour::ToGrey`]). RGB: integer Rec. 601 luminance. 16-bit grey
 /// (radiometric thermal): a linear stretch between the 0.5 and 99.5
 /// percentiles, so a scene spanning a few kelvin still fills 8 bits.
 pub fn to_gray_into(img: &DynamicImage, out: &mut GrayImage) {
@@ -126,7 +127,7 @@ pub fn to_gray_into(img: &DynamicImage, out: &mut GrayImage) {
     }
 }
 
-fn stretch16(src: &[u16], out: &mut GrayImage) {
+pub(crate) fn stretch16(src: &[u16], out: &mut GrayImage) {
     // Percentiles on a 4096-bin histogram spanning the frame's own range, so
     // a scene of a few hundred counts is resolved as finely as a wide one.
     let (min, max) = src

@@ -1,7 +1,8 @@
 //! The row detector: from one downward camera frame to the PV row under the
 //! vehicle and its mid-line (seed thesis, chapters 2 and 3.2).
 //!
-//! Pipeline: grey level -> Gaussian 5x5 -> Sobel -> non-maximum suppression
+//! Pipeline: grey level ([`colour`]: palette inversion, luminance or the
+//! colours' principal component) -> Gaussian 5x5 -> Sobel -> non-maximum suppression
 //! -> hysteresis with Otsu thresholds ([`canny`]) -> gradient-directed Hough
 //! transform and line fitting ([`hough`]) -> dominant orientation, pairing of
 //! edges into rows ([`rows`]) -> the target row nearest the image centre.
@@ -9,6 +10,7 @@
 //! buffer, so a steady stream of same-sized frames allocates nothing.
 
 pub mod canny;
+pub mod colour;
 pub mod hough;
 pub mod load;
 pub mod overlay;
@@ -16,6 +18,7 @@ pub mod rows;
 pub mod tracker;
 
 pub use canny::OtsuOn;
+pub use colour::{GreyChoice, GreyMethod, KnownPalette, ToGrey};
 pub use hough::{EdgeLine, HoughConfig};
 pub use rows::{RowConfig, RowInView};
 pub use tracker::{RowTracker, TrackerConfig};
@@ -46,6 +49,9 @@ pub struct DetectorConfig {
     /// the full-resolution time, while the averaging calms ground texture
     /// that the 5x5 blur alone leaves as edges (docs/vision.md: measured).
     pub max_work_width: u32,
+    /// How colour frames become grey (`auto`: palette inversion, luminance
+    /// of grey-looking frames, else the colours' principal component).
+    pub grey: GreyChoice,
 }
 
 impl Default for DetectorConfig {
@@ -58,6 +64,7 @@ impl Default for DetectorConfig {
             fit_dir_tol_deg: 6.0,
             rows: RowConfig::default(),
             max_work_width: 400,
+            grey: GreyChoice::Auto,
         }
     }
 }
@@ -159,12 +166,6 @@ impl DetectorConfig {
             self.max_work_width as f32,
         )?;
         check(
-            "rows.max_angle_deg",
-            (1.0..=90.0).contains(&r.max_angle_deg),
-            "in [1, 90]",
-            r.max_angle_deg,
-        )?;
-        check(
             "rows.min_confidence",
             (0.0..=1.0).contains(&r.min_confidence),
             "in [0, 1]",
@@ -191,6 +192,66 @@ pub struct Detection {
     pub scale: u32,
     pub edge_pixels: usize,
     pub thresholds: (u16, u16),
+    /// How the frame was turned into grey.
+    pub grey: GreyMethod,
+    /// Why nothing could be looked for, when that is the case.
+    pub unusable: Option<Unusable>,
+}
+
+/// A frame in which no row can be looked for, and why.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, thiserror::Error)]
+#[serde(rename_all = "kebab-case", tag = "reason")]
+pub enum Unusable {
+    #[error("frame of {width}x{height} is too small (at least {min}x{min})", min = load::MIN_SIDE)]
+    TooSmall { width: u32, height: u32 },
+    #[error("frame of {width}x{height} is too large (at most {side} per side and {px} pixels)", side = load::MAX_SIDE, px = load::MAX_PIXELS)]
+    TooLarge { width: u32, height: u32 },
+    /// Every pixel within a few grey levels: all black, saturated, or a
+    /// covered lens.
+    #[error("frame is uniform (grey levels {min} to {max}): nothing to see")]
+    Uniform { min: u8, max: u8 },
+}
+
+/// Where the rows are expected in the image, in flight: the row's course
+/// relative to the vehicle's heading and the camera's mounting, as a
+/// mid-line angle (from image-up, clockwise positive, degrees), give or
+/// take `tolerance_deg`. Only rows within the tolerance are reported.
+/// Without a prior every orientation is searched.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnglePrior {
+    pub angle_deg: f64,
+    pub tolerance_deg: f64,
+}
+
+impl AnglePrior {
+    /// A prior; the angle any finite value (taken modulo 180), the
+    /// tolerance in [1, 90] degrees.
+    pub fn new(angle_deg: f64, tolerance_deg: f64) -> Result<Self, ConfigError> {
+        if !angle_deg.is_finite() {
+            return Err(ConfigError {
+                field: "prior.angle_deg",
+                what: "finite",
+                value: angle_deg,
+            });
+        }
+        if !(1.0..=90.0).contains(&tolerance_deg) {
+            return Err(ConfigError {
+                field: "prior.tolerance_deg",
+                what: "in [1, 90]",
+                value: tolerance_deg,
+            });
+        }
+        Ok(Self {
+            angle_deg: rowpilot_core::midline::normalise_angle_deg(angle_deg),
+            tolerance_deg,
+        })
+    }
+
+    /// Whether a mid-line angle lies within the tolerance.
+    pub fn admits(&self, angle_deg: f64) -> bool {
+        rowpilot_core::midline::normalise_angle_deg(angle_deg - self.angle_deg).abs()
+            <= self.tolerance_deg
+    }
 }
 
 impl Detection {
@@ -203,6 +264,8 @@ impl Detection {
 #[derive(Debug, Default)]
 pub struct Detector {
     cfg: DetectorConfig,
+    prior: Option<AnglePrior>,
+    to_grey: ToGrey,
     gray: GrayImage,
     edges: canny::EdgeStage,
     hough: hough::Hough,
@@ -224,20 +287,59 @@ impl Detector {
         &self.cfg
     }
 
-    /// Detect on any decoded image: RGB (luminance), 8-bit grey, 16-bit
-    /// grey (radiometric thermal, stretched to 8 bits) or a thermal palette
-    /// image (its luminance is monotonic enough in temperature).
+    /// The orientation prior for the frames to come (`None`: search all
+    /// orientations, the default). A prior outside [`AnglePrior::new`]'s
+    /// ranges is refused and the detector searches all orientations.
+    pub fn set_prior(&mut self, prior: Option<AnglePrior>) -> Result<(), ConfigError> {
+        self.prior = None;
+        if let Some(p) = prior {
+            self.prior = Some(AnglePrior::new(p.angle_deg, p.tolerance_deg)?);
+        }
+        Ok(())
+    }
+
+    pub fn prior(&self) -> Option<AnglePrior> {
+        self.prior
+    }
+
+    /// Detect on any decoded image: 8-bit grey as it is, 16-bit grey
+    /// (radiometric thermal) stretched to 8 bits, colour through
+    /// [`ToGrey`] (a thermal palette inverted, or the colours' principal
+    /// component).
     pub fn detect_image(&mut self, img: &DynamicImage) -> &Detection {
+        if let Some(u) = size_unusable(img.width(), img.height()) {
+            return self.refuse(img.width(), img.height(), u);
+        }
         let mut gray = std::mem::take(&mut self.gray);
-        load::to_gray_into(img, &mut gray);
+        let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
         self.detect_gray(&gray);
         self.gray = gray;
+        self.out.grey = method;
         &self.out
+    }
+
+    fn refuse(&mut self, width: u32, height: u32, why: Unusable) -> &Detection {
+        let out = &mut self.out;
+        out.rows.clear();
+        out.lines.clear();
+        out.target = None;
+        out.edge_pixels = 0;
+        out.thresholds = (0, 0);
+        out.scale = 1;
+        out.width = width;
+        out.height = height;
+        out.grey = GreyMethod::Grey;
+        out.unusable = Some(why);
+        out
     }
 
     /// Detect on a grey image.
     pub fn detect_gray(&mut self, gray: &GrayImage) -> &Detection {
         let (fw, fh) = (gray.width(), gray.height());
+        if let Some(u) = size_unusable(fw, fh) {
+            return self.refuse(fw, fh, u);
+        }
+        self.out.grey = GreyMethod::Grey;
         let max = self.cfg.max_work_width;
         let f = if max > 0 && fw > max {
             fw.div_ceil(max)
@@ -285,7 +387,21 @@ impl Detector {
         out.lines.clear();
         out.target = None;
         out.edge_pixels = 0;
+        out.thresholds = (0, 0);
+        out.unusable = None;
         if w < 8 || h < 8 {
+            out.unusable = Some(Unusable::TooSmall {
+                width: w as u32,
+                height: h as u32,
+            });
+            return;
+        }
+        let (min, max) = gray
+            .as_raw()
+            .iter()
+            .fold((255u8, 0u8), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        if max - min < 4 {
+            out.unusable = Some(Unusable::Uniform { min, max });
             return;
         }
         self.edges
@@ -305,7 +421,13 @@ impl Detector {
             width: w,
             height: h,
         };
-        self.grouper.run(&self.cfg.rows, &out.lines, &g);
+        let prior = self.prior.map(|p| rows::Prior {
+            theta: (p.angle_deg as f32)
+                .to_radians()
+                .rem_euclid(std::f32::consts::PI),
+            tol: (p.tolerance_deg as f32).to_radians(),
+        });
+        self.grouper.run(&self.cfg.rows, &out.lines, &g, prior);
         out.rows.extend_from_slice(&self.grouper.rows);
         out.target = self.grouper.nearest_centre();
     }
@@ -319,6 +441,20 @@ impl Detector {
     /// The last result.
     pub fn last(&self) -> &Detection {
         &self.out
+    }
+}
+
+/// Why a frame of this size cannot be looked at, if it cannot.
+fn size_unusable(width: u32, height: u32) -> Option<Unusable> {
+    if width < load::MIN_SIDE || height < load::MIN_SIDE {
+        Some(Unusable::TooSmall { width, height })
+    } else if width > load::MAX_SIDE
+        || height > load::MAX_SIDE
+        || width as u64 * height as u64 > load::MAX_PIXELS
+    {
+        Some(Unusable::TooLarge { width, height })
+    } else {
+        None
     }
 }
 
@@ -436,6 +572,98 @@ mod tests {
         assert!(d.target.is_none() && d.rows.is_empty());
         let d = det.detect_gray(&GrayImage::from_pixel(1, 1, Luma([90])));
         assert!(d.target.is_none());
+    }
+
+    #[test]
+    fn unusable_frames_are_named_never_a_panic() {
+        use image::{Rgb, RgbImage};
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        let rgb = |w, h, c| DynamicImage::ImageRgb8(RgbImage::from_pixel(w, h, Rgb(c)));
+        for (img, want) in [
+            (rgb(640, 480, [0, 0, 0]), "uniform"),
+            (rgb(640, 480, [255, 255, 255]), "uniform"),
+            (rgb(1, 1, [90, 90, 90]), "too small"),
+            (rgb(7, 300, [90, 90, 90]), "too small"),
+            // A side beyond any camera's: refused before any conversion.
+            (rgb(20_000, 8, [90, 90, 90]), "too large"),
+        ] {
+            let d = det.detect_image(&img);
+            let why = d.unusable.map(|u| u.to_string()).unwrap_or_default();
+            assert!(d.target.is_none() && why.contains(want), "{why}");
+            assert!(why.contains("frame"), "{why}");
+        }
+        // A frame with content is usable again.
+        let band = band_image(640, 480, 300.0, 0.0, 80.0, true);
+        let d = det.detect_image(&DynamicImage::ImageLuma8(band));
+        assert!(d.unusable.is_none() && d.target.is_some());
+    }
+
+    #[test]
+    fn a_palette_frame_with_a_legend_and_text_gives_its_row() {
+        use image::{Rgb, RgbImage};
+        let band = band_image(640, 480, 280.0, 8.0, 90.0, true);
+        let img = RgbImage::from_fn(640, 480, |x, y| {
+            if x >= 610 {
+                // The legend bar: the palette from hot (top) to cold.
+                let lv = 1.0 - y as f32 / 479.0;
+                Rgb(KnownPalette::Ironbow.colour(lv).map(|c| c as u8))
+            } else if (20..200).contains(&x) && (10..30).contains(&y) && (x / 6 + y / 4) % 3 == 0 {
+                Rgb([255, 255, 255]) // text
+            } else {
+                let v = band.get_pixel(x, y)[0] as f32 / 255.0;
+                Rgb(KnownPalette::Ironbow.colour(v).map(|c| c.round() as u8))
+            }
+        });
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        let d = det.detect_image(&DynamicImage::ImageRgb8(img));
+        assert_eq!(
+            d.grey,
+            GreyMethod::Palette {
+                palette: KnownPalette::Ironbow
+            }
+        );
+        let row = d.target_row().expect("the row");
+        assert!((row.midline.x_px - 280.0).abs() < 2.0, "{:?}", row.midline);
+        assert!(
+            (row.midline.angle_deg - 8.0).abs() < 0.5,
+            "{:?}",
+            row.midline
+        );
+    }
+
+    #[test]
+    fn without_a_prior_any_orientation_is_found_and_a_prior_restricts() {
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        // A row across the frame, 75 degrees from image-up.
+        let img = band_image(640, 480, 320.0, 75.0, 70.0, true);
+        let row = det
+            .detect_gray(&img)
+            .target_row()
+            .copied()
+            .expect("any angle");
+        assert!(
+            (row.midline.angle_deg - 75.0).abs() < 0.5,
+            "{:?}",
+            row.midline
+        );
+        det.set_prior(Some(AnglePrior::new(0.0, 30.0).unwrap()))
+            .unwrap();
+        assert!(det.detect_gray(&img).target.is_none());
+        det.set_prior(Some(AnglePrior::new(80.0, 10.0).unwrap()))
+            .unwrap();
+        assert!(det.detect_gray(&img).target.is_some());
+        // Angles wrap: -100 is 80.
+        det.set_prior(Some(AnglePrior::new(-100.0, 10.0).unwrap()))
+            .unwrap();
+        assert!(det.detect_gray(&img).target.is_some());
+        let bad = AnglePrior {
+            angle_deg: f64::NAN,
+            tolerance_deg: 10.0,
+        };
+        assert!(det.set_prior(Some(bad)).is_err());
+        assert!(det.prior().is_none());
+        assert!(AnglePrior::new(0.0, 0.0).is_err());
+        assert!(AnglePrior::new(0.0, 200.0).is_err());
     }
 
     #[test]

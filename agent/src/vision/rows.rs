@@ -33,11 +33,20 @@ pub struct RowConfig {
     pub min_overlap_frac: f32,
     /// A detection below this confidence is reported as no row.
     pub min_confidence: f32,
-    /// Rows further than this from image-up are not reported, degrees. The
-    /// camera's up is the direction of flight and guidance turns the
-    /// vehicle onto the rows, so a band across the image is a road, a fence
-    /// line or a row being crossed in a turn, never the row being followed.
-    pub max_angle_deg: f32,
+}
+
+/// The expected orientation of the rows, as a line normal angle theta in
+/// [0, pi) and a tolerance, radians (from [`super::AnglePrior`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prior {
+    pub theta: f32,
+    pub tol: f32,
+}
+
+impl Prior {
+    fn admits_theta(p: Option<Prior>, theta: f32, slack: f32) -> bool {
+        p.is_none_or(|p| angle_diff(theta, p.theta).abs() <= p.tol + slack)
+    }
 }
 
 impl Default for RowConfig {
@@ -50,7 +59,6 @@ impl Default for RowConfig {
             min_contrast: 8.0,
             min_overlap_frac: 0.3,
             min_confidence: 0.33,
-            max_angle_deg: 65.0,
         }
     }
 }
@@ -770,6 +778,8 @@ fn evaluate_band(
 /// Candidate pairs, their score and the chosen rows, reused across frames.
 #[derive(Debug, Default)]
 pub struct RowGrouper {
+    prior: Option<Prior>,
+    near_prior: Vec<EdgeLine>,
     aligned: Vec<EdgeLine>,
     pairs: Vec<Candidate>,
     chosen: [Vec<RowInView>; 2],
@@ -794,12 +804,22 @@ impl RowGrouper {
     /// Group `lines` into rows; the rows, ordered left to right by `x_px`,
     /// are left in `self.rows`. Both candidate orientations are tried and
     /// the one whose rows score higher wins.
-    pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray) {
+    pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray, prior: Option<Prior>) {
         self.best.clear();
         self.best_pairs.clear();
+        self.prior = prior;
         let mut best_score = 0.0;
         let tol = cfg.orientation_tol_deg.to_radians();
-        for theta in dominant_thetas(lines, tol).into_iter().flatten() {
+        // With a prior, only lines near it vote for the orientation.
+        self.near_prior.clear();
+        self.near_prior.extend(
+            lines
+                .iter()
+                .filter(|l| Prior::admits_theta(prior, l.theta, tol))
+                .copied(),
+        );
+        let voters = std::mem::take(&mut self.near_prior);
+        for theta in dominant_thetas(&voters, tol).into_iter().flatten() {
             let score = self.group_at(theta, cfg, lines, gray);
             if score > best_score {
                 best_score = score;
@@ -808,9 +828,19 @@ impl RowGrouper {
                 std::mem::swap(&mut self.best_pairs, &mut self.pairs);
             }
         }
+        self.near_prior = voters;
         std::mem::swap(&mut self.best, &mut self.rows);
     }
+}
 
+/// Whether a row's orientation is admitted by the prior (any, without).
+fn admits(prior: Option<Prior>, row: &RowInView) -> bool {
+    let Some(p) = prior else { return true };
+    let th = (row.midline.angle_deg as f32).to_radians().rem_euclid(PI);
+    angle_diff(th, p.theta).abs() <= p.tol
+}
+
+impl RowGrouper {
     /// Rows among the lines within tolerance of orientation `theta`, into
     /// `self.rows`; returns their total score.
     fn group_at(&mut self, theta: f32, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray) -> f32 {
@@ -855,7 +885,7 @@ impl RowGrouper {
                 let row = &c.row;
                 if !fits_polarity(row, bright)
                     || row.confidence < cfg.min_confidence
-                    || row.midline.angle_deg.abs() > cfg.max_angle_deg as f64
+                    || !admits(self.prior, row)
                 {
                     continue;
                 }
@@ -877,7 +907,7 @@ impl RowGrouper {
                 if !fits_polarity(row, bright)
                     || row.confidence < cfg.min_confidence * 0.4
                     || row.confidence >= cfg.min_confidence
-                    || row.midline.angle_deg.abs() > cfg.max_angle_deg as f64
+                    || !admits(self.prior, row)
                     || !(0.88..=1.12).contains(&(row.width_px / w_ref))
                 {
                     continue;
@@ -980,7 +1010,7 @@ impl RowGrouper {
                 if fits_polarity(&row, bright)
                     && row.coherence >= 0.4
                     && row.confidence >= 0.4 * cfg.min_confidence
-                    && row.midline.angle_deg.abs() <= cfg.max_angle_deg as f64
+                    && admits(self.prior, &row)
                     && (0.88..=1.12).contains(&(row.width_px / w_ref))
                 {
                     self.rows.push(row);
