@@ -410,6 +410,8 @@ pub struct Autopilot {
     offboard_yaw_rad: Option<f64>,
     params: Vec<(&'static str, f32)>,
     message_intervals: BTreeMap<u32, MessageInterval>,
+    /// Messages asked for once by MAV_CMD_REQUEST_MESSAGE, to send.
+    requested: Vec<u32>,
     status_texts: Vec<StatusText>,
     mission: MissionProtocol,
     exec: MissionExec,
@@ -466,6 +468,7 @@ impl Autopilot {
             offboard_yaw_rad: None,
             params,
             message_intervals: BTreeMap::new(),
+            requested: Vec::new(),
             status_texts: Vec::new(),
             mission: MissionProtocol::new(sitl.scenario().local_frame()),
             exec: MissionExec::new(),
@@ -597,6 +600,11 @@ impl Autopilot {
     /// The mission protocol's timeouts at the Sitl's time.
     pub fn mission_poll(&mut self, sitl: &Sitl) -> Vec<Outgoing> {
         self.mission.poll(sitl.time_s())
+    }
+
+    /// The messages MAV_CMD_REQUEST_MESSAGE asked for since the last call.
+    pub fn drain_requested(&mut self) -> Vec<u32> {
+        std::mem::take(&mut self.requested)
     }
 
     /// What SET_MESSAGE_INTERVAL set for `message_id`; `None`: the default.
@@ -749,6 +757,17 @@ impl Autopilot {
                 } else {
                     self.message_intervals
                         .insert(id, MessageInterval::Every(us as f64 * 1e-6));
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = p[0];
+                if !(id.is_finite() && (0.0..=u32::MAX as f32).contains(&id)) {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+                // Bounded: a flood of requests is not a flood of answers.
+                if self.requested.len() < 64 {
+                    self.requested.push(id as u32);
                 }
                 MavResult::MAV_RESULT_ACCEPTED
             }
@@ -1938,5 +1957,22 @@ mod tests {
         let p = [32.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
         ap.command(&sitl, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p);
         assert_eq!(ap.message_interval(32), Some(MessageInterval::Disabled));
+        // REQUEST_MESSAGE: queued once each, bounded under a flood; a bad
+        // id is denied.
+        let home = [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        for _ in 0..1000 {
+            assert_eq!(
+                ap.command(&sitl, MavCmd::MAV_CMD_REQUEST_MESSAGE, home),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+        }
+        let queued = ap.drain_requested();
+        assert_eq!((queued.len(), queued[0]), (64, 242));
+        assert!(ap.drain_requested().is_empty());
+        let nan = [f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            ap.command(&sitl, MavCmd::MAV_CMD_REQUEST_MESSAGE, nan),
+            MavResult::MAV_RESULT_DENIED
+        );
     }
 }

@@ -2,6 +2,10 @@
 //! the library. `main.rs` only parses and reports; everything testable is
 //! here.
 //!
+//! `camera` is the downward camera alone, for another autopilot's SITL
+//! ([`crate::external`]): ArduPilot's firmware flies, this renders the
+//! scenario's plant under it and publishes as `run` does.
+//!
 //! `run` is the SITL vehicle itself: the scenario's [`Sitl`] under the
 //! PX4-like [`Autopilot`], served over MAVLink/UDP by [`MavlinkLink`] and
 //! paced at `--speed` times real time, until Ctrl-C or `--duration-s` of sim
@@ -23,6 +27,7 @@ use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::VehicleId;
 
 use crate::autopilot::Autopilot;
+use crate::external::{self, AutopilotUrl};
 use crate::feed::{FeedConfig, FeedReport, SimFeed, DEFAULT_VEHICLE};
 use crate::mavlink_link::{Endpoint, LinkConfig, MavlinkLink, LOOP_STEP_S};
 use crate::scenario::{CameraFormat, Scenario, ScenarioError};
@@ -64,6 +69,60 @@ pub enum Command {
     /// SITL, until Ctrl-C or --duration-s.
     // Boxed: the run's flags are most of the enum's size.
     Run(Box<RunArgs>),
+    /// Render the scenario's camera under an external autopilot's SITL
+    /// (ArduPilot's own firmware) from its true pose, and publish the frames
+    /// on Zenoh as `run` does, until Ctrl-C.
+    Camera(Box<CameraArgs>),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct CameraArgs {
+    /// Scenario file: its true plant, camera and start (the external
+    /// SITL's home must be the start: see docs/sim.md).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// The external SITL's MAVLink: udpin:HOST:PORT (where it sends) or
+    /// tcp:HOST:PORT (one of its TCP serial ports).
+    #[arg(long, value_name = "URL", value_parser = parse_autopilot_url)]
+    pub mavlink: AutopilotUrl,
+    /// Vehicle id in the Zenoh keys (rowpilot/<ID>/camera).
+    #[arg(long, value_name = "ID", default_value = DEFAULT_VEHICLE, value_parser = parse_vehicle)]
+    pub vehicle: VehicleId,
+    /// Zenoh endpoint to listen on, tcp/<host>:<port>; repeatable.
+    /// Default: tcp/127.0.0.1:7447.
+    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh endpoint (peer or router) to connect to; repeatable.
+    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
+    pub zenoh_connect: Vec<String>,
+    /// Pixel layout of the frames: rgb8 or gray8 (default: the scenario's).
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub camera_format: Option<CameraFormat>,
+}
+
+fn parse_autopilot_url(s: &str) -> Result<AutopilotUrl, String> {
+    AutopilotUrl::parse(s)
+}
+
+impl CameraArgs {
+    /// The Zenoh session and what to publish (frames and truth).
+    pub fn feed_config(&self, scenario: &Scenario) -> FeedConfig {
+        let listen = if self.zenoh_listen.is_empty() {
+            vec![DEFAULT_ZENOH_LISTEN.to_string()]
+        } else {
+            self.zenoh_listen.clone()
+        };
+        FeedConfig {
+            vehicle: self.vehicle.clone(),
+            bus: BusConfig {
+                listen,
+                connect: self.zenoh_connect.clone(),
+                ..BusConfig::default()
+            },
+            camera: true,
+            format: self.camera_format.unwrap_or(scenario.camera.format),
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -268,16 +327,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Command::Camera(a) => {
+            let scenario = load_scenario(&a.scenario)?;
+            let stop = ctrl_c_stop()?;
+            let r = external::run_camera(&scenario, &a.mavlink, &a.feed_config(&scenario), &stop)?;
+            eprintln!(
+                "camera: {} true states from the autopilot, {} reboots; {} frames due, {} published, {} dropped; {} truth messages",
+                r.poses,
+                r.reboots,
+                r.feed.frames_due,
+                r.feed.frames_published,
+                r.feed.frames_dropped,
+                r.feed.truth_published
+            );
+            Ok(())
+        }
         Command::Run(a) => {
-            let stop = Arc::new(AtomicBool::new(false));
-            let flag = stop.clone();
-            ctrlc::set_handler(move || {
-                if flag.swap(true, Ordering::Relaxed) {
-                    // A second Ctrl-C: the operator does not want to wait.
-                    std::process::exit(130);
-                }
-            })
-            .context("cannot install the Ctrl-C handler")?;
+            let stop = ctrl_c_stop()?;
             let r = run_sim(&a, &stop)?;
             let rtf = r
                 .real_time_factor
@@ -321,6 +387,20 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// A stop flag set by Ctrl-C; a second Ctrl-C exits at once (the operator
+/// does not want to wait).
+fn ctrl_c_stop() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+    })
+    .context("cannot install the Ctrl-C handler")?;
+    Ok(stop)
 }
 
 /// The error for the operator: its chain of contexts joined with ": ",

@@ -230,6 +230,10 @@ struct WorkerStats {
 struct CameraFeed {
     fps: f64,
     next_seq: u64,
+    /// Frame `epoch_seq` is due at `epoch_t`, the next ones every `1 /
+    /// fps`: the schedule starts again after a reboot, the seq goes on.
+    epoch_seq: u64,
+    epoch_t: f64,
     tx: Option<SyncSender<FrameJob>>,
     worker: Option<JoinHandle<WorkerStats>>,
     due: u64,
@@ -321,6 +325,8 @@ impl CameraFeed {
         Ok(Self {
             fps: scenario.camera.fps,
             next_seq: 0,
+            epoch_seq: 0,
+            epoch_t: 0.0,
             tx: Some(tx),
             worker: Some(handle),
             due: 0,
@@ -331,7 +337,7 @@ impl CameraFeed {
     /// Queues every frame due by `cur` (exposures in `(prev.t, cur.t]`).
     fn observe(&mut self, prev: Option<&PoseSample>, cur: &PoseSample) {
         loop {
-            let t = self.next_seq as f64 / self.fps;
+            let t = self.epoch_t + (self.next_seq - self.epoch_seq) as f64 / self.fps;
             if t > cur.t + TIME_EPS_S {
                 return;
             }
@@ -420,10 +426,44 @@ impl SimFeed {
     /// Called once per loop pass with the Sitl as it is now: publishes the
     /// truth if due and queues the frames due. Never blocks.
     pub fn observe(&mut self, sitl: &Sitl) {
-        let cur = PoseSample::of(sitl);
+        self.observe_sample(PoseSample::of(sitl), || sitl.truth());
+    }
+
+    /// [`Self::observe`] for a vehicle flown by another simulator (an
+    /// external autopilot's SITL): its true pose at vehicle time `t`
+    /// (position in the plant's NED frame, attitude body to NED), and its
+    /// truth record, made only when one is due. The first time seen, and a
+    /// time that went back (the autopilot rebooted), start both schedules
+    /// from it.
+    pub fn observe_pose(
+        &mut self,
+        t: f64,
+        position: Vector3<f64>,
+        attitude: UnitQuaternion<f64>,
+        truth: impl FnOnce() -> protocol::Truth,
+    ) {
+        // The first pose, or a clock that went back: the schedules start
+        // from this time, without a backlog of frames before it.
+        if self.prev.is_none_or(|p| t + TIME_EPS_S < p.t) {
+            self.prev = None;
+            self.next_truth = (t * TRUTH_RATE_HZ).ceil().max(0.0) as u64;
+            if let Some(cam) = &mut self.camera {
+                cam.epoch_seq = cam.next_seq;
+                cam.epoch_t = (t * cam.fps).ceil().max(0.0) / cam.fps;
+            }
+        }
+        let cur = PoseSample {
+            t,
+            position,
+            attitude,
+        };
+        self.observe_sample(cur, truth);
+    }
+
+    fn observe_sample(&mut self, cur: PoseSample, truth: impl FnOnce() -> protocol::Truth) {
         let period = 1.0 / TRUTH_RATE_HZ;
         if cur.t + TIME_EPS_S >= self.next_truth as f64 * period {
-            let payload = protocol::encode(&sitl.truth());
+            let payload = protocol::encode(&truth());
             // Dropping, not blocking, under congestion: the loop must not
             // wait for a slow subscriber.
             let r = self

@@ -12,17 +12,22 @@
 //! error model with the position estimate the autopilot flies on is [`gnss`].
 //! [`sitl`] steps all of them together in sim time (with a real-time
 //! [`sitl::Clock`]), and [`truth`] measures the flight against the true rows.
-//! [`feed`] publishes the camera's frames and the truth over Zenoh.
+//! [`feed`] publishes the camera's frames and the truth over Zenoh;
+//! [`external`] does the same for another autopilot's SITL (ArduPilot's
+//! own firmware), from the true pose that SITL reports. [`sampler`] draws
+//! whole scenarios from documented ranges for sweeps.
 
 pub mod autopilot;
 pub mod camera;
 pub mod cli;
 pub mod control;
 pub mod dynamics;
+pub mod external;
 pub mod feed;
 pub mod gnss;
 pub mod mavlink_link;
 pub mod mission;
+pub mod sampler;
 pub mod scenario;
 pub mod sitl;
 pub mod testset;

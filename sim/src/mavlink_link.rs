@@ -243,6 +243,11 @@ impl MavlinkLink {
         for msg in autopilot.drain_messages() {
             self.broadcast(&msg);
         }
+        for id in autopilot.drain_requested() {
+            if let Some(msg) = telemetry(id, sitl, autopilot) {
+                self.broadcast(&msg);
+            }
+        }
         let now = sitl.time_s();
         for (k, &(id, rate_hz)) in STREAMS.iter().enumerate() {
             let interval = match autopilot.message_interval(id) {

@@ -67,6 +67,9 @@ pub struct SampleMeta {
     pub modality: String,
     /// "png", "jpeg", "png16" or "tiff16": how `write_set` stores it.
     pub file_format: String,
+    /// JPEG quality, where the format is "jpeg".
+    #[serde(default = "default_jpeg_quality")]
+    pub jpeg_quality: u8,
     pub blur_sigma: f64,
     pub noise_sigma: f64,
     pub gradient_amp: f64,
@@ -84,6 +87,10 @@ pub struct SampleMeta {
     /// Kinds of distractors placed near the view ("road", "track",
     /// "fence", "tree-shadow", "bush", "glare").
     pub distractors: Vec<String>,
+}
+
+fn default_jpeg_quality() -> u8 {
+    90
 }
 
 /// A drawn scene: everything needed to render it, and its truth.
@@ -110,7 +117,8 @@ pub fn sample(seed: u64, index: u64) -> Sample {
     let image = render_scene(&scene);
     let image = if scene.truth.meta.file_format == "jpeg" {
         // What a reader of the file would get.
-        image::load_from_memory(&encode(&image, "jpeg").expect("in-memory JPEG encoding"))
+        let bytes = encode(&image, "jpeg", scene.truth.meta.jpeg_quality);
+        image::load_from_memory(&bytes.expect("in-memory JPEG encoding"))
             .expect("decoding our own JPEG")
     } else {
         image
@@ -143,7 +151,8 @@ pub fn write_set(dir: &Path, seed: u64, count: u64) -> anyhow::Result<()> {
             _ => "png",
         };
         let file = format!("img_{index:0digits$}.{ext}");
-        let bytes = encode(&image, format).with_context(|| format!("encoding {file}"))?;
+        let bytes = encode(&image, format, scene.truth.meta.jpeg_quality)
+            .with_context(|| format!("encoding {file}"))?;
         let path = dir.join(&file);
         std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
         entries.push(Entry {
@@ -169,10 +178,10 @@ pub fn render_scene(s: &Scene) -> DynamicImage {
     render(&s.world, &s.camera, &s.pose, s.modality, &s.post)
 }
 
-fn encode(image: &DynamicImage, format: &str) -> anyhow::Result<Vec<u8>> {
+fn encode(image: &DynamicImage, format: &str, quality: u8) -> anyhow::Result<Vec<u8>> {
     let mut out = Cursor::new(Vec::new());
     match format {
-        "jpeg" => JpegEncoder::new_with_quality(&mut out, 90).encode_image(image)?,
+        "jpeg" => JpegEncoder::new_with_quality(&mut out, quality).encode_image(image)?,
         "tiff16" => image.write_to(&mut out, ImageFormat::Tiff)?,
         _ => image.write_to(&mut out, ImageFormat::Png)?,
     }
@@ -476,14 +485,7 @@ fn finish(
     let distractors = draw_distractors(rng, ctx);
 
     let polarity_bright = match modality {
-        Modality::Rgb => {
-            let luma = |c: Rgb| 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
-            let frame_frac = (2.0 * panels.frame_width_m / panels.module_along_m) as f32;
-            let panel =
-                luma(panels.cell_rgb) * (1.0 - frame_frac) + luma(panels.frame_rgb) * frame_frac;
-            let soil = 0.5 * (luma(ground.colours[0]) + luma(ground.colours[1]));
-            panel > soil
-        }
+        Modality::Rgb => rgb_rows_bright(&panels, &ground),
         Modality::Thermal(out) => {
             let hot = thermal.panel_c > thermal.ground_c;
             let hot_bright = match out {
@@ -527,6 +529,7 @@ fn finish(
         yaw_rel_row_deg: rowpilot_core::midline::normalise_angle_deg(k.yaw_rel),
         modality: name.into(),
         file_format: file_format.into(),
+        jpeg_quality: 90,
         blur_sigma: post.blur_sigma as f64,
         noise_sigma: post.noise_sigma as f64,
         gradient_amp: post.gradient_amp as f64,
@@ -545,7 +548,7 @@ fn finish(
         .into(),
         distractors: kinds,
     };
-    Scene {
+    let mut scene = Scene {
         world: World::new(plant, look).expect("regular plants are valid"),
         camera: *cam,
         pose,
@@ -560,6 +563,71 @@ fn finish(
             ambiguous,
             meta,
         },
+    };
+    realism(rng, &mut scene);
+    scene
+}
+
+/// Whether panels come out brighter than the ground in an RGB frame.
+fn rgb_rows_bright(panels: &PanelLook, ground: &GroundLook) -> bool {
+    let luma = |c: Rgb| 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
+    let frame_frac = (2.0 * panels.frame_width_m / panels.module_along_m) as f32;
+    let panel = luma(panels.cell_rgb) * (1.0 - frame_frac) + luma(panels.frame_rgb) * frame_frac;
+    let soil = 0.5 * (luma(ground.colours[0]) + luma(ground.colours[1]));
+    panel > soil
+}
+
+/// What real cameras add to the scene drawn above: the palette the pilot
+/// chose, JPEG files at the camera's quality, blue-violet polycrystalline
+/// panels. Drawn last, from the sample's own stream, so that everything
+/// drawn before is the same whatever is added here.
+fn realism(rng: &mut ChaCha8Rng, s: &mut Scene) {
+    let meta = &mut s.truth.meta;
+    match s.modality {
+        Modality::Thermal(ThermalOutput::Palette(_)) => {
+            // Ironbow is the most common default; the others as chosen.
+            const PICK: [Palette; 5] = [
+                Palette::Ironbow,
+                Palette::Rainbow,
+                Palette::Plasma,
+                Palette::Inferno,
+                Palette::Magma,
+            ];
+            let p = if rng.random_bool(0.4) {
+                Palette::Ironbow
+            } else {
+                PICK[rng.random_range(1..PICK.len())]
+            };
+            s.modality = Modality::Thermal(ThermalOutput::Palette(p));
+            meta.modality = format!("thermal-{}", p.name());
+            // Thermal cameras save pseudo-colour frames as JPEG.
+            if rng.random_bool(0.6) {
+                meta.file_format = "jpeg".into();
+                meta.jpeg_quality = rng.random_range(75..=95);
+            }
+        }
+        Modality::Rgb => {
+            if meta.file_format == "jpeg" {
+                meta.jpeg_quality = rng.random_range(70..=95);
+            }
+            if rng.random_bool(0.3) {
+                // Polycrystalline cells: blue-violet, lighter than mono.
+                let panels = &mut s.world.look.panels;
+                panels.cell_rgb = [
+                    unif(rng, 45.0, 75.0),
+                    unif(rng, 50.0, 80.0),
+                    unif(rng, 110.0, 160.0),
+                ];
+                let look = &s.world.look;
+                meta.polarity = if rgb_rows_bright(&look.panels, &look.ground) {
+                    "bright-rows"
+                } else {
+                    "dark-rows"
+                }
+                .into();
+            }
+        }
+        _ => {}
     }
 }
 

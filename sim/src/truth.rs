@@ -17,14 +17,35 @@ pub use rowpilot_core::protocol::Truth;
 use rowpilot_core::{Plant, Row};
 use thiserror::Error;
 
+use nalgebra::{UnitQuaternion, Vector3};
+
 use crate::dynamics::VehicleState;
 
 /// The truth of `state` (with the estimate `est_ned`) at `time_s` against
 /// `plant`, which should be the true plant. The record is core's wire type
 /// [`Truth`], published as is on `rowpilot/sim/truth`.
 pub fn truth_of(time_s: f64, state: &VehicleState, est_ned: [f64; 3], plant: &Plant) -> Truth {
-    let p = state.position_ned_m;
-    let (roll, pitch, yaw) = state.attitude.euler_angles();
+    truth_at(
+        time_s,
+        state.position_ned_m,
+        &state.attitude,
+        est_ned,
+        plant,
+    )
+}
+
+/// The truth of a vehicle at `position` (true, plant-frame NED) with
+/// `attitude` (body to NED): [`truth_of`] for a vehicle that is not this
+/// SITL's (an external autopilot's, from its own simulator).
+pub fn truth_at(
+    time_s: f64,
+    position: Vector3<f64>,
+    attitude: &UnitQuaternion<f64>,
+    est_ned: [f64; 3],
+    plant: &Plant,
+) -> Truth {
+    let p = position;
+    let (roll, pitch, yaw) = attitude.euler_angles();
     let nearest = nearest_row(plant, p.x, p.y);
     Truth {
         v: Truth::VERSION,
