@@ -8,6 +8,7 @@
 //! reported over the correct detections; the x error is also scaled to a
 //! 640 px wide frame so that resolutions compare.
 
+use anyhow::Context;
 use rowpilot_agent::vision::{Detector, DetectorConfig};
 use rowpilot_core::midline::normalise_angle_deg;
 use rowpilot_sim::testset::{self, FrameTruth};
@@ -261,4 +262,152 @@ pub fn summarise(r: &[SampleResult]) -> Summary {
         x_err_p95_px_at_640: percentile(x_at_640, 0.95),
         ms_median: percentile(r.iter().map(|s| s.ms).collect(), 0.5),
     }
+}
+
+/// Tolerances on labelled real frames: the angle as on the rendered set,
+/// the mid-line x within 5 % of the width (the labels themselves are good
+/// to about 4 px).
+pub const REAL_X_TOL_FRAC: f64 = 0.05;
+
+/// One frame's label in a labelled directory's `labels.json` (a map from
+/// file name to this): the row nearest the image centre.
+#[derive(Debug, Clone, serde::Deserialize)]
+pub struct RowLabel {
+    pub angle_deg: f64,
+    pub x_px: f64,
+    #[serde(default)]
+    pub width_px: Option<f64>,
+    /// The centre lies midway between two rows: the other is `alt_x_px`.
+    #[serde(default)]
+    pub nearest_ambiguous: bool,
+    #[serde(default)]
+    pub alt_x_px: Option<f64>,
+}
+
+/// How a labelled thermal frame is shown to the detector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Recolour {
+    /// As stored.
+    AsIs,
+    /// Its ironbow colours mapped back to levels and painted again through
+    /// the renderer's palette: the same scene as another camera setting
+    /// would have saved it.
+    Palette(rowpilot_sim::camera::Palette),
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LabelledResult {
+    pub file: String,
+    pub found: bool,
+    pub correct: bool,
+    /// Reported (x, angle, width) of the target row.
+    pub reported: Option<(f64, f64, f64)>,
+    /// Label (x, angle).
+    pub label: (f64, f64),
+    pub angle_err_deg: Option<f64>,
+    pub x_err_px: Option<f64>,
+    /// Whether some reported row (not only the target) matches the label.
+    pub label_among_rows: bool,
+    pub grey: rowpilot_agent::vision::GreyMethod,
+    pub ms: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LabelledSummary {
+    pub frames: usize,
+    pub correct: usize,
+    pub found: usize,
+    pub correct_rate: f64,
+    pub angle_err_p95_deg: f64,
+    pub x_err_p95_px: f64,
+}
+
+/// Whether (x, angle) matches a label, and the errors against the nearer of
+/// its acceptable rows.
+pub fn score_label(l: &RowLabel, width: u32, x: f64, a: f64) -> (bool, f64, f64) {
+    let da = normalise_angle_deg(a - l.angle_deg).abs();
+    let mut dx = (x - l.x_px).abs();
+    if l.nearest_ambiguous {
+        if let Some(alt) = l.alt_x_px {
+            dx = dx.min((x - alt).abs());
+        }
+    }
+    let ok = da <= ANGLE_TOL_DEG && dx <= REAL_X_TOL_FRAC * width as f64;
+    (ok, da, dx)
+}
+
+/// Paint a pseudo-colour frame's levels (on the palette its colours lie on)
+/// through `p`.
+pub fn recolour(
+    img: &image::DynamicImage,
+    p: rowpilot_sim::camera::Palette,
+) -> anyhow::Result<image::DynamicImage> {
+    use rowpilot_agent::vision::ToGrey;
+    let rgb = img.to_rgb8();
+    let mut level = vec![0u8; (rgb.width() * rgb.height()) as usize];
+    let mut tg = ToGrey::new();
+    let from = tg
+        .palette_of(rgb.as_raw(), 3)
+        .context("the frame's colours lie on no known palette")?;
+    tg.invert_palette(from, rgb.as_raw(), 3, &mut level);
+    let out = image::RgbImage::from_fn(rgb.width(), rgb.height(), |x, y| {
+        let v = level[(y * rgb.width() + x) as usize] as f32 / 255.0;
+        image::Rgb(p.colour(v).map(|c| c.round().clamp(0.0, 255.0) as u8))
+    });
+    Ok(image::DynamicImage::ImageRgb8(out))
+}
+
+/// Run the detector on every labelled frame of `dir`, in file-name order.
+pub fn evaluate_labelled(
+    labels: &std::path::Path,
+    dir: &std::path::Path,
+    cfg: DetectorConfig,
+    how: Recolour,
+) -> anyhow::Result<(Vec<LabelledResult>, LabelledSummary)> {
+    let text =
+        std::fs::read_to_string(labels).with_context(|| format!("reading {}", labels.display()))?;
+    let map: std::collections::BTreeMap<String, RowLabel> =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", labels.display()))?;
+    anyhow::ensure!(!map.is_empty(), "{}: no labels", labels.display());
+    let mut det = Detector::new(cfg).expect("valid detector config");
+    let mut out = Vec::with_capacity(map.len());
+    for (file, l) in &map {
+        let image = rowpilot_agent::vision::load::load_image(&dir.join(file))?;
+        let image = match how {
+            Recolour::AsIs => image,
+            Recolour::Palette(p) => recolour(&image, p).with_context(|| file.clone())?,
+        };
+        let t0 = Instant::now();
+        let d = det.detect_image(&image);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let reported = d
+            .target_row()
+            .map(|r| (r.midline.x_px, r.midline.angle_deg, r.width_px as f64));
+        let s = reported.map(|(x, a, _)| score_label(l, d.width, x, a));
+        out.push(LabelledResult {
+            file: file.clone(),
+            found: reported.is_some(),
+            correct: s.is_some_and(|s| s.0),
+            reported,
+            label: (l.x_px, l.angle_deg),
+            angle_err_deg: s.map(|s| s.1),
+            x_err_px: s.map(|s| s.2),
+            label_among_rows: d
+                .rows
+                .iter()
+                .any(|r| score_label(l, d.width, r.midline.x_px, r.midline.angle_deg).0),
+            grey: d.grey,
+            ms,
+        });
+    }
+    let ok: Vec<_> = out.iter().filter(|r| r.correct).collect();
+    let summary = LabelledSummary {
+        frames: out.len(),
+        correct: ok.len(),
+        found: out.iter().filter(|r| r.found).count(),
+        correct_rate: ok.len() as f64 / out.len() as f64,
+        angle_err_p95_deg: percentile(ok.iter().filter_map(|r| r.angle_err_deg).collect(), 0.95),
+        x_err_p95_px: percentile(ok.iter().filter_map(|r| r.x_err_px).collect(), 0.95),
+    };
+    Ok((out, summary))
 }

@@ -8,9 +8,13 @@
 //! scenario's MAP rows, starts it, optionally approves the agent's
 //! proposals, and scores the flight from the SITL's ground truth.
 //!
-//! Scoring (issue 4): over each row, after the first 5 s on it, the
-//! cross-track error to the TRUE row's centre line and the heading error;
-//! line-lost time from the agent's telemetry. The threads are in one
+//! Scoring (issues 4 and 13): over each row, after the first 5 s on it, the
+//! cross-track error to the centre line of the TRUE row the mission meant
+//! (not whichever row is nearest, so a neighbouring row flown counts as
+//! the pitch it is off) and the heading error; rows over which the vehicle
+//! was mostly nearer another true row; line-lost time from the agent's
+//! telemetry; a failsafe that suspended the flight; the SITL's pacing
+//! (real-time factor, slips) and its camera's frames. The threads are in one
 //! process so that `cargo run -p rowpilot-e2e --bin sitl-bench` builds
 //! only what it needs; nothing in between is simulated.
 
@@ -22,14 +26,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use rowpilot_agent::config::AgentConfig;
+use rowpilot_agent::guidance::GuidanceConfig;
 use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
     Command, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState, Payload, Progress,
     Proposal, Telemetry, Topic, Truth, VehicleId, SIM_TRUTH_KEY,
 };
-use rowpilot_core::{EndAction, Mission, MissionRow};
-use rowpilot_sim::cli::RunArgs;
+use rowpilot_core::{EndAction, Mission, MissionRow, Row};
+use rowpilot_sim::cli::{RunArgs, RunReport};
 use rowpilot_sim::scenario::Scenario;
 use serde::Serialize;
 
@@ -54,6 +59,8 @@ pub struct FlightOptions {
     pub rows: Option<usize>,
     /// Print the agent's events and progress to stderr.
     pub verbose: bool,
+    /// The agent's guidance (its default when `None`).
+    pub guidance: Option<GuidanceConfig>,
 }
 
 impl FlightOptions {
@@ -70,6 +77,7 @@ impl FlightOptions {
             timeout: Duration::from_secs(600),
             rows: None,
             verbose: false,
+            guidance: None,
         }
     }
 }
@@ -81,6 +89,9 @@ pub struct FlightScore {
     pub rows: usize,
     pub xtrack_rms_m: f64,
     pub xtrack_p95_m: f64,
+    /// The signed mean (right of each row's start -> end positive): a bias
+    /// shows here, noise does not.
+    pub xtrack_mean_m: f64,
     /// The largest |cross-track| scored.
     pub xtrack_max_m: f64,
     pub heading_rms_deg: f64,
@@ -91,6 +102,27 @@ pub struct FlightScore {
     pub samples: usize,
     pub proposals: usize,
     pub corrections_applied: usize,
+    /// Rows over which most scored samples were nearer another true row
+    /// than the one the mission meant.
+    pub neighbour_rows: usize,
+    /// The agent stopped commanding because the autopilot left OFFBOARD
+    /// (its offboard-loss failsafe) or a command failed; the flight ends
+    /// there and is scored up to it.
+    pub failsafe: bool,
+    /// The SITL's pacing: sim seconds per wall second, and the times its
+    /// schedule slipped (docs/sim.md, "Pacing").
+    pub real_time_factor: Option<f64>,
+    pub sim_slips: u64,
+    /// Camera frames due and published by the SITL.
+    pub frames_due: u64,
+    pub frames_published: u64,
+}
+
+/// A scored flight with its cross-track over time (sim s, m), for plots.
+#[derive(Debug, Clone)]
+pub struct Flight {
+    pub score: FlightScore,
+    pub xtrack: Vec<(f64, f64)>,
 }
 
 /// Seconds on a row before its samples count.
@@ -150,7 +182,7 @@ pub struct Vehicle {
     /// The SITL's Zenoh listen endpoint (`tcp/127.0.0.1:PORT`).
     pub endpoint: String,
     stop: Arc<AtomicBool>,
-    sim: JoinHandle<anyhow::Result<()>>,
+    sim: JoinHandle<anyhow::Result<RunReport>>,
     agent: JoinHandle<anyhow::Result<()>>,
 }
 
@@ -158,6 +190,17 @@ impl Vehicle {
     /// Starts the SITL on `scenario` at `speed`, and an agent with the
     /// default configuration (camera on or off) on its MAVLink port.
     pub fn start(scenario: &Path, speed: f64, vision: bool, id: VehicleId) -> Self {
+        Self::start_with(scenario, speed, vision, id, None)
+    }
+
+    /// As [`Vehicle::start`], the agent flying `guidance` when given.
+    pub fn start_with(
+        scenario: &Path,
+        speed: f64,
+        vision: bool,
+        id: VehicleId,
+        guidance: Option<GuidanceConfig>,
+    ) -> Self {
         let (agent_port, zport) = (free_udp(), free_tcp());
         let endpoint = format!("tcp/127.0.0.1:{zport}");
         let stop = Arc::new(AtomicBool::new(false));
@@ -178,7 +221,7 @@ impl Vehicle {
         };
         let sim = {
             let stop = stop.clone();
-            std::thread::spawn(move || rowpilot_sim::cli::run_sim(&sim_args, &stop).map(|_| ()))
+            std::thread::spawn(move || rowpilot_sim::cli::run_sim(&sim_args, &stop))
         };
         let mut cfg = AgentConfig {
             vehicle: id.to_string(),
@@ -187,6 +230,9 @@ impl Vehicle {
         cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
         cfg.zenoh = BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]);
         cfg.camera.enabled = vision;
+        if let Some(g) = guidance {
+            cfg.guidance = g;
+        }
         let agent = {
             let stop = stop.clone();
             std::thread::spawn(move || rowpilot_agent::run::run(&cfg, &stop).map(|_| ()))
@@ -207,6 +253,11 @@ impl Vehicle {
 
     /// Stops both threads; the first error of either.
     pub fn stop(self) -> anyhow::Result<()> {
+        self.stop_with_report().map(|_| ())
+    }
+
+    /// Stops both threads; the SITL's report, or the first error of either.
+    pub fn stop_with_report(self) -> anyhow::Result<RunReport> {
         self.stop.store(true, Ordering::Relaxed);
         let sim_r = self
             .sim
@@ -216,25 +267,39 @@ impl Vehicle {
             .agent
             .join()
             .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
-        sim_r.context("SITL")?;
-        agent_r.context("agent")
+        let report = sim_r.context("SITL")?;
+        agent_r.context("agent")?;
+        Ok(report)
     }
 }
 
 /// Flies the mission and scores it.
 pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
+    fly_traced(o).map(|f| f.score)
+}
+
+/// Flies the mission and scores it, keeping the cross-track over time.
+pub fn fly_traced(o: &FlightOptions) -> anyhow::Result<Flight> {
     let scenario = Scenario::from_file(&o.scenario)
         .with_context(|| format!("scenario {}", o.scenario.display()))?;
     let mission = mission_of(&scenario, o);
-    let vehicle = Vehicle::start(
+    let true_rows = scenario.true_plant().rows;
+    let vehicle = Vehicle::start_with(
         &o.scenario,
         o.speed,
         o.vision,
         VehicleId::new("bench").unwrap(),
+        o.guidance,
     );
-    let result = ground_station(o, &vehicle.id, &vehicle.endpoint, mission);
-    vehicle.stop()?;
-    result
+    let result = ground_station(o, &vehicle.id, &vehicle.endpoint, mission, &true_rows);
+    let report = vehicle.stop_with_report()?;
+    let mut flight = result?;
+    let s = &mut flight.score;
+    s.real_time_factor = report.real_time_factor;
+    s.sim_slips = report.slips;
+    s.frames_due = report.feed.frames_due;
+    s.frames_published = report.feed.frames_published;
+    Ok(flight)
 }
 
 /// Per-row scoring state.
@@ -242,9 +307,24 @@ pub fn fly(o: &FlightOptions) -> anyhow::Result<FlightScore> {
 struct Scorer {
     xtrack: Vec<f64>,
     heading: Vec<f64>,
+    trace: Vec<(f64, f64)>,
+    /// The mission row flown and since when (sim s).
     row_since: Option<(usize, f64)>,
+    /// Of the row's scored samples: (scored, nearer another true row).
+    row_nearer: (usize, usize),
+    neighbour_rows: usize,
     lost_s: f64,
     last_tm: Option<(f64, bool)>,
+}
+
+impl Scorer {
+    /// Closes the row flown: was it mostly nearer another row?
+    fn end_row(&mut self) {
+        let (n, other) = std::mem::take(&mut self.row_nearer);
+        if n > 0 && other * 2 > n {
+            self.neighbour_rows += 1;
+        }
+    }
 }
 
 fn ground_station(
@@ -252,7 +332,8 @@ fn ground_station(
     vehicle: &VehicleId,
     endpoint: &str,
     mission: Mission,
-) -> anyhow::Result<FlightScore> {
+    true_rows: &[Row],
+) -> anyhow::Result<Flight> {
     let session = rowpilot_bus::open(&BusConfig::peer(&["tcp/127.0.0.1:0"], &[endpoint]))?;
     let sub = |k: String| {
         session
@@ -294,6 +375,11 @@ fn ground_station(
     let mut row_index: Option<usize> = None;
     let mut sim_s = 0.0;
     let (mut n_prop, mut n_applied) = (0, 0);
+    let mut failsafe = false;
+    let planned = |i: usize| {
+        let id = &mission.rows.get(i)?.row.id;
+        true_rows.iter().find(|r| &r.id == id)
+    };
     loop {
         if Instant::now() > deadline {
             bail!(
@@ -329,6 +415,11 @@ fn ground_station(
                 }
                 EventKind::MissionRejected => bail!("mission rejected: {}", e.message),
                 EventKind::CorrectionApplied => n_applied += 1,
+                // The agent suspends itself when the autopilot leaves
+                // OFFBOARD (the offboard-loss failsafe) or refuses a
+                // command: the flight goes no further.
+                EventKind::Failsafe => failsafe = true,
+                EventKind::ModeChange if e.message.contains("not commanding") => failsafe = true,
                 _ => {}
             }
         }
@@ -360,8 +451,14 @@ fn ground_station(
                 .flatten();
             match (on_row, sc.row_since) {
                 (Some(i), Some((j, _))) if i == j => {}
-                (Some(i), _) => sc.row_since = Some((i, p.time_s)),
-                (None, _) => sc.row_since = None,
+                (Some(i), _) => {
+                    sc.end_row();
+                    sc.row_since = Some((i, p.time_s))
+                }
+                (None, _) => {
+                    sc.end_row();
+                    sc.row_since = None
+                }
             }
             row_index = p.row_index;
         }
@@ -377,14 +474,23 @@ fn ground_station(
         while let Ok(Some(s)) = truth.try_recv() {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             sim_s = t.time_s;
-            if let Some((_, since)) = sc.row_since {
+            if let Some((i, since)) = sc.row_since {
                 if t.time_s - since >= SETTLE_S {
-                    if let (Some(x), Some(h)) = (t.cross_track_m, t.heading_error_deg) {
+                    if let (Some(row), Some(h)) = (planned(i), t.heading_error_deg) {
+                        let x = row.cross_track_m(t.true_ned[0], t.true_ned[1]);
                         sc.xtrack.push(x);
                         sc.heading.push(h);
+                        sc.trace.push((t.time_s, x));
+                        sc.row_nearer.0 += 1;
+                        if t.nearest_row.as_deref() != Some(row.id.as_str()) {
+                            sc.row_nearer.1 += 1;
+                        }
                     }
                 }
             }
+        }
+        if failsafe {
+            break;
         }
         let finished = started
             && matches!(
@@ -396,6 +502,7 @@ fn ground_station(
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    sc.end_row();
     let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
     let mut abs: Vec<f64> = sc.xtrack.iter().map(|x| x.abs()).collect();
     abs.sort_by(f64::total_cmp);
@@ -403,11 +510,12 @@ fn ground_station(
         .get(((abs.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
         .copied()
         .unwrap_or(f64::NAN);
-    Ok(FlightScore {
+    let score = FlightScore {
         vision: o.vision,
         rows: mission.rows.len(),
         xtrack_rms_m: rms(&sc.xtrack),
         xtrack_p95_m: p95,
+        xtrack_mean_m: sc.xtrack.iter().sum::<f64>() / sc.xtrack.len().max(1) as f64,
         xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
         heading_rms_deg: rms(&sc.heading),
         line_lost_s: sc.lost_s,
@@ -416,5 +524,15 @@ fn ground_station(
         samples: sc.xtrack.len(),
         proposals: n_prop,
         corrections_applied: n_applied,
+        neighbour_rows: sc.neighbour_rows,
+        failsafe,
+        real_time_factor: None,
+        sim_slips: 0,
+        frames_due: 0,
+        frames_published: 0,
+    };
+    Ok(Flight {
+        score,
+        xtrack: sc.trace,
     })
 }

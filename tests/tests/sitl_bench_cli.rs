@@ -31,3 +31,54 @@ fn bad_flags_are_named() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("/nonexistent/scenario.toml"), "{err}");
 }
+
+#[test]
+fn bad_sweep_flags_are_named_before_anything_flies() {
+    for (args, code, want) in [
+        (
+            &["--sweep", "0"][..],
+            2,
+            "--sweep must be between 1 and 10000",
+        ),
+        (
+            &["--sweep", "99999999"][..],
+            2,
+            "--sweep must be between 1 and 10000",
+        ),
+        (&["--sweep", "-3"][..], 2, "-3"),
+        (&["--sweep", "many"][..], 2, "--sweep"),
+        (
+            &["--sweep", "2", "--scenario", "x.toml"][..],
+            2,
+            "--scenario",
+        ),
+        (&["--sweep", "2", "--vision", "off"][..], 2, "--vision"),
+        (&["--sweep-seed", "3"][..], 2, "--sweep"),
+        (
+            &["--sweep", "2", "--sweep-seed", "1e99"][..],
+            2,
+            "--sweep-seed",
+        ),
+        (
+            &["--sweep", "2", "--sweep-off-rows", "0"][..],
+            2,
+            "--sweep-off-rows must be at least 1",
+        ),
+        (
+            &["--sweep", "2", "--speed", "1e308"][..],
+            2,
+            "--speed must be in (0, 100]",
+        ),
+        (&["--guidance-law", "lqr"][..], 2, "lqr"),
+    ] {
+        let (c, err) = bench(args);
+        assert_eq!(c, code, "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    // A sweep directory that cannot be made is named, and nothing flies.
+    let file = tempfile::NamedTempFile::new().unwrap();
+    let dir = file.path().join("sub");
+    let (c, err) = bench(&["--sweep", "1", "--sweep-dir", dir.to_str().unwrap()]);
+    assert_eq!(c, 1, "{err}");
+    assert!(err.contains("cannot create the sweep directory"), "{err}");
+}

@@ -5,12 +5,31 @@
 //! drifts; on the map alone it misses them by metres. Proposals of a map
 //! correction arrive and, approved, are applied to the remaining rows.
 
+//!
+//! A small sweep (issue 13) flies drawn scenarios, each with vision on and
+//! on the map alone, and asserts the level the full sweep measured
+//! (docs/perf.md), with margin for a loaded machine.
+
+use std::sync::Mutex;
 use std::time::Duration;
 
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
+use rowpilot_e2e::sweep::{self, SweepOptions};
+
+/// The small sweep's levels, per flight whose camera the SITL fed: the
+/// sweep's (docs/perf.md, 0.29-0.36 m where fed) with margin for three
+/// rows on a loaded machine.
+const SMALL_SWEEP_RMS_M: f64 = 0.5;
+const SMALL_SWEEP_RATIO: f64 = 3.0;
+/// Share of its frames a flight's camera must have had to be judged.
+const FED_SHARE: f64 = 0.8;
+
+/// The flights of this file take both cores: one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 #[test]
 fn vision_keeps_the_vehicle_over_the_true_rows_and_the_map_alone_does_not() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut o = FlightOptions::new(example_scenario());
     o.speed = 2.0;
     o.timeout = Duration::from_secs(600);
@@ -48,4 +67,78 @@ fn vision_keeps_the_vehicle_over_the_true_rows_and_the_map_alone_does_not() {
     // approved, applied to the rows left.
     assert!(on.proposals >= 1, "no map-correction proposal: {on:?}");
     assert!(on.corrections_applied >= 1, "no correction applied: {on:?}");
+}
+
+#[test]
+fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let o = SweepOptions {
+        flights: 4,
+        seed: 13,
+        speed: 5.0,
+        dir: dir.path().to_path_buf(),
+        on_rows: Some(3),
+        off_rows: Some(1),
+        timeout: Duration::from_secs(300),
+        verbose: false,
+        guidance: None,
+    };
+    let mut lines = Vec::new();
+    let s = sweep::run(&o, |line| {
+        eprintln!("{line}");
+        lines.push(line.to_string());
+    })
+    .expect("sweep");
+    assert_eq!(s.flights, 4);
+    assert_eq!(lines.len(), 5, "one line per draw and the summary");
+    assert_eq!(s.failed, 0, "a flight gave no score: {s:?}");
+    assert_eq!(s.failsafes, 0, "{s:?}");
+    assert!(dir.path().join("sweep.png").is_file(), "no PNG");
+    // Judged where the SITL fed the camera: a drawn camera of many frames
+    // per second at 1280x960 is more than the renderer draws at 5x on two
+    // cores (docs/perf.md), and a starved camera is the sim's limit, not
+    // the guidance's.
+    // A flight that followed a neighbouring row is counted and printed:
+    // the sweep measures 11 of 30 such flights (docs/perf.md), so at least
+    // one fed flight must follow its planned rows, and every flight that
+    // does is judged. A flight that followed the planned row but for
+    // moments is judged too.
+    let mut judged = 0;
+    let mut neighbours = 0;
+    for l in &lines[..4] {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap();
+        let on = &v["on"];
+        let due = on["frames_due"].as_f64().unwrap();
+        let fed = on["frames_published"].as_f64().unwrap() / due.max(1.0);
+        if fed < FED_SHARE {
+            eprintln!(
+                "flight {}: camera fed {fed:.2} of its frames, not judged",
+                v["flight"]
+            );
+            continue;
+        }
+        if on["neighbour_rows"].as_u64() != Some(0) {
+            eprintln!("flight {}: followed a neighbouring row: {on}", v["flight"]);
+            neighbours += 1;
+            continue;
+        }
+        judged += 1;
+        let rms = on["xtrack_rms_m"].as_f64().unwrap();
+        let ratio = v["ratio"].as_f64().unwrap();
+        assert!(
+            rms <= SMALL_SWEEP_RMS_M,
+            "flight {}: RMS {rms:.3} m",
+            v["flight"]
+        );
+        assert!(
+            ratio >= SMALL_SWEEP_RATIO,
+            "flight {}: on/off {ratio:.1}",
+            v["flight"]
+        );
+    }
+    assert!(
+        judged >= 1,
+        "no fed flight followed its planned rows ({neighbours} followed a neighbour)"
+    );
 }

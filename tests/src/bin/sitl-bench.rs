@@ -3,18 +3,38 @@
 //! (cross-track RMS and p95 to the true rows after 5 s on each row, heading
 //! RMS, line-lost time, sim time). `--vision off` flies the same mission on
 //! the map alone, for the comparison.
+//!
+//! `--sweep N --sweep-seed S` draws N scenarios from the sampler's ranges
+//! (`rowpilot_sim::sampler`), flies each with vision on and off, prints
+//! one JSON line per draw and a summary line, and writes the drawn
+//! scenario files and a PNG into `--sweep-dir` (issue 13; docs/perf.md).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
+use rowpilot_agent::guidance::{GuidanceConfig, Law};
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
+use rowpilot_e2e::sweep::{self, SweepOptions};
+
+/// Most flights a sweep may draw (a bound against typos: each takes a
+/// minute or more).
+const MAX_SWEEP: u32 = 10_000;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum OnOff {
     On,
     Off,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum LawArg {
+    /// The Kalman filter on the GNSS drift (the agent's default).
+    Kalman,
+    /// The PI, with the gains and limits it was tuned with on the example
+    /// scenario (kp 0.2, ki 1.2, at most 6 m and 1 m/s), for comparison.
+    Pi,
 }
 
 #[derive(Debug, Parser)]
@@ -32,6 +52,9 @@ struct Args {
     /// Sim speed factor, (0, 100].
     #[arg(long, default_value_t = 5.0)]
     speed: f64,
+    /// Mission height above the panels, metres (a sweep flies each draw's).
+    #[arg(long, default_value_t = 12.0, conflicts_with = "sweep")]
+    height_m: f64,
     /// Rows to fly from the first (default: all).
     #[arg(long)]
     rows: Option<usize>,
@@ -41,9 +64,44 @@ struct Args {
     /// Print the agent's events and progress to stderr.
     #[arg(long)]
     verbose: bool,
-    /// Wall-clock limit, seconds.
+    /// Wall-clock limit, seconds (per flight in a sweep).
     #[arg(long, default_value_t = 900)]
     timeout_s: u64,
+    /// The agent's guidance law (default: the agent's default).
+    #[arg(long, value_enum)]
+    guidance_law: Option<LawArg>,
+    /// Draw this many scenarios and fly each with vision on and off.
+    #[arg(long, conflicts_with_all = ["scenario", "vision", "rows"])]
+    sweep: Option<u32>,
+    /// Seed of the sweep's draws.
+    #[arg(long, default_value_t = 1, requires = "sweep")]
+    sweep_seed: u64,
+    /// Where the sweep writes its scenario files and PNG (default: a
+    /// directory named after the seed in the system's temporary directory).
+    #[arg(long, requires = "sweep")]
+    sweep_dir: Option<PathBuf>,
+    /// Rows flown on the map alone in a sweep (from the first).
+    #[arg(long, default_value_t = 2, requires = "sweep")]
+    sweep_off_rows: usize,
+}
+
+/// The agent's guidance for `--guidance-law`.
+fn guidance(law: Option<LawArg>) -> Option<GuidanceConfig> {
+    law.map(|l| match l {
+        LawArg::Kalman => GuidanceConfig {
+            law: Law::Kalman,
+            ..GuidanceConfig::default()
+        },
+        LawArg::Pi => {
+            let mut g = GuidanceConfig {
+                law: Law::Pi,
+                ..GuidanceConfig::default()
+            };
+            g.pi.max_correction_m = 6.0;
+            g.pi.max_rate_m_s = 1.0;
+            g
+        }
+    })
 }
 
 fn main() -> ExitCode {
@@ -52,13 +110,25 @@ fn main() -> ExitCode {
         eprintln!("sitl-bench: --speed must be in (0, 100], got {}", a.speed);
         return ExitCode::from(2);
     }
+    if let Some(n) = a.sweep {
+        return run_sweep(&a, n);
+    }
+    if !(a.height_m.is_finite() && a.height_m > 0.5 && a.height_m <= 120.0) {
+        eprintln!(
+            "sitl-bench: --height-m must be in (0.5, 120], got {}",
+            a.height_m
+        );
+        return ExitCode::from(2);
+    }
     let mut o = FlightOptions::new(a.scenario.unwrap_or_else(example_scenario));
+    o.height_m = a.height_m;
     o.vision = a.vision == OnOff::On;
     o.speed = a.speed;
     o.rows = a.rows;
     o.approve = !a.no_approve;
     o.verbose = a.verbose;
     o.timeout = Duration::from_secs(a.timeout_s);
+    o.guidance = guidance(a.guidance_law);
     match fly(&o) {
         Ok(score) => {
             println!(
@@ -67,6 +137,37 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
+        Err(e) => {
+            eprintln!("sitl-bench: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run_sweep(a: &Args, n: u32) -> ExitCode {
+    if !(1..=MAX_SWEEP).contains(&n) {
+        eprintln!("sitl-bench: --sweep must be between 1 and {MAX_SWEEP} flights, got {n}");
+        return ExitCode::from(2);
+    }
+    if a.sweep_off_rows == 0 {
+        eprintln!("sitl-bench: --sweep-off-rows must be at least 1");
+        return ExitCode::from(2);
+    }
+    let o = SweepOptions {
+        flights: n,
+        seed: a.sweep_seed,
+        speed: a.speed,
+        dir: a.sweep_dir.clone().unwrap_or_else(|| {
+            std::env::temp_dir().join(format!("rowpilot-sweep-{}", a.sweep_seed))
+        }),
+        on_rows: None,
+        off_rows: Some(a.sweep_off_rows),
+        timeout: Duration::from_secs(a.timeout_s),
+        verbose: a.verbose,
+        guidance: guidance(a.guidance_law),
+    };
+    match sweep::run(&o, |line| println!("{line}")) {
+        Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("sitl-bench: {e:#}");
             ExitCode::from(1)
