@@ -27,8 +27,8 @@ use rowpilot_core::{EndAction, GeoPoint, Mission};
 
 use crate::config::{AgentConfig, CorrectionMode};
 use crate::guidance::{
-    ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance, RowSighting,
-    SightingUse,
+    Entry, ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance,
+    RowSighting, SightingUse,
 };
 use crate::link::{FlightMode, PositionTarget};
 
@@ -1110,9 +1110,23 @@ impl Runner {
             }
             Phase::OnRow { row } => {
                 let g = self.guidance.as_mut().expect("on a row");
+                let was = g.entry();
                 let s = g.setpoint(t, [ned[0], ned[1]]);
                 let course = g.course_rad();
+                let entry = g.entry();
                 self.last_along = Some(s.along_m);
+                if let (Entry::Waiting { .. }, Entry::Released { timed_out }) = (was, entry) {
+                    let id = self.rows[row].id.clone();
+                    let message = if timed_out {
+                        format!(
+                            "row {id}: not on the corrected line after waiting at the entry; \
+                             flying the row on the correction in force"
+                        )
+                    } else {
+                        format!("row {id}: on the corrected line, flying the row")
+                    };
+                    self.event(EventKind::Info, message, Some(id));
+                }
                 if s.line_lost != self.line_lost {
                     self.line_lost = s.line_lost;
                     let id = self.rows[row].id.clone();

@@ -64,6 +64,15 @@ pub struct GuidanceConfig {
     /// A sighting whose cross-track jumps more than this from the filtered
     /// one is rejected (a neighbouring row), metres.
     pub max_sighting_jump_m: f64,
+    /// The vehicle waits at the row's entry until it is this near the
+    /// corrected line (the row acquired and the correction no longer rate
+    /// limited), so that the first panels are imaged on the line and not
+    /// while the loop still removes the map's error, metres.
+    pub entry_settle_m: f64,
+    /// Longest wait at the entry for [`Self::entry_settle_m`]; the row is
+    /// then flown on the correction in force. 0 flies through the entry
+    /// without waiting, seconds.
+    pub entry_hold_s: f64,
 }
 
 /// How the lateral correction follows the row's offset seen.
@@ -92,6 +101,8 @@ impl Default for GuidanceConfig {
             heading_gain: 0.5,
             max_heading_offset_deg: 10.0,
             max_sighting_jump_m: 2.5,
+            entry_settle_m: 0.3,
+            entry_hold_s: 8.0,
         }
     }
 }
@@ -119,6 +130,8 @@ struct GuidanceToml {
     heading_gain: f64,
     max_heading_offset_deg: f64,
     max_sighting_jump_m: f64,
+    entry_settle_m: f64,
+    entry_hold_s: f64,
 }
 
 impl Default for GuidanceToml {
@@ -152,6 +165,8 @@ impl From<GuidanceToml> for GuidanceConfig {
             heading_gain: t.heading_gain,
             max_heading_offset_deg: t.max_heading_offset_deg,
             max_sighting_jump_m: t.max_sighting_jump_m,
+            entry_settle_m: t.entry_settle_m,
+            entry_hold_s: t.entry_hold_s,
         }
     }
 }
@@ -177,6 +192,8 @@ impl From<GuidanceConfig> for GuidanceToml {
             heading_gain: c.heading_gain,
             max_heading_offset_deg: c.max_heading_offset_deg,
             max_sighting_jump_m: c.max_sighting_jump_m,
+            entry_settle_m: c.entry_settle_m,
+            entry_hold_s: c.entry_hold_s,
         }
     }
 }
@@ -223,6 +240,18 @@ impl GuidanceConfig {
             c.max_sighting_jump_m,
             c.max_sighting_jump_m > 0.0 && c.max_sighting_jump_m <= 100.0,
             "above 0 and at most 100 m",
+        )?;
+        check(
+            "entry_settle_m",
+            c.entry_settle_m,
+            c.entry_settle_m > 0.0 && c.entry_settle_m <= 10.0,
+            "above 0 and at most 10 m",
+        )?;
+        check(
+            "entry_hold_s",
+            c.entry_hold_s,
+            (0.0..=120.0).contains(&c.entry_hold_s),
+            "between 0 and 120 s",
         )?;
         Ok(())
     }
@@ -275,11 +304,31 @@ pub struct RowSetpoint {
     pub correction_m: f64,
     /// The carrot's along-track position from the entry, metres.
     pub carrot_along_m: f64,
+    /// The vehicle waits at the entry for the corrected line
+    /// ([`GuidanceConfig::entry_settle_m`]).
+    pub waiting_at_entry: bool,
     /// Velocity feed-forward along the row, (north, east) m/s: `speed`
     /// along the flight direction, ramping to zero over the last carrot
     /// distance before exit + run_out. The runner may send it or not.
     pub velocity_ne: [f64; 2],
 }
+
+/// Whether the row's entry has been let through (see
+/// [`GuidanceConfig::entry_settle_m`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Entry {
+    /// The vehicle is not yet on the corrected line: the carrot stops at the
+    /// entry. `reached_s`: when the vehicle came within
+    /// [`ENTRY_REACHED_M`] of the entry, the start of the wait.
+    Waiting { reached_s: Option<f64> },
+    /// The row is flown; `timed_out` when the wait ran out rather than the
+    /// vehicle reached the line.
+    Released { timed_out: bool },
+}
+
+/// The vehicle has reached the entry (and the wait's clock starts) this
+/// near it along the row, metres.
+pub const ENTRY_REACHED_M: f64 = 1.0;
 
 /// The vehicle counts as past exit + run_out within this distance of it: a
 /// position loop approaches a fixed set-point only asymptotically.
@@ -517,6 +566,18 @@ impl Lateral {
         }
     }
 
+    /// The correction in force is still catching up with its target at
+    /// the rate limit (the Kalman law; the PI has no separate target).
+    fn rate_limited(&self) -> bool {
+        matches!(
+            self,
+            Lateral::Kalman {
+                saturated: true,
+                ..
+            }
+        )
+    }
+
     fn freeze(&mut self, on: bool) {
         match self {
             Lateral::Pi(pi) => pi.freeze(on),
@@ -588,6 +649,7 @@ pub struct RowGuidance {
     /// When a line nearer a neighbour's place than this row's was first
     /// seen, before acquisition.
     far_since: Option<f64>,
+    entry: Entry,
 }
 
 fn wrap_pi(a: f64) -> f64 {
@@ -659,6 +721,11 @@ impl RowGuidance {
             last_direction: None,
             row_pitch_m: None,
             far_since: None,
+            entry: if cfg.entry_hold_s > 0.0 {
+                Entry::Waiting { reached_s: None }
+            } else {
+                Entry::Released { timed_out: false }
+            },
         }
     }
 
@@ -811,9 +878,14 @@ impl RowGuidance {
         }
         self.lateral.at_setpoint(time_s);
         let c = self.lateral.output();
+        self.update_entry(time_s, sv, self.line.right_of(vehicle_ne) - c);
+        let waiting = matches!(self.entry, Entry::Waiting { .. });
         let end = self.length_m + self.run_out_m;
         let carrot_dist = (self.speed_m_s * self.cfg.lookahead_s).max(1.0);
-        let carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
+        let mut carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
+        if waiting {
+            carrot = carrot.min(0.0);
+        }
         let ne = [
             self.line.entry[0] + self.line.along[0] * carrot + self.line.right[0] * c,
             self.line.entry[1] + self.line.along[1] * carrot + self.line.right[1] * c,
@@ -825,7 +897,10 @@ impl RowGuidance {
             }
             _ => self.line.course_rad,
         };
-        let ramp = ((end - sv) / carrot_dist).clamp(0.0, 1.0);
+        // The speed ramps down over the last carrot distance before where
+        // the carrot stops: the exit plus run-out, or the entry while waiting.
+        let stop = if waiting { 0.0 } else { end };
+        let ramp = ((stop - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
         RowSetpoint {
             ne,
@@ -836,8 +911,39 @@ impl RowGuidance {
             line_lost: self.line_lost,
             correction_m: c,
             carrot_along_m: carrot,
+            waiting_at_entry: waiting,
             velocity_ne: [self.line.along[0] * v, self.line.along[1] * v],
         }
+    }
+
+    /// Lets the entry through once the row is acquired, the correction has
+    /// caught up with the offset seen and the vehicle is within
+    /// `entry_settle_m` of the corrected line (`lateral_error_m`), or once
+    /// it has waited `entry_hold_s` at the entry.
+    fn update_entry(&mut self, time_s: f64, along_m: f64, lateral_error_m: f64) {
+        let Entry::Waiting { reached_s } = &mut self.entry else {
+            return;
+        };
+        let on_line = self.offset_filtered.is_some()
+            && !self.lateral.rate_limited()
+            && lateral_error_m.abs() <= self.cfg.entry_settle_m;
+        // A vehicle already past the entry (a row resumed mid-way) is never
+        // sent back to it.
+        if on_line || along_m > ENTRY_REACHED_M {
+            self.entry = Entry::Released { timed_out: false };
+            return;
+        }
+        if along_m >= -ENTRY_REACHED_M && time_s.is_finite() {
+            let since = *reached_s.get_or_insert(time_s);
+            if time_s - since >= self.cfg.entry_hold_s {
+                self.entry = Entry::Released { timed_out: true };
+            }
+        }
+    }
+
+    /// Whether the entry has been let through, and how (see [`Entry`]).
+    pub fn entry(&self) -> Entry {
+        self.entry
     }
 
     /// The along-track position of `ne` (autopilot frame) from the row's
@@ -946,11 +1052,16 @@ mod tests {
     /// position loop (x' = K (r - x) on the estimate), a 15 fps camera with
     /// 0.1 s latency and +-5 cm uniform noise, set-points at 20 Hz.
     fn fly(cfg: &GuidanceConfig, length: f64, bias: [f64; 2]) -> Trace {
+        fly_from(cfg, length, bias, 10.0)
+    }
+
+    /// [`fly`] with a run-in of `run_in` metres.
+    fn fly_from(cfg: &GuidanceConfig, length: f64, bias: [f64; 2], run_in: f64) -> Trace {
         let psi = 30f64.to_radians();
         let (u, r) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
         let exit = [u[0] * length, u[1] * length];
         let true_a = [3.0 * r[0], 3.0 * r[1]];
-        let (run_in, run_out, speed) = (10.0, 10.0, 3.0);
+        let (run_out, speed) = (10.0, 3.0);
         let mut g = RowGuidance::new(cfg, [0.0, 0.0], exit, -16.0, speed, run_in, run_out, 0.0);
         let mut est = [-run_in * u[0], -run_in * u[1]];
         let mut sp = est;
@@ -984,7 +1095,10 @@ mod tests {
             if t >= next_sp - 1e-9 {
                 let out = g.setpoint(t, est);
                 sp = out.ne;
-                if out.carrot_along_m <= out.along_m && out.carrot_along_m < length + run_out {
+                if out.carrot_along_m <= out.along_m
+                    && out.carrot_along_m < length + run_out
+                    && !out.waiting_at_entry
+                {
                     trace.carrot_ahead = false;
                 }
                 if out.finished {
@@ -1363,6 +1477,62 @@ mod tests {
     }
 
     #[test]
+    fn the_vehicle_waits_at_the_entry_until_it_is_on_the_corrected_line() {
+        // A run-in too short to remove the map's 3 m error flying through.
+        let bias = [0.0, 1.0];
+        let worst_on_row = |cfg: &GuidanceConfig| {
+            let trace = fly_from(cfg, 60.0, bias, 2.0);
+            assert!(trace.finished_at.is_some(), "the row was never finished");
+            trace
+                .samples
+                .iter()
+                .filter(|s| s.2 >= 0.0)
+                .map(|s| s.1.abs())
+                .fold(0.0f64, f64::max)
+        };
+        let waits = worst_on_row(&GuidanceConfig::default());
+        let through = worst_on_row(&GuidanceConfig {
+            entry_hold_s: 0.0,
+            ..GuidanceConfig::default()
+        });
+        eprintln!(
+            "worst cross-track past the entry: waiting {waits:.3} m, flying through {through:.3} m"
+        );
+        assert!(
+            waits < 0.4,
+            "waiting at the entry: {waits:.3} m off the row"
+        );
+        assert!(through > 1.0, "flying through: {through:.3} m off the row");
+    }
+
+    #[test]
+    fn the_wait_at_the_entry_ends_without_a_row_in_view() {
+        let cfg = GuidanceConfig::default();
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
+        let first = g.setpoint(0.0, [-5.0, 0.0]);
+        assert!(first.waiting_at_entry && first.carrot_along_m <= 0.0);
+        assert!(
+            first.velocity_ne[0] > 0.0,
+            "the run-in is flown towards the entry"
+        );
+        let at = g.setpoint(1.0, [-0.3, 0.0]);
+        assert!(at.waiting_at_entry);
+        assert!(at.velocity_ne[0] < 0.5, "slows down to wait at the entry");
+        let later = g.setpoint(1.0 + cfg.entry_hold_s, [-0.2, 0.0]);
+        assert!(!later.waiting_at_entry);
+        assert_eq!(g.entry(), Entry::Released { timed_out: true });
+        assert!(
+            later.carrot_along_m > 0.5,
+            "the row is flown on the correction in force"
+        );
+        // Past the entry already (a row resumed mid-way): no going back.
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
+        let mid = g.setpoint(0.0, [20.0, 0.0]);
+        assert!(!mid.waiting_at_entry && mid.carrot_along_m > 20.0);
+        assert_eq!(g.entry(), Entry::Released { timed_out: false });
+    }
+
+    #[test]
     fn the_kalman_law_rejects_gnss_drift_the_pi_does_not() {
         let mean =
             |law, sigma, tau| (1..=3).map(|k| drift_case(law, sigma, tau, k)).sum::<f64>() / 3.0;
@@ -1445,6 +1615,20 @@ mod tests {
                     ..d
                 },
                 "guidance.max_sighting_jump_m",
+            ),
+            (
+                GuidanceConfig {
+                    entry_settle_m: 0.0,
+                    ..d
+                },
+                "guidance.entry_settle_m",
+            ),
+            (
+                GuidanceConfig {
+                    entry_hold_s: f64::INFINITY,
+                    ..d
+                },
+                "guidance.entry_hold_s",
             ),
             (
                 GuidanceConfig {
