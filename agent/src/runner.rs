@@ -28,7 +28,7 @@ use rowpilot_core::{EndAction, GeoPoint, Mission};
 use crate::config::{AgentConfig, CorrectionMode};
 use crate::guidance::{
     Entry, ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance,
-    RowSighting, SightingUse,
+    RowPattern, RowSighting, SightingUse,
 };
 use crate::link::{FlightMode, PositionTarget};
 
@@ -298,8 +298,14 @@ pub struct Runner {
 
 impl Runner {
     pub fn new(cfg: &AgentConfig) -> Self {
+        let mut guidance_cfg = cfg.guidance;
+        if !cfg.camera.enabled {
+            // Without a camera no row is ever acquired: nothing to wait for
+            // at the entries.
+            guidance_cfg.entry_hold_s = 0.0;
+        }
         Self {
-            guidance_cfg: cfg.guidance,
+            guidance_cfg,
             cfg: cfg.clone(),
             phase: Phase::Idle,
             mission: None,
@@ -663,11 +669,14 @@ impl Runner {
     /// direction and overlapping it along the row), metres; `None` for a
     /// lone row. Rows of the plant outside the mission are not known here,
     /// so for a mission that skips rows this is a multiple of the pitch.
-    fn row_pitch(&self, i: usize) -> Option<f64> {
+    /// The signed distances (right of row `i`'s flight direction positive)
+    /// of the mission's other rows that run beside row `i`: parallel within
+    /// 10 degrees and overlapping it along the row.
+    fn rows_beside(&self, i: usize) -> Vec<f64> {
         let (a, b) = self.row_line(i);
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         if len < 1e-6 {
-            return None;
+            return Vec::new();
         }
         let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
         let along = |p: [f64; 2]| (p[0] - a[0]) * u[0] + (p[1] - a[1]) * u[1];
@@ -682,10 +691,10 @@ impl Runner {
                 let parallel = cos.abs() >= 10f64.to_radians().cos();
                 let overlaps = s1 > 0.0 && s0 < len;
                 let mid = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
-                (parallel && overlaps).then(|| across(mid).abs())
+                (parallel && overlaps).then(|| across(mid))
             })
-            .filter(|p| *p > 0.1)
-            .min_by(f64::total_cmp)
+            .filter(|p| p.abs() > 0.1)
+            .collect()
     }
 
     fn start_row(&mut self, i: usize) {
@@ -702,8 +711,14 @@ impl Runner {
             m.run_out_m,
             init,
         );
-        if let Some(p) = self.row_pitch(i) {
+        let beside = self.rows_beside(i);
+        if let Some(p) = beside.iter().map(|o| o.abs()).min_by(f64::total_cmp) {
             g = g.with_row_pitch(p);
+        }
+        // Only a mission over every row of the plant knows where none is.
+        let complete = self.mission.as_ref().is_some_and(|m| m.rows_complete);
+        if let Some(p) = RowPattern::new(&beside).filter(|_| complete) {
+            g = g.with_row_pattern(p);
         }
         self.guidance = Some(g);
         self.row_correction = self.applied;

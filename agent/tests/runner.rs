@@ -61,6 +61,7 @@ fn mission(n: usize) -> Mission {
         run_out_m: 5.0,
         transit_height_m: None,
         end_action: EndAction::Rtl,
+        rows_complete: false,
     }
 }
 

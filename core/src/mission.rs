@@ -103,6 +103,14 @@ pub struct Mission {
     /// After the last row.
     #[serde(default)]
     pub end_action: EndAction,
+    /// The mission's rows are every row of the plant beside them: no row of
+    /// the plant lies next to one of them that the mission leaves out (a
+    /// whole plant or block, not a sortie of it). The vision side then
+    /// tells the planned row from its neighbours by the pattern of the rows
+    /// in view, the plant's edge included, when the map is off by about
+    /// half the row pitch and position alone cannot.
+    #[serde(default)]
+    pub rows_complete: bool,
 }
 
 impl Mission {
@@ -184,6 +192,7 @@ mod tests {
             run_out_m: 5.0,
             transit_height_m: None,
             end_action: EndAction::Rtl,
+            rows_complete: false,
         }
     }
 

@@ -310,6 +310,7 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
     }
 
     let rows = order_rows(plant, p)?;
+    let plant_rows = plant.rows.len();
     // The footprint check, on the widest row flown.
     let widest = rows
         .iter()
@@ -424,6 +425,7 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         run_out_m: p.run_out_m,
         transit_height_m: p.transit_height_m,
         end_action: p.end_action,
+        rows_complete: false,
     };
     template
         .validate()
@@ -528,6 +530,9 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         let row_ids = group.iter().map(|r| r.row.id.clone()).collect();
         let mission = Mission {
             id: sortie_id(mission_id, k, n),
+            // One sortie over every row of the plant: its rows are the
+            // plant's whole pattern, its outer rows the plant's edges.
+            rows_complete: group.len() == plant_rows,
             rows: group,
             end_action: end,
             ..template.clone()

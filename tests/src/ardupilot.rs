@@ -118,9 +118,16 @@ impl ApFlight {
 pub struct ApScore {
     pub vision: bool,
     pub rows: usize,
+    /// Cross-track over the rows: samples with the vehicle between a row's
+    /// entry and its exit (the agent's along-track position), where the
+    /// panels are imaged.
     pub xtrack_rms_m: f64,
     pub xtrack_p95_m: f64,
     pub xtrack_max_m: f64,
+    /// Cross-track from [`SETTLE_S`] after each row started, run-in and
+    /// run-out included: the SITL bench's definition, which also counts a
+    /// wait at the entry ([`rowpilot_agent::guidance::GuidanceConfig::entry_settle_m`]).
+    pub xtrack_rms_settled_m: f64,
     pub heading_rms_deg: f64,
     pub heading_max_deg: f64,
     pub samples: usize,
@@ -572,7 +579,7 @@ pub struct Station {
     pub last_telemetry: Option<Telemetry>,
     pub last_truth: Option<Truth>,
     pub verbose: bool,
-    /// Truth samples on rows after [`SETTLE_S`].
+    /// Truth samples while on a row (run-in and run-out included).
     pub scored: Vec<Scored>,
     /// Scoring is paused while this is set (a fault being injected).
     pub scoring: bool,
@@ -586,6 +593,9 @@ pub struct Scored {
     pub row: usize,
     /// Seconds since the row started.
     pub on_row_s: f64,
+    /// The agent's along-track position on the row then, metres from the
+    /// entry.
+    pub along_m: Option<f64>,
     pub xtrack_m: f64,
     pub heading_error_deg: f64,
 }
@@ -683,16 +693,15 @@ impl Station {
         while let Ok(Some(s)) = self.subs.truth.try_recv() {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             if let (true, Some((row, since))) = (self.scoring, self.row_since) {
-                if t.time_s - since >= SETTLE_S {
-                    if let (Some(x), Some(h)) = (t.cross_track_m, t.heading_error_deg) {
-                        self.scored.push(Scored {
-                            time_s: t.time_s,
-                            row,
-                            on_row_s: t.time_s - since,
-                            xtrack_m: x,
-                            heading_error_deg: h,
-                        });
-                    }
+                if let (Some(x), Some(h)) = (t.cross_track_m, t.heading_error_deg) {
+                    self.scored.push(Scored {
+                        time_s: t.time_s,
+                        row,
+                        on_row_s: t.time_s - since,
+                        along_m: self.last_progress.as_ref().and_then(|p| p.along_m),
+                        xtrack_m: x,
+                        heading_error_deg: h,
+                    });
                 }
             }
             self.last_truth = Some(t);
@@ -801,10 +810,25 @@ impl Station {
     }
 
     /// The scores so far.
-    pub fn score(&self, o: &ApFlight, rows: usize, wall_s: f64) -> ApScore {
-        let x: Vec<f64> = self.scored.iter().map(|s| s.xtrack_m).collect();
-        let h: Vec<f64> = self.scored.iter().map(|s| s.heading_error_deg).collect();
+    pub fn score(&self, o: &ApFlight, mission: &Mission, wall_s: f64) -> ApScore {
         let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+        let settled: Vec<f64> = (self.scored.iter())
+            .filter(|s| s.on_row_s >= SETTLE_S)
+            .map(|s| s.xtrack_m)
+            .collect();
+        let over_row = |s: &&Scored| {
+            let len = mission.rows.get(s.row).map_or(0.0, |r| r.row.length_m());
+            s.along_m.is_some_and(|a| (0.0..=len).contains(&a))
+        };
+        let x: Vec<f64> = self
+            .scored
+            .iter()
+            .filter(over_row)
+            .map(|s| s.xtrack_m)
+            .collect();
+        let h: Vec<f64> = (self.scored.iter().filter(over_row))
+            .map(|s| s.heading_error_deg)
+            .collect();
         let mut abs: Vec<f64> = x.iter().map(|x| x.abs()).collect();
         abs.sort_by(f64::total_cmp);
         let p95 = abs
@@ -813,8 +837,9 @@ impl Station {
             .unwrap_or(f64::NAN);
         ApScore {
             vision: o.vision,
-            rows,
+            rows: mission.rows.len(),
             xtrack_rms_m: rms(&x),
+            xtrack_rms_settled_m: rms(&settled),
             xtrack_p95_m: p95,
             xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
             heading_rms_deg: rms(&h),
@@ -931,9 +956,7 @@ pub fn fly(o: &ApFlight, agent_binary: &Path) -> anyhow::Result<ApScore> {
             &rig.station.events[rig.station.events.len().saturating_sub(8)..]
         );
     }
-    let score = rig
-        .station
-        .score(o, mission.rows.len(), t0.elapsed().as_secs_f64());
+    let score = rig.station.score(o, &mission, t0.elapsed().as_secs_f64());
     if let Some(path) = std::env::var_os("ROWPILOT_TRACE") {
         // Every scored sample, for a look at where the error is.
         let lines: Vec<String> = (rig.station.scored.iter())

@@ -153,6 +153,7 @@ fn free_tcp() -> u16 {
 pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
     let rows = scenario.map_plant().rows;
     let n = o.rows.unwrap_or(rows.len()).min(rows.len());
+    let rows_complete = n == rows.len();
     Mission {
         id: "bench".into(),
         origin: scenario.plant.origin.geo_point(),
@@ -171,6 +172,7 @@ pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
         run_out_m: o.run_out_m,
         transit_height_m: None,
         end_action: EndAction::Rtl,
+        rows_complete,
     }
 }
 

@@ -426,6 +426,79 @@ pub struct ExpectedRow {
     acquired: bool,
     min_confidence: f64,
     max_heading_offset_rad: f64,
+    /// Before acquisition: where the plant's other rows lie from this one
+    /// (see [`RowPattern`]), when the mission knows them all.
+    pattern: Option<RowPattern>,
+}
+
+/// Most candidates weighed against the pattern in one frame.
+const PATTERN_MAX_CANDIDATES: usize = 16;
+
+/// Where the plant's rows beside a row lie, right of its flight direction
+/// positive, metres: the nearest [`RowPattern::CAPACITY`] of them (no
+/// allocation, the pattern rides in every [`ExpectedRow`]). A line in view
+/// that lies where the pattern has no row (beyond the plant's edge, in a
+/// gap) tells that the row followed is not the one assumed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RowPattern {
+    offsets_m: [f64; RowPattern::CAPACITY],
+    len: usize,
+    /// The nearest row's distance, metres.
+    pitch_m: f64,
+    /// A line this near a row of the pattern is that row (a quarter of the
+    /// pitch), metres.
+    tolerance_m: f64,
+}
+
+impl RowPattern {
+    /// Rows kept, the nearest first.
+    pub const CAPACITY: usize = 8;
+
+    /// The pattern of `offsets_m` (the other rows' offsets from this one;
+    /// the nearest [`Self::CAPACITY`] are kept), matched within a quarter of
+    /// the nearest one's distance. `None` without a row beside.
+    pub fn new(offsets_m: &[f64]) -> Option<RowPattern> {
+        let mut kept = [f64::NAN; Self::CAPACITY];
+        let mut len = 0;
+        let mut rest: Vec<f64> = offsets_m
+            .iter()
+            .copied()
+            .filter(|o| o.is_finite() && o.abs() > 0.1)
+            .collect();
+        rest.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+        for o in rest.into_iter().take(Self::CAPACITY) {
+            kept[len] = o;
+            len += 1;
+        }
+        let nearest = kept.first().copied().filter(|o| o.is_finite())?;
+        Some(RowPattern {
+            offsets_m: kept,
+            len,
+            pitch_m: nearest.abs(),
+            tolerance_m: nearest.abs() / 4.0,
+        })
+    }
+
+    /// A row of the plant lies `offset_m` from this one (0: this one).
+    fn has_row_at(&self, offset_m: f64) -> bool {
+        offset_m.abs() <= self.tolerance_m
+            || self.offsets_m[..self.len]
+                .iter()
+                .any(|o| (offset_m - o).abs() <= self.tolerance_m)
+    }
+
+    /// Whether the pattern knows what lies `offset_m` from this row: up to
+    /// two pitches past its farthest row on that side (past the plant's
+    /// edge a row would be seen there; farther, the rows kept may have been
+    /// cut at [`Self::CAPACITY`]).
+    fn covers(&self, offset_m: f64) -> bool {
+        let reach = self.offsets_m[..self.len]
+            .iter()
+            .filter(|o| o.signum() == offset_m.signum())
+            .map(|o| o.abs())
+            .fold(0.0f64, f64::max);
+        offset_m.abs() <= reach + 2.0 * self.pitch_m
+    }
 }
 
 impl ExpectedRow {
@@ -446,21 +519,46 @@ impl ExpectedRow {
     /// follow: of those the loop would not refuse for their confidence or
     /// direction, the one whose offset is nearest the expected. `None` when
     /// none passes.
+    ///
+    /// Before the row is acquired, with a [`RowPattern`]: of those, the one
+    /// the other lines in view contradict least (a line where the plant has
+    /// no row, were this one the planned row), then the nearest. With the
+    /// map off by about half the pitch the nearest line is as likely the
+    /// neighbour as the row; the plant's edge, or a gap, tells them apart
+    /// when it is in view.
     pub fn choose(&self, vehicle_ne: [f64; 2], candidates: &[(RowSighting, f64)]) -> Option<usize> {
-        candidates
-            .iter()
-            .enumerate()
-            .filter(|(_, (_, conf))| conf.is_finite() && *conf >= self.min_confidence)
-            .filter_map(|(i, (s, _))| {
-                let m = self
-                    .line
-                    .measure(vehicle_ne, s, self.max_heading_offset_rad)
-                    .ok()?;
-                let miss = (m.offset_m - self.offset_m).abs();
-                miss.is_finite().then_some((i, miss))
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .map(|(i, _)| i)
+        let mut offsets = [(usize::MAX, f64::NAN); PATTERN_MAX_CANDIDATES];
+        let mut n = 0;
+        for (i, (s, conf)) in candidates.iter().enumerate() {
+            if n == PATTERN_MAX_CANDIDATES || !(conf.is_finite() && *conf >= self.min_confidence) {
+                continue;
+            }
+            let Ok(m) = self
+                .line
+                .measure(vehicle_ne, s, self.max_heading_offset_rad)
+            else {
+                continue;
+            };
+            if m.offset_m.is_finite() {
+                offsets[n] = (i, m.offset_m);
+                n += 1;
+            }
+        }
+        let seen = &offsets[..n];
+        let contradictions = |o: f64| match (self.acquired, self.pattern) {
+            (false, Some(p)) => seen
+                .iter()
+                .filter(|(_, k)| {
+                    let rel = k - o;
+                    p.covers(rel) && !p.has_row_at(rel)
+                })
+                .count(),
+            _ => 0,
+        };
+        seen.iter()
+            .map(|&(i, o)| (i, contradictions(o), (o - self.offset_m).abs()))
+            .min_by(|a, b| a.1.cmp(&b.1).then(a.2.total_cmp(&b.2)))
+            .map(|(i, _, _)| i)
     }
 }
 
@@ -649,6 +747,7 @@ pub struct RowGuidance {
     /// When a line nearer a neighbour's place than this row's was first
     /// seen, before acquisition.
     far_since: Option<f64>,
+    pattern: Option<RowPattern>,
     entry: Entry,
 }
 
@@ -721,6 +820,7 @@ impl RowGuidance {
             last_direction: None,
             row_pitch_m: None,
             far_since: None,
+            pattern: None,
             entry: if cfg.entry_hold_s > 0.0 {
                 Entry::Waiting { reached_s: None }
             } else {
@@ -739,6 +839,14 @@ impl RowGuidance {
         self
     }
 
+    /// Where the plant's other rows lie from this one (see
+    /// [`ExpectedRow::choose`]): only when the mission knows every row
+    /// beside its own.
+    pub fn with_row_pattern(mut self, pattern: RowPattern) -> Self {
+        self.pattern = Some(pattern);
+        self
+    }
+
     /// Where the loop expects the row (see [`ExpectedRow`]).
     pub fn expected(&self) -> ExpectedRow {
         ExpectedRow {
@@ -749,6 +857,7 @@ impl RowGuidance {
             acquired: self.offset_filtered.is_some(),
             min_confidence: self.cfg.min_confidence,
             max_heading_offset_rad: self.cfg.max_heading_offset_deg.to_radians(),
+            pattern: self.pattern,
         }
     }
 
@@ -1319,6 +1428,59 @@ mod tests {
         assert!(x.acquired());
         assert!((x.offset_m() - 2.5).abs() < 1e-9, "{}", x.offset_m());
         assert!((g.correction_m() - 2.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_plants_edge_tells_the_row_from_its_neighbour() {
+        // Flying north along the map row at east 0, the plant's first row:
+        // the others lie west of it, 7.5 m apart. The map is off by half
+        // the pitch: the planned row is 3.8 m east, its neighbour 3.7 m west,
+        // nearer the map row.
+        let cfg = GuidanceConfig::default();
+        let v = [10.0, 0.0];
+        let candidates = [
+            (sighting(v, [0.0, -3.7], 0.0), 0.9),
+            (sighting(v, [0.0, 3.8], 0.0), 0.9),
+        ];
+        let row = || {
+            RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0)
+                .with_row_pitch(7.5)
+        };
+        // Flying north, right is east: the other rows are to the left.
+        let edge = RowPattern::new(&[-7.5, -15.0, -22.5]).unwrap();
+        assert_eq!(
+            row().expected().choose(v, &candidates),
+            Some(0),
+            "position alone"
+        );
+        let x = row().with_row_pattern(edge).expected();
+        assert_eq!(x.choose(v, &candidates), Some(1), "the edge tells");
+        // A row inside the plant, rows on both sides: nothing tells, the
+        // nearest is taken as before.
+        let inner = RowPattern::new(&[-7.5, 7.5, -15.0, 15.0]).unwrap();
+        let x = row().with_row_pattern(inner).expected();
+        assert_eq!(x.choose(v, &candidates), Some(0));
+        // One line in view: nothing to weigh it against.
+        let x = row().with_row_pattern(edge).expected();
+        assert_eq!(x.choose(v, &candidates[..1]), Some(0));
+        // A line far beyond what the pattern knows says nothing.
+        let far = [
+            (sighting(v, [0.0, -3.7], 0.0), 0.9),
+            (sighting(v, [0.0, 40.0], 0.0), 0.9),
+        ];
+        assert_eq!(x.choose(v, &far), Some(0));
+        // Once acquired, the expectation alone decides.
+        let mut g = row().with_row_pattern(edge);
+        assert_eq!(
+            g.on_sighting(0.0, v, &candidates[1].0, 0.9),
+            SightingUse::Rejected(RejectReason::NearerNeighbour { miss_m: 3.8 })
+        );
+        assert_eq!(
+            g.on_sighting(1.5, v, &candidates[1].0, 0.9),
+            SightingUse::Accepted
+        );
+        assert_eq!(g.expected().choose(v, &candidates), Some(1));
+        assert!(RowPattern::new(&[]).is_none() && RowPattern::new(&[f64::NAN, 0.0]).is_none());
     }
 
     #[test]
