@@ -648,7 +648,7 @@ async fn no_route() -> ApiError {
 pub fn router(state: AppState) -> Router {
     let guard = state.guard.clone();
     let routes = routes();
-    let doc = Arc::new(openapi(&routes));
+    let doc = Arc::new(crate::imagery::extend_openapi(openapi(&routes)));
     let mut router = Router::new().route(
         "/api/openapi.json",
         get(move || {

@@ -5,13 +5,15 @@
 //! (GeoJSON/KML import, regular plants), [`planner`] (PV-row missions, pure
 //! and deterministic), [`interchange`] (QGroundControl `.plan`, WPL 110,
 //! KML/GeoJSON paths), [`auth`] (roles, passwords, tokens), [`api`] (the
-//! HTTP routes and the WebSocket), [`bridge`] (the Zenoh session to the
+//! HTTP routes and the WebSocket), [`imagery`] (map tiles: the configured
+//! source and its cache, orthophotos), [`bridge`] (the Zenoh session to the
 //! agents) and [`live`] (fan-out to browsers).
 
 pub mod api;
 pub mod auth;
 pub mod bridge;
 pub mod guard;
+pub mod imagery;
 pub mod interchange;
 pub mod live;
 pub mod planner;
@@ -90,8 +92,8 @@ pub fn open_store(path: &std::path::Path) -> anyhow::Result<store::Store> {
 /// The whole application: the API, and the web UI: from `--web DIR` when
 /// that exists (so a newer build can be served), else the copy embedded in
 /// a release binary, else none.
-pub fn app(config: &Config, state: api::AppState) -> Router {
-    let api = api::router(state);
+pub fn app(config: &Config, state: api::AppState, imagery: Arc<imagery::Imagery>) -> Router {
+    let api = api::router(state.clone()).merge(imagery::router(state, imagery));
     match config.web.as_ref().filter(|d| d.is_dir()) {
         Some(dir) => api.fallback_service(
             tower_http::services::ServeDir::new(dir)
@@ -152,7 +154,21 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
 
 /// [`start`] with other limits.
 pub async fn start_with(config: Config, limits: Limits) -> anyhow::Result<Running> {
+    start_station(config, limits, imagery::StationFile::default()).await
+}
+
+/// [`start_with`] with a station file (`--config`: the map's tile source
+/// and home view).
+pub async fn start_station(
+    config: Config,
+    limits: Limits,
+    station: imagery::StationFile,
+) -> anyhow::Result<Running> {
+    station.validate().map_err(anyhow::Error::msg)?;
     let store = open_store(&config.db)?;
+    let imagery = Arc::new(
+        imagery::Imagery::open(&config.db, &station).context("opening the imagery cache")?,
+    );
     // Made before the first login, so that it costs that login no time.
     tokio::task::spawn_blocking(|| auth::dummy_hash().len())
         .await
@@ -185,6 +201,7 @@ pub async fn start_with(config: Config, limits: Limits) -> anyhow::Result<Runnin
                 allowed_origins: limits.allowed_origins.clone().into(),
             },
         },
+        imagery,
     );
     let task = tokio::spawn(async move {
         serve::serve(listener, app, limits.connections, async {
@@ -202,6 +219,15 @@ pub async fn run(config: Config) -> anyhow::Result<()> {
 
 /// [`run`] with other limits.
 pub async fn run_with(config: Config, limits: Limits) -> anyhow::Result<()> {
+    run_station(config, limits, imagery::StationFile::default()).await
+}
+
+/// [`run_with`] with a station file.
+pub async fn run_station(
+    config: Config,
+    limits: Limits,
+    station: imagery::StationFile,
+) -> anyhow::Result<()> {
     if let Some(z) = &config.zenoh {
         // The agents' side is not authenticated yet: say so plainly.
         eprintln!(
@@ -210,7 +236,7 @@ pub async fn run_with(config: Config, limits: Limits) -> anyhow::Result<()> {
             z.listen, z.connect
         );
     }
-    let r = start_with(config, limits).await?;
+    let r = start_station(config, limits, station).await?;
     eprintln!("rowpilot-gcs: listening on http://{}", r.addr);
     r.task.await.context("server task")?.context("serving")?;
     Ok(())

@@ -52,6 +52,10 @@ enum Cmd {
         /// Most open HTTP connections from one client address.
         #[arg(long, default_value_t = 128)]
         max_connections_per_client: usize,
+        /// Station file (TOML): the map's tile source ([imagery]) and home
+        /// view ([map]); see docs/gcs.md. None: no tile source.
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Manage users.
     User {
@@ -93,7 +97,12 @@ fn main() -> anyhow::Result<()> {
             allow_origin,
             max_connections,
             max_connections_per_client,
+            config: station,
         } => {
+            let station = match station {
+                Some(p) => rowpilot_gcs::imagery::StationFile::load(&p)?,
+                None => Default::default(),
+            };
             for o in &allow_origin {
                 if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
                     bail!("--allow-origin {o:?}: expected scheme://host[:port], as a browser sends it");
@@ -135,7 +144,7 @@ fn main() -> anyhow::Result<()> {
                 .enable_all()
                 .build()
                 .context("starting the async runtime")?
-                .block_on(rowpilot_gcs::run_with(config, limits))
+                .block_on(rowpilot_gcs::run_station(config, limits, station))
         }
         Cmd::User {
             cmd:

@@ -143,6 +143,35 @@ const MIGRATIONS: &[&str] = &[
         expires_at INTEGER NOT NULL
     );
     "#,
+    // 2: map imagery (imagery/): tiles fetched from the configured source
+    // or cut from an imported orthophoto, kept so that a field without
+    // internet still has its map. `source` is `xyz:<URL template>` (a new
+    // template never serves the old one's tiles) or `ortho:<id>`.
+    r#"
+    CREATE TABLE tiles (
+        source TEXT NOT NULL,
+        z INTEGER NOT NULL,
+        x INTEGER NOT NULL,
+        y INTEGER NOT NULL,
+        content_type TEXT NOT NULL,
+        data BLOB NOT NULL,
+        fetched_at INTEGER NOT NULL,
+        PRIMARY KEY (source, z, x, y)
+    ) WITHOUT ROWID;
+    CREATE TABLE orthophotos (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL,
+        crs TEXT NOT NULL,
+        width_px INTEGER NOT NULL,
+        height_px INTEGER NOT NULL,
+        west REAL NOT NULL, south REAL NOT NULL,
+        east REAL NOT NULL, north REAL NOT NULL,
+        min_zoom INTEGER NOT NULL,
+        max_zoom INTEGER NOT NULL,
+        created_by TEXT NOT NULL DEFAULT '',
+        created_at INTEGER NOT NULL
+    );
+    "#,
 ];
 
 /// Unix seconds now.
