@@ -51,9 +51,9 @@ export function waitForLine(child, stream, re, timeoutMs, what) {
   });
 }
 
-/** A real ground station on 127.0.0.1:0 over `db`, serving web/dist, without Zenoh. */
-export async function startGcs(db) {
-  const child = spawn(GCS, ["serve", "--db", db, "--listen", "127.0.0.1:0", "--web", DIST, "--no-zenoh"], { stdio: ["ignore", "pipe", "pipe"] });
+/** A real ground station on 127.0.0.1:0 over `db`, serving web/dist, without Zenoh; `extra`: more arguments (`--config FILE`). */
+export async function startGcs(db, extra = []) {
+  const child = spawn(GCS, ["serve", "--db", db, "--listen", "127.0.0.1:0", "--web", DIST, "--no-zenoh", ...extra], { stdio: ["ignore", "pipe", "pipe"] });
   let log = "";
   child.stderr.on("data", (d) => (log += d.toString()));
   const m = await waitForLine(child, "stderr", /rowpilot-gcs: listening on (http:\/\/[0-9.:]+)/, 20_000, "rowpilot-gcs serve");

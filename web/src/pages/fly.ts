@@ -13,7 +13,7 @@ import { confirmDialog } from "../dialog";
 import { el, field, fill, num, showStatus, statusLine } from "../dom";
 import { heardAge } from "../header";
 import { live, type VehicleLive } from "../live";
-import { COLORS, createMap, fit, pathLayer, rowsLayer } from "../map";
+import { COLORS, createMap, fit, markPlaced, pathLayer, rowsLayer } from "../map";
 import { TimePlot } from "../plot";
 import { applyRole, canOperate } from "../session";
 import { loadSettings } from "../settings";
@@ -255,6 +255,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
       if (!headingLine) headingLine = L.polyline([p, tip], { color: COLORS.vehicle, weight: 3 }).addTo(m.map);
       else headingLine.setLatLngs([p, tip]);
       if (!fitted && !planned) {
+        markPlaced(m.map, "vehicle");
         m.map.setView(p, 19);
         fitted = true;
       }

@@ -2,13 +2,15 @@
 // Plant; see its Rows on the map and edit one (a new plant version); set
 // the plan parameters and see the mission path and its statistics update
 // (POST /api/plan, nothing stored); store the mission (POST /api/missions),
-// export it (.plan, KML, GeoJSON, WPL) and send it to a vehicle.
+// export it (.plan, KML, GeoJSON, WPL) and send it to a vehicle; the
+// Imagery panel (cache the plant's tiles, import an orthophoto).
 
 import type L from "leaflet";
 import { api, ApiError, itemPath, type PlanRequest } from "../api";
 import { append, duration, el, field, fill, num, showStatus, statusLine, when } from "../dom";
 import { rowHeading, rowLength } from "../geodesy";
 import { live } from "../live";
+import { imageryPanel } from "../imageryPanel";
 import { COLORS, createMap, fit, pathLayer, rowsLayer } from "../map";
 import { applyRole, canOperate } from "../session";
 import type { MissionSummary, Plan, PlanParams, PlantSummary, PlantVersion, StoredMission } from "../types";
@@ -145,6 +147,7 @@ export function mount(root: HTMLElement): () => void {
     void saveMission();
   });
 
+  const imagery = imageryPanel();
   const sidebar = el("aside", { class: "sidebar" },
     el("section", { class: "panel" },
       el("h2", {}, "Plant"),
@@ -152,6 +155,7 @@ export function mount(root: HTMLElement): () => void {
       plantInfo,
       plantStatus,
       newPlant),
+    imagery.root,
     el("section", { class: "panel" },
       el("h2", {}, "Rows"),
       el("div", { class: "table-wrap" },
@@ -202,6 +206,7 @@ export function mount(root: HTMLElement): () => void {
     plantInfo.textContent = `Version ${pl.version} by ${pl.created_by || "?"}, ${when(pl.created_at)}${pl.note ? ` — ${pl.note}` : ""}. Reference ${pl.origin.lat_deg.toFixed(6)}, ${pl.origin.lon_deg.toFixed(6)}.`;
     if (selectedRow && !pl.rows.some((r) => r.id === selectedRow)) selectedRow = null;
     m.setReference(pl.origin);
+    imagery.setPlant(pl.plant_id);
     drawRows(true);
     renderRows();
     await loadMissions();
@@ -501,6 +506,7 @@ export function mount(root: HTMLElement): () => void {
     alive = false;
     clearTimeout(previewTimer);
     clearTimeout(t);
+    imagery.destroy();
     m.destroy();
   };
 }
