@@ -852,3 +852,47 @@ async fn hostile_orthophotos_get_clear_errors() {
     assert_eq!(info["orthophotos"], json!([]));
     assert!(gcs.health().await);
 }
+
+#[test]
+fn a_bad_station_file_stops_the_server_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("gcs.db");
+    for (text, says) in [
+        (
+            "[imagery]\nurl = \"https://{z}.example.org/{x}/{y}.png\"\nattribution = \"x\"\n",
+            "the host must be written out",
+        ),
+        (
+            "[imagery]\nurl = \"https://tiles.example.org/{z}/{x}.png\"\nattribution = \"x\"\n",
+            "has no {y}",
+        ),
+        (
+            "[imagery]\nurl = \"https://tiles.example.org/{z}/{x}/{y}.png\"\n",
+            "attribution",
+        ),
+        (
+            "[imagery]\nurl = \"file:///etc/{z}/{x}/{y}\"\nattribution = \"x\"\n",
+            "expected an http:// or https:// URL",
+        ),
+        (
+            "[imagery]\nurl = \"https://t.example.org/{z}/{x}/{y}\"\nattribution = \"x\"\nmax_zoom = 40\n",
+            "max_zoom",
+        ),
+        ("[map]\nhome = { lat_deg = 95.0, lon_deg = 9.0 }\n", "map.home"),
+        ("[imagery\nurl = 1", "station.toml"),
+        ("[tiles]\nurl = \"x\"\n", "unknown field"),
+    ] {
+        let conf = dir.path().join("station.toml");
+        std::fs::write(&conf, text).unwrap();
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_rowpilot-gcs"))
+            .args(["serve", "--no-zenoh", "--listen", "127.0.0.1:0", "--db"])
+            .arg(&db)
+            .arg("--config")
+            .arg(&conf)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{text}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{text}: {err}");
+    }
+}
