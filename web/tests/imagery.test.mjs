@@ -86,7 +86,7 @@ function geotiff() {
   const sy = 0.05 / M_LAT;
   const west = LON0 - 10 / M_LON;
   const north = LAT0 + 60 / M_LAT;
-  const w = 500; // 25 m
+  const w = 600; // 30 m
   const h = 1400; // 70 m
   const pixels = Buffer.alloc(w * h * 3);
   for (let r = 0; r < h; r++) {
