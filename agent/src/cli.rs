@@ -161,6 +161,7 @@ pub fn main() -> ExitCode {
 /// `run` with Ctrl-C (and SIGTERM) stopping it cleanly.
 pub fn run_agent(args: &RunArgs) -> anyhow::Result<crate::run::RunSummary> {
     let cfg = args.config()?;
+    eprintln!("rowpilot-agent: {}", cfg.zenoh.security_line());
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))

@@ -258,6 +258,20 @@ impl AgentConfig {
         VehicleId::new(self.vehicle.clone()).map_err(|e| field("vehicle", e))?;
         self.mavlink.validate().map_err(|e| field("mavlink", e))?;
         self.zenoh.validate().map_err(|e| field("zenoh", e))?;
+        if let Some(user) = self.zenoh.auth.as_ref().and_then(|a| a.user.as_ref()) {
+            // The station lets a user publish only under rowpilot/<user>/:
+            // any other name would leave every publication dropped.
+            if *user != self.vehicle {
+                return Err(field(
+                    "zenoh.auth.user",
+                    format!(
+                        "{user:?} is not this vehicle's id {:?}: the station lets a user \
+                         publish only under rowpilot/<user>/",
+                        self.vehicle
+                    ),
+                ));
+            }
+        }
         CameraModel::from_config(&self.camera.intrinsics)
             .map_err(|e| field("camera.intrinsics", e))?;
         if ![0.0, 180.0].contains(&self.camera.yaw_offset_deg) {
@@ -377,5 +391,36 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("/nonexistent/agent.toml"), "{e}");
+    }
+
+    #[test]
+    fn zenoh_auth_is_checked_with_its_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let pw = dir.path().join("uav-1.password");
+        std::fs::write(&pw, "secret\n").unwrap();
+        let text = |user: &str, file: &Path| {
+            format!(
+                "vehicle = \"uav-1\"\n[zenoh]\nlisten = []\n[zenoh.auth]\nuser = \"{user}\"\n\
+                 password_file = {:?}\n",
+                file.to_str().unwrap()
+            )
+        };
+        let c = AgentConfig::from_toml_str(&text("uav-1", &pw)).unwrap();
+        assert_eq!(c.zenoh.auth.unwrap().user.as_deref(), Some("uav-1"));
+        let e = AgentConfig::from_toml_str(&text("uav-2", &pw))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("zenoh.auth.user") && e.contains("not this vehicle's id"),
+            "{e}"
+        );
+        let missing = dir.path().join("missing");
+        let e = AgentConfig::from_toml_str(&text("uav-1", &missing))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("zenoh.auth.password_file: cannot read") && e.contains("missing"),
+            "{e}"
+        );
     }
 }

@@ -69,6 +69,25 @@ impl Default for Limits {
     }
 }
 
+/// The station's Zenoh file (`serve --zenoh-config`): a `[zenoh]` table,
+/// the same as the agent's (endpoints, mode, `[zenoh.auth]`), checked,
+/// its files read, a bad value refused naming its field.
+pub fn read_zenoh_config(path: &std::path::Path) -> anyhow::Result<rowpilot_bus::BusConfig> {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct File {
+        zenoh: rowpilot_bus::BusConfig,
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let f: File =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    f.zenoh
+        .validate()
+        .with_context(|| format!("{}", path.display()))?;
+    Ok(f.zenoh)
+}
+
 /// The default database file: `<data dir>/rowpilot/gcs.db`
 /// (`$XDG_DATA_HOME`, else `~/.local/share`, on Linux).
 pub fn default_db_path() -> PathBuf {
@@ -203,12 +222,8 @@ pub async fn run(config: Config) -> anyhow::Result<()> {
 /// [`run`] with other limits.
 pub async fn run_with(config: Config, limits: Limits) -> anyhow::Result<()> {
     if let Some(z) = &config.zenoh {
-        // The agents' side is not authenticated yet: say so plainly.
-        eprintln!(
-            "rowpilot-gcs: Zenoh is open (no authentication): any peer that reaches {:?} or \
-             {:?} can publish as any vehicle; keep it on loopback or a trusted network",
-            z.listen, z.connect
-        );
+        // Open or authenticated, the operator should know which.
+        eprintln!("rowpilot-gcs: {}", z.security_line());
     }
     let r = start_with(config, limits).await?;
     eprintln!("rowpilot-gcs: listening on http://{}", r.addr);

@@ -27,6 +27,11 @@ enum Cmd {
         /// Built web UI to serve at / (skipped when absent).
         #[arg(long, default_value = "web/dist")]
         web: PathBuf,
+        /// A TOML file whose [zenoh] table configures the session, as the
+        /// agent's does (endpoints, [zenoh.auth]); the flags below
+        /// override its lists. Without it, the defaults: an open peer.
+        #[arg(long, value_name = "FILE")]
+        zenoh_config: Option<PathBuf>,
         /// Zenoh endpoint to connect to (an agent's or SITL's peer, or a
         /// zenohd router); repeatable. Default tcp/127.0.0.1:7447.
         #[arg(long)]
@@ -39,7 +44,7 @@ enum Cmd {
         #[arg(long)]
         zenoh_client: bool,
         /// No Zenoh session: plan, store and decide only.
-        #[arg(long, conflicts_with_all = ["zenoh_connect", "zenoh_listen", "zenoh_client"])]
+        #[arg(long, conflicts_with_all = ["zenoh_config", "zenoh_connect", "zenoh_listen", "zenoh_client"])]
         no_zenoh: bool,
         /// An origin besides the server's own allowed to send changes (a UI
         /// served elsewhere), as browsers write it: https://ui.example.org.
@@ -86,6 +91,7 @@ fn main() -> anyhow::Result<()> {
             db,
             listen,
             web,
+            zenoh_config,
             zenoh_connect,
             zenoh_listen,
             zenoh_client,
@@ -108,8 +114,13 @@ fn main() -> anyhow::Result<()> {
                 },
                 ..Default::default()
             };
-            let zenoh = (!no_zenoh).then(|| {
-                let mut z = rowpilot_bus::BusConfig::default();
+            let zenoh = if no_zenoh {
+                None
+            } else {
+                let mut z = match &zenoh_config {
+                    Some(path) => rowpilot_gcs::read_zenoh_config(path)?,
+                    None => rowpilot_bus::BusConfig::default(),
+                };
                 if !zenoh_connect.is_empty() {
                     z.connect = zenoh_connect;
                 }
@@ -120,8 +131,8 @@ fn main() -> anyhow::Result<()> {
                 if !zenoh_listen.is_empty() {
                     z.listen = zenoh_listen;
                 }
-                z
-            });
+                Some(z)
+            };
             if let Some(z) = &zenoh {
                 z.validate()?;
             }
