@@ -524,7 +524,10 @@ mod tests {
         check(vehicle.clone()).unwrap();
 
         let cases: Vec<(BusAuth, &[&str])> = vec![
-            (BusAuth::default(), &["zenoh.auth: set user and password_file"]),
+            (
+                BusAuth::default(),
+                &["zenoh.auth: set user and password_file"],
+            ),
             (
                 BusAuth {
                     password_file: dir.path().join("missing").into(),
@@ -572,7 +575,10 @@ mod tests {
                     users_file: file("u1", "uav-1:pw\nuav-2\n"),
                     ..BusAuth::default()
                 },
-                &["zenoh.auth.users_file", "line 2: expected <user>:<password>"],
+                &[
+                    "zenoh.auth.users_file",
+                    "line 2: expected <user>:<password>",
+                ],
             ),
             (
                 BusAuth {
@@ -636,7 +642,9 @@ mod tests {
             assert!(text.contains(want), "{want} not in {text}");
         }
         assert!(c.security_line().contains("only the users of"));
-        assert!(BusConfig::default().security_line().starts_with("warning: Zenoh is open"));
+        assert!(BusConfig::default()
+            .security_line()
+            .starts_with("warning: Zenoh is open"));
     }
 
     #[test]

@@ -89,7 +89,10 @@ fn only_authenticated_vehicles_publish_and_only_under_their_own_keys() {
     let id1 = VehicleId::new("uav-1").unwrap();
     let t0 = Instant::now();
     while !got.iter().any(|(_, m)| m == "hello") {
-        assert!(t0.elapsed() < Duration::from_secs(10), "uav-1 never arrived");
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "uav-1 never arrived"
+        );
         bus::put(&uav1, &id1.key(Topic::Event), &event("hello")).unwrap();
         std::thread::sleep(Duration::from_millis(50));
         drain(&events, &mut got);
@@ -99,7 +102,10 @@ fn only_authenticated_vehicles_publish_and_only_under_their_own_keys() {
         .declare_token(id1.key(Topic::Alive))
         .wait()
         .unwrap();
-    let first = alive.recv_timeout(Duration::from_secs(10)).unwrap().unwrap();
+    let first = alive
+        .recv_timeout(Duration::from_secs(10))
+        .unwrap()
+        .unwrap();
     assert_eq!(first.key_expr().as_str(), "rowpilot/uav-1/alive");
 
     // uav-1's credentials do not make it uav-2: its put and its token under
@@ -135,7 +141,10 @@ fn only_authenticated_vehicles_publish_and_only_under_their_own_keys() {
         bus::put(&uav1, &id1.key(Topic::Event), &event(&mark)).unwrap();
         let t0 = Instant::now();
         while !got.iter().any(|(_, m)| *m == mark) {
-            assert!(t0.elapsed() < Duration::from_secs(10), "{mark} never arrived");
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "{mark} never arrived"
+            );
             std::thread::sleep(Duration::from_millis(10));
             drain(&events, &mut got);
         }
@@ -145,7 +154,9 @@ fn only_authenticated_vehicles_publish_and_only_under_their_own_keys() {
     assert!(got.iter().any(|(_, m)| m == "after"));
     let refused: Vec<_> = got
         .iter()
-        .filter(|(k, m)| k != "rowpilot/uav-1/event" || !(m == "hello" || m == "after" || m.starts_with("mark")))
+        .filter(|(k, m)| {
+            k != "rowpilot/uav-1/event" || !(m == "hello" || m == "after" || m.starts_with("mark"))
+        })
         .collect();
     assert!(refused.is_empty(), "let through: {refused:?}");
     // The only token the station holds is uav-1's own.
@@ -190,7 +201,10 @@ fn the_station_sends_a_vehicle_only_its_own_keys() {
         .declare_subscriber("rowpilot/uav-2/command")
         .wait()
         .unwrap();
-    let all = uav1.declare_subscriber("rowpilot/*/command").wait().unwrap();
+    let all = uav1
+        .declare_subscriber("rowpilot/*/command")
+        .wait()
+        .unwrap();
     let t0 = Instant::now();
     loop {
         assert!(t0.elapsed() < Duration::from_secs(10), "no command arrived");

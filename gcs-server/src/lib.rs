@@ -78,10 +78,9 @@ pub fn read_zenoh_config(path: &std::path::Path) -> anyhow::Result<rowpilot_bus:
     struct File {
         zenoh: rowpilot_bus::BusConfig,
     }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let f: File =
-        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let f: File = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     f.zenoh
         .validate()
         .with_context(|| format!("{}", path.display()))?;

@@ -179,7 +179,12 @@ async fn only_authenticated_vehicles_reach_the_station_and_only_as_themselves() 
     ];
     let mut tokens = Vec::new();
     for (s, id) in &hostile {
-        tokens.push(s.liveliness().declare_token(id.key(Topic::Alive)).wait().unwrap());
+        tokens.push(
+            s.liveliness()
+                .declare_token(id.key(Topic::Alive))
+                .wait()
+                .unwrap(),
+        );
     }
     // Twenty rounds over more than a second: time for every hostile
     // session to have connected, had it been let in.
@@ -190,7 +195,10 @@ async fn only_authenticated_vehicles_reach_the_station_and_only_as_themselves() 
         }
         let mark = format!("p-mark-{round}");
         rowpilot_bus::put(&uav1, &id1.key(Topic::Proposal), &proposal(&mark)).unwrap();
-        until(&mark, async || has(&stored().await, "uav-1", &mark).then_some(())).await;
+        until(&mark, async || {
+            has(&stored().await, "uav-1", &mark).then_some(())
+        })
+        .await;
     }
     let all = stored().await;
     let foreign: Vec<_> = all
@@ -199,7 +207,10 @@ async fn only_authenticated_vehicles_reach_the_station_and_only_as_themselves() 
             !(v == "uav-1" && (id == "p-ok" || id == "p-after" || id.starts_with("p-mark-")))
         })
         .collect();
-    assert!(foreign.is_empty(), "stored from the wrong peers: {foreign:?}");
+    assert!(
+        foreign.is_empty(),
+        "stored from the wrong peers: {foreign:?}"
+    );
     assert_eq!(all.len(), 22, "{all:?}");
     let vehicles = get("/api/vehicles").await;
     let ids: Vec<&str> = vehicles
@@ -210,7 +221,11 @@ async fn only_authenticated_vehicles_reach_the_station_and_only_as_themselves() 
         .collect();
     assert_eq!(ids, ["uav-1"], "{vehicles}");
     for (s, _) in &hostile {
-        assert_eq!(s.info().peers_zid().wait().count(), 0, "a refused peer is connected");
+        assert_eq!(
+            s.info().peers_zid().wait().count(),
+            0,
+            "a refused peer is connected"
+        );
     }
 
     // The station's commands reach the vehicle they are for, and uav-1's
@@ -243,7 +258,10 @@ async fn only_authenticated_vehicles_reach_the_station_and_only_as_themselves() 
     })
     .await;
     assert_eq!(got.command, rowpilot_core::protocol::CommandKind::Pause);
-    assert!(other.try_recv().unwrap().is_none(), "uav-1 heard uav-2's command");
+    assert!(
+        other.try_recv().unwrap().is_none(),
+        "uav-1 heard uav-2's command"
+    );
 }
 
 #[test]
@@ -251,7 +269,10 @@ fn a_bad_zenoh_file_is_refused_naming_the_field() {
     let dir = tempfile::tempdir().unwrap();
     // The shipped example names /etc/rowpilot/zenoh-users, absent here.
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("zenoh.example.toml");
-    let e = format!("{:#}", rowpilot_gcs::read_zenoh_config(&example).unwrap_err());
+    let e = format!(
+        "{:#}",
+        rowpilot_gcs::read_zenoh_config(&example).unwrap_err()
+    );
     assert!(
         e.contains("zenoh.auth.users_file: cannot read /etc/rowpilot/zenoh-users"),
         "{e}"
@@ -266,7 +287,10 @@ fn a_bad_zenoh_file_is_refused_naming_the_field() {
     assert_eq!(z.listen, ["tcp/0.0.0.0:7447"]);
 
     let cases = [
-        ("[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[zenoh.auth]\n", "zenoh.auth: set"),
+        (
+            "[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[zenoh.auth]\n",
+            "zenoh.auth: set",
+        ),
         ("[zenoh.auth]\nusers = \"x\"\n", "unknown field `users`"),
         ("[zenoh]\nlisten = \"tcp/127.0.0.1:0\"\n", "listen"),
         ("[zenoh\n", "bad.toml"),
