@@ -19,6 +19,7 @@ pub mod live;
 pub mod planner;
 pub mod plants;
 pub mod serve;
+pub mod station;
 pub mod store;
 pub mod throttle;
 pub mod work;
@@ -71,22 +72,12 @@ impl Default for Limits {
     }
 }
 
-/// The station's Zenoh file (`serve --zenoh-config`): a `[zenoh]` table,
-/// the same as the agent's (endpoints, mode, `[zenoh.auth]`), checked,
-/// its files read, a bad value refused naming its field.
+/// The Zenoh session of a station file ([`station::StationFile`]): its
+/// `[zenoh]` table, checked, or an error when it has none.
 pub fn read_zenoh_config(path: &std::path::Path) -> anyhow::Result<rowpilot_bus::BusConfig> {
-    #[derive(serde::Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct File {
-        zenoh: rowpilot_bus::BusConfig,
-    }
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let f: File = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    f.zenoh
-        .validate()
-        .with_context(|| format!("{}", path.display()))?;
-    Ok(f.zenoh)
+    station::StationFile::load(path)?
+        .zenoh
+        .with_context(|| format!("{}: no [zenoh] table", path.display()))
 }
 
 /// The default database file: `<data dir>/rowpilot/gcs.db`

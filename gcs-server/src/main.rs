@@ -27,11 +27,6 @@ enum Cmd {
         /// Built web UI to serve at / (skipped when absent).
         #[arg(long, default_value = "web/dist")]
         web: PathBuf,
-        /// A TOML file whose [zenoh] table configures the session, as the
-        /// agent's does (endpoints, [zenoh.auth]); the flags below
-        /// override its lists. Without it, the defaults: an open peer.
-        #[arg(long, value_name = "FILE")]
-        zenoh_config: Option<PathBuf>,
         /// Zenoh endpoint to connect to (an agent's or SITL's peer, or a
         /// zenohd router); repeatable. Default tcp/127.0.0.1:7447.
         #[arg(long)]
@@ -44,7 +39,7 @@ enum Cmd {
         #[arg(long)]
         zenoh_client: bool,
         /// No Zenoh session: plan, store and decide only.
-        #[arg(long, conflicts_with_all = ["zenoh_config", "zenoh_connect", "zenoh_listen", "zenoh_client"])]
+        #[arg(long, conflicts_with_all = ["zenoh_connect", "zenoh_listen", "zenoh_client"])]
         no_zenoh: bool,
         /// An origin besides the server's own allowed to send changes (a UI
         /// served elsewhere), as browsers write it: https://ui.example.org.
@@ -57,8 +52,10 @@ enum Cmd {
         /// Most open HTTP connections from one client address.
         #[arg(long, default_value_t = 128)]
         max_connections_per_client: usize,
-        /// Station file (TOML): the map's tile source ([imagery]) and home
-        /// view ([map]); see docs/gcs.md. None: no tile source.
+        /// Station file (TOML): the map's tile source ([imagery]), its home
+        /// view ([map]) and the Zenoh session ([zenoh], as the agent's, with
+        /// [zenoh.auth]; the --zenoh-* flags override its lists); see
+        /// docs/gcs.md. None: no tile source, an open Zenoh peer.
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -95,7 +92,6 @@ fn main() -> anyhow::Result<()> {
             db,
             listen,
             web,
-            zenoh_config,
             zenoh_connect,
             zenoh_listen,
             zenoh_client,
@@ -126,10 +122,7 @@ fn main() -> anyhow::Result<()> {
             let zenoh = if no_zenoh {
                 None
             } else {
-                let mut z = match &zenoh_config {
-                    Some(path) => rowpilot_gcs::read_zenoh_config(path)?,
-                    None => rowpilot_bus::BusConfig::default(),
-                };
+                let mut z = station.zenoh.clone().unwrap_or_default();
                 if !zenoh_connect.is_empty() {
                     z.connect = zenoh_connect;
                 }

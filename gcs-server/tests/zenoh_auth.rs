@@ -1,5 +1,5 @@
 //! The station's Zenoh side with `[zenoh.auth]`: the real server on
-//! loopback, configured from its `--zenoh-config` file, and real Zenoh
+//! loopback, configured from its `--config` file, and real Zenoh
 //! sessions as vehicles. An authenticated vehicle is discovered and its
 //! proposals stored; peers without valid credentials (none, a wrong
 //! password, an unknown user) have nothing stored, and a vehicle with valid

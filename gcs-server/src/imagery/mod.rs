@@ -1,7 +1,8 @@
 //! Map imagery: what the map shows under the plant's rows.
 //!
-//! It owns the station file's `[imagery]` and `[map]` tables (the tile
-//! source, its attribution and zooms; the map's home view), the tile routes
+//! It owns what the station file's `[imagery]` and `[map]` tables
+//! configure (the tile source, its attribution and zooms; the map's home
+//! view; the file itself is [`crate::station`]), the tile routes
 //! under `/api/imagery` (tiles fetched through the server from the one
 //! configured source and kept in the store, so that an area viewed once is
 //! there offline), the "cache this plant" jobs, and orthophoto imports
@@ -34,6 +35,7 @@ use serde_json::{json, Value};
 use crate::api::{ApiError, AppState, Caller};
 use crate::auth::Role;
 
+pub use crate::station::{Home, MapConfig, StationFile};
 pub use tiles::{TileKey, TileSource};
 
 /// Largest orthophoto upload, bytes: a 4000x4000 px RGB GeoTIFF is 48 MB
@@ -42,69 +44,6 @@ pub const ORTHO_BODY_LIMIT: usize = 256 * 1024 * 1024;
 
 /// Most tiles one "cache this plant" job fetches.
 pub const MAX_JOB_TILES: usize = 6000;
-
-/// The station file (`rowpilot-gcs serve --config FILE`, TOML): the tile
-/// source and the map's home view. Every table is optional.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StationFile {
-    /// The map's tile source; none: the map shows a metric grid (and the
-    /// orthophotos imported).
-    pub imagery: Option<TileSource>,
-    #[serde(default)]
-    pub map: MapConfig,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MapConfig {
-    /// Where the map opens when there is neither a plant nor a vehicle.
-    pub home: Option<Home>,
-}
-
-#[derive(Debug, Clone, Copy, serde::Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Home {
-    pub lat_deg: f64,
-    pub lon_deg: f64,
-    #[serde(default = "default_home_zoom")]
-    pub zoom: f64,
-}
-
-fn default_home_zoom() -> f64 {
-    16.0
-}
-
-impl StationFile {
-    /// Reads and checks a station file.
-    pub fn load(path: &std::path::Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
-        let f: StationFile =
-            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        f.validate()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        Ok(f)
-    }
-
-    pub fn validate(&self) -> Result<(), String> {
-        if let Some(s) = &self.imagery {
-            s.validate()?;
-        }
-        if let Some(h) = &self.map.home {
-            if !(-85.0..=85.0).contains(&h.lat_deg) || !(-180.0..=180.0).contains(&h.lon_deg) {
-                return Err(format!(
-                    "map.home: ({}, {}) is not a latitude in [-85, 85] and a longitude in [-180, 180]",
-                    h.lat_deg, h.lon_deg
-                ));
-            }
-            if !(1.0..=22.0).contains(&h.zoom) {
-                return Err(format!("map.home.zoom: {} is not in [1, 22]", h.zoom));
-            }
-        }
-        Ok(())
-    }
-}
 
 /// The imagery side of the server: the tile source, its cache (a
 /// connection of its own to the store's file, so tile traffic never waits
