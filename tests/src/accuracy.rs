@@ -55,6 +55,8 @@ pub struct SampleResult {
     /// The reported row's confidence and texture coherence.
     pub confidence: Option<f32>,
     pub coherence: Option<f32>,
+    /// The scene's categories ([`categories`]), for the per-category table.
+    pub categories: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -115,9 +117,125 @@ pub fn score(truth: &FrameTruth, found: Option<(f64, f64)>) -> (bool, Option<f64
     (correct, Some(best.0), Some(best.1))
 }
 
+/// What a scene shows, for slicing the results: modality, size, row
+/// polarity, distractors, and the target row's situation (its end in view,
+/// cut by the border, narrow or wide, two modules across with a middle
+/// line, white module frames). `scene` adds what only the drawn scene
+/// knows (module layout, frame colour); a set read from disk lacks it.
+pub fn categories(truth: &FrameTruth, scene: Option<&testset::Scene>) -> Vec<String> {
+    let m = &truth.meta;
+    let mut c = vec![
+        "all".to_string(),
+        format!("modality {}", m.modality),
+        format!("size {}x{}", truth.width, truth.height),
+        format!("polarity {}", m.polarity),
+    ];
+    c.extend(m.distractors.iter().map(|d| format!("distractor {d}")));
+    if m.distractors.is_empty() {
+        c.push("distractor none".into());
+    }
+    let w = truth.width as f64;
+    if let Some(t) = truth.target.map(|t| &truth.rows[t]) {
+        if m.row_end_in_view {
+            c.push("row end in view".into());
+        }
+        let w640 = t.width_px * 640.0 / w;
+        c.push(
+            if w640 < 60.0 {
+                "row width < 60 px at 640"
+            } else if w640 <= 150.0 {
+                "row width 60-150 px at 640"
+            } else {
+                "row width > 150 px at 640"
+            }
+            .into(),
+        );
+        // Some row (target or not) whose edge lies outside the frame at the
+        // middle row.
+        let cut = truth.rows.iter().any(|r| {
+            let half = r.width_px / 2.0 / r.midline.angle_deg.to_radians().cos().abs().max(0.2);
+            r.midline.x_px - half < 0.0 || r.midline.x_px + half > w
+        });
+        if cut {
+            c.push("a row cut by the border".into());
+        }
+        if truth.rows.len() >= 2 {
+            c.push("2+ rows in view".into());
+        }
+    }
+    if let Some(s) = scene {
+        let p = &s.world.look.panels;
+        let across = (m.row_width_m / p.module_across_m).round().max(1.0);
+        if truth.target.is_some() {
+            c.push(if across >= 2.0 {
+                "two+ modules across (middle line)".into()
+            } else {
+                "one module across".to_string()
+            });
+        }
+        let luma = 0.299 * p.frame_rgb[0] + 0.587 * p.frame_rgb[1] + 0.114 * p.frame_rgb[2];
+        if m.modality == "rgb" {
+            c.push(if luma > 100.0 { "rgb white frames".into() } else { "rgb dark frames".to_string() });
+        }
+        if m.sun_elevation_deg < 40.0 {
+            c.push("low sun (long shadows)".into());
+        }
+    }
+    c
+}
+
 /// Render samples `0..count` of set `seed` and run the detector on each.
 pub fn evaluate(seed: u64, count: u64, cfg: DetectorConfig) -> (Vec<SampleResult>, Summary) {
-    evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg)
+    let (mut results, summary) = evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg);
+    for r in &mut results {
+        let sc = testset::scene(seed, r.index);
+        r.categories = categories(&sc.truth, Some(&sc));
+    }
+    (results, summary)
+}
+
+/// One line of the per-category table.
+#[derive(Debug, Clone, Serialize)]
+pub struct CategoryLine {
+    pub category: String,
+    pub with_row: usize,
+    pub correct: usize,
+    pub wrong: usize,
+    pub missed: usize,
+    pub without_row: usize,
+    pub false_detections: usize,
+}
+
+/// Results counted per category, in a stable order (by name).
+pub fn by_category(results: &[SampleResult]) -> Vec<CategoryLine> {
+    let mut map: std::collections::BTreeMap<&str, CategoryLine> = Default::default();
+    for r in results {
+        for c in &r.categories {
+            let e = map.entry(c.as_str()).or_insert_with(|| CategoryLine {
+                category: c.clone(),
+                with_row: 0,
+                correct: 0,
+                wrong: 0,
+                missed: 0,
+                without_row: 0,
+                false_detections: 0,
+            });
+            if r.has_row {
+                e.with_row += 1;
+                if r.correct {
+                    e.correct += 1;
+                } else if r.found {
+                    e.wrong += 1;
+                } else {
+                    e.missed += 1;
+                }
+            } else {
+                e.without_row += 1;
+                e.false_detections += r.found as usize;
+            }
+        }
+    }
+    map.into_values().collect()
 }
 
 /// Run the detector on a set written by `rowpilot-sim render-set` (the
@@ -136,7 +254,12 @@ pub fn evaluate_dir(
             truth: e.truth,
         });
     }
-    Ok(evaluate_samples(samples.into_iter(), cfg))
+    let cats: Vec<_> = samples.iter().map(|s| categories(&s.truth, None)).collect();
+    let (mut results, summary) = evaluate_samples(samples.into_iter(), cfg);
+    for (r, c) in results.iter_mut().zip(cats) {
+        r.categories = c;
+    }
+    Ok((results, summary))
 }
 
 fn evaluate_samples(
@@ -217,6 +340,7 @@ fn evaluate_samples(
             }),
             confidence: d.target_row().map(|r| r.confidence),
             coherence: d.target_row().map(|r| r.coherence),
+            categories: Vec::new(),
         });
     }
     let summary = summarise(&out);

@@ -1,9 +1,10 @@
 //! Prints the detector's accuracy on the rendered test set, for docs/perf.md
 //! and for tuning: `cargo run --release -p rowpilot-e2e --bin accuracy --
 //! --seed 1 --count 400 [--k-low 0.4] [--otsu-on gradient|intensity]
-//! [--failures] [--all] [--dir SET] [--toml 'rows.min_confidence = 0.2']`
+//! [--failures] [--all] [--by-category] [--dir SET] [--toml 'rows.min_confidence = 0.2']`
 //! (`--dir`: a set written by `rowpilot-sim render-set`, read from disk
-//! instead of rendered).
+//! instead of rendered; `--by-category`: a table of the results per scene
+//! category, e.g. row ends in view, rows cut by the border, distractors).
 //!
 //! Labelled real frames: `--labels labels.json --dir DIR [--recolour
 //! PALETTE]` scores the frames of DIR against a map from file name to the
@@ -13,7 +14,7 @@
 
 use anyhow::{bail, Context};
 use rowpilot_agent::vision::{DetectorConfig, OtsuOn};
-use rowpilot_e2e::accuracy::{evaluate, evaluate_dir, evaluate_labelled, Recolour};
+use rowpilot_e2e::accuracy::{by_category, evaluate, evaluate_dir, evaluate_labelled, Recolour};
 use rowpilot_sim::camera::Palette;
 
 fn main() -> anyhow::Result<()> {
@@ -21,6 +22,7 @@ fn main() -> anyhow::Result<()> {
     let (mut seed, mut count, mut failures) = (1u64, 400u64, false);
     let mut dir: Option<std::path::PathBuf> = None;
     let mut all = false;
+    let mut per_category = false;
     let mut labels: Option<std::path::PathBuf> = None;
     let mut how = Recolour::AsIs;
     let mut args = std::env::args().skip(1);
@@ -42,6 +44,7 @@ fn main() -> anyhow::Result<()> {
                 failures = true;
                 all = true
             }
+            "--by-category" => per_category = true,
             "--dir" => dir = Some(val()?.into()),
             "--labels" => labels = Some(val()?.into()),
             "--recolour" => {
@@ -88,6 +91,24 @@ fn main() -> anyhow::Result<()> {
             .filter(|r| all || (r.has_row && !r.correct) || (!r.has_row && r.found))
         {
             println!("{}", serde_json::to_string(r)?);
+        }
+    }
+    if per_category {
+        println!(
+            "| category | with a row | correct | wrong row | missed | without a row | false |"
+        );
+        println!("|---|---|---|---|---|---|---|");
+        for c in by_category(&results) {
+            println!(
+                "| {} | {} | {} | {} | {} | {} | {} |",
+                c.category,
+                c.with_row,
+                c.correct,
+                c.wrong,
+                c.missed,
+                c.without_row,
+                c.false_detections
+            );
         }
     }
     println!("{}", serde_json::to_string_pretty(&summary)?);
