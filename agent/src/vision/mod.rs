@@ -166,6 +166,24 @@ impl DetectorConfig {
             self.max_work_width as f32,
         )?;
         check(
+            "rows.second_half_min_frac",
+            r.second_half_min_frac > 0.0 && r.second_half_min_frac < r.second_half_max_frac,
+            "above 0 and below rows.second_half_max_frac",
+            r.second_half_min_frac,
+        )?;
+        check(
+            "rows.second_half_max_frac",
+            r.second_half_max_frac <= 3.0,
+            "at most 3",
+            r.second_half_max_frac,
+        )?;
+        check(
+            "rows.second_half_min_coherence",
+            (-1.0..=1.0).contains(&r.second_half_min_coherence),
+            "in [-1, 1]",
+            r.second_half_min_coherence,
+        )?;
+        check(
             "rows.min_confidence",
             (0.0..=1.0).contains(&r.min_confidence),
             "in [0, 1]",
@@ -629,6 +647,66 @@ mod tests {
             "{:?}",
             row.midline
         );
+    }
+
+    #[test]
+    fn a_legend_bar_and_text_on_ground_without_a_row_report_no_row() {
+        use image::{Rgb, RgbImage};
+        // Textured ground (no row), a palette legend bar along the right
+        // border and a text overlay: the bar's two long straight edges must
+        // not make a row.
+        let img = RgbImage::from_fn(640, 480, |x, y| {
+            if (600..620).contains(&x) {
+                let lv = 1.0 - y as f32 / 479.0;
+                Rgb(KnownPalette::Ironbow.colour(lv).map(|c| c as u8))
+            } else if (20..260).contains(&x) && (440..462).contains(&y) && (x / 5 + y / 3) % 3 == 0
+            {
+                Rgb([255, 255, 255])
+            } else {
+                let n = ((x * 7919 + y * 104_729) % 97) as f32 / 97.0;
+                let v =
+                    0.35 + 0.08 * n + 0.05 * ((x as f32 / 37.0).sin() * (y as f32 / 53.0).cos());
+                Rgb(KnownPalette::Ironbow.colour(v).map(|c| c.round() as u8))
+            }
+        });
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        let d = det.detect_image(&DynamicImage::ImageRgb8(img));
+        assert!(d.unusable.is_none(), "{:?}", d.unusable);
+        assert!(d.target.is_none(), "{:?}", d.target_row());
+    }
+
+    #[test]
+    fn a_row_two_modules_across_gives_the_whole_row() {
+        // A bright row 120 px wide whose two modules across are split by a
+        // dark 3 px line along its middle, and whose modules differ in
+        // brightness from their neighbours across.
+        let (x_mid, width) = (330.0f32, 120.0f32);
+        let img = GrayImage::from_fn(640, 480, |x, y| {
+            let (xf, yf) = (x as f32 + 0.5, y as f32 + 0.5);
+            let d = xf - x_mid;
+            let v = if d.abs() > width / 2.0 {
+                60.0 + ((x * 13 + y * 7) % 9) as f32
+            } else if d.abs() < 1.5 {
+                90.0
+            } else {
+                let module = (yf / 40.0) as u32 * 2 + (d > 0.0) as u32;
+                let var = ((module * 2_654_435_761) >> 28) as f32; // 0..15
+                if yf.rem_euclid(40.0) < 2.0 {
+                    120.0
+                } else {
+                    185.0 + var
+                }
+            };
+            Luma([v as u8])
+        });
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        let row = det
+            .detect_gray(&img)
+            .target_row()
+            .copied()
+            .expect("the row");
+        assert!((row.midline.x_px - x_mid as f64).abs() < 2.0, "{row:?}");
+        assert!((row.width_px - width).abs() < 6.0, "{row:?}");
     }
 
     #[test]

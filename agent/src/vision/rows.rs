@@ -33,6 +33,19 @@ pub struct RowConfig {
     pub min_overlap_frac: f32,
     /// A detection below this confidence is reported as no row.
     pub min_confidence: f32,
+    /// A row two modules across shows the frame line between them along its
+    /// middle, an edge as long and straight as the row's own: a band found
+    /// between one outer edge and that middle line is half a row. The other
+    /// half is looked for beyond the middle line, its far edge at this
+    /// fraction of the half's width at least (from the middle line) ...
+    pub second_half_min_frac: f32,
+    /// ... and at most this (perspective and a frame line a few pixels wide
+    /// move it).
+    pub second_half_max_frac: f32,
+    /// The other half must show the module pattern at least this coherent
+    /// ([`band_coherence`]): a half next to a strip of ground or shadow of
+    /// its own width is not one.
+    pub second_half_min_coherence: f32,
 }
 
 /// The expected orientation of the rows, as a line normal angle theta in
@@ -59,6 +72,9 @@ impl Default for RowConfig {
             min_contrast: 8.0,
             min_overlap_frac: 0.3,
             min_confidence: 0.33,
+            second_half_min_frac: 0.75,
+            second_half_max_frac: 1.35,
+            second_half_min_coherence: 0.3,
         }
     }
 }
@@ -785,6 +801,7 @@ pub struct RowGrouper {
     chosen: [Vec<RowInView>; 2],
     best: Vec<RowInView>,
     best_pairs: Vec<Candidate>,
+    halves: Vec<RowInView>,
     pub rows: Vec<RowInView>,
 }
 
@@ -933,6 +950,7 @@ impl RowGrouper {
             1
         };
         self.rows.extend_from_slice(&self.chosen[pick]);
+        self.join_halves(cfg, gray);
         self.complete_by_width(cfg, gray, pick == 0);
         for r in &mut self.rows {
             tighten(r, gray);
@@ -953,6 +971,106 @@ impl RowGrouper {
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
         stats[pick].0
+    }
+
+    /// Rows two modules across whose middle frame line was taken for an
+    /// edge: each chosen row is tried as one half, with the far edge of the
+    /// other half looked for among the lines beyond its edge (with the
+    /// polarity of an outer row edge, `second_half_*` of its width away). Modules differ in
+    /// brightness (and temperature) from their neighbours across, so the
+    /// pattern is tested in each half on its own: the other half must show
+    /// it, the whole band must step in grey level to the ground on both
+    /// outer sides like the half does, and its two halves be of one grey.
+    /// The whole row then replaces the half and any chosen row inside it.
+    fn join_halves(&mut self, cfg: &RowConfig, gray: &Gray) {
+        self.halves.clear();
+        self.halves.extend_from_slice(&self.rows);
+        self.halves
+            .sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+        let (gw, gh) = (gray.width as u32, gray.height as u32);
+        for k in 0..self.halves.len() {
+            let r = self.halves[k];
+            // Already absorbed into a whole row.
+            if !self
+                .rows
+                .iter()
+                .any(|x| x.left.rho == r.left.rho && x.right.rho == r.right.rho)
+            {
+                continue;
+            }
+            let w = r.width_px;
+            let sign = r.contrast.signum();
+            let mut best: Option<(f32, RowInView)> = None;
+            for dir in [1.0f32, -1.0] {
+                let near = if dir > 0.0 { r.right } else { r.left };
+                for c in &self.aligned {
+                    let d = (c.rho - near.rho) * dir;
+                    // An outer row edge: grey rises into the row from the
+                    // ground (ground -> row -> ground along the normal).
+                    if c.polarity as f32 != -dir * sign
+                        || d < cfg.second_half_min_frac * w
+                        || d > cfg.second_half_max_frac * w
+                    {
+                        continue;
+                    }
+                    let (a, b) = if dir > 0.0 {
+                        (r.left, *c)
+                    } else {
+                        (*c, r.right)
+                    };
+                    let (t0, t1) = (a.t_min.max(b.t_min), a.t_max.min(b.t_max));
+                    if t1 - t0 < cfg.min_overlap_frac * gray.height as f32 {
+                        continue;
+                    }
+                    let (oa, ob) = if dir > 0.0 { (near, *c) } else { (*c, near) };
+                    let other = band_coherence(&oa, &ob, t0, t1, gray).inside;
+                    if other < cfg.second_half_min_coherence {
+                        continue;
+                    }
+                    let Some(st) = band_stats(&a, &b, t0, t1, gray) else {
+                        continue;
+                    };
+                    let steps = [st.left, st.right];
+                    let ok_side = |s: Option<f32>| s.is_none_or(|v| v * sign >= cfg.min_contrast);
+                    let n = steps.iter().flatten().count().max(1) as f32;
+                    let contrast = steps.iter().flatten().sum::<f32>() / n;
+                    if !ok_side(st.left) || !ok_side(st.right) || st.halves > 0.5 * contrast.abs() {
+                        continue;
+                    }
+                    let Some(midline) =
+                        line_to_midline(0.5 * (a.theta + b.theta), 0.5 * (a.rho + b.rho), gw, gh)
+                    else {
+                        continue;
+                    };
+                    let whole = RowInView {
+                        midline,
+                        left: a,
+                        right: b,
+                        left_midline: a.midline(gw, gh),
+                        right_midline: b.midline(gw, gh),
+                        width_px: b.rho - a.rho,
+                        contrast,
+                        centre_distance_px: (0.5 * (a.rho + b.rho)).abs(),
+                        coherence: r.coherence.min(other),
+                        confidence: r.confidence,
+                    };
+                    if !admits(self.prior, &whole) {
+                        continue;
+                    }
+                    let q = other * contrast.abs().min(60.0);
+                    if best.is_none_or(|(bq, _)| q > bq) {
+                        best = Some((q, whole));
+                    }
+                }
+            }
+            if let Some((_, whole)) = best {
+                let (lo, hi) = (whole.left.rho, whole.right.rho);
+                // The halves, and anything else the whole row covers.
+                self.rows
+                    .retain(|x| !(x.left.rho < hi - 1.0 && x.right.rho > lo + 1.0));
+                self.rows.push(whole);
+            }
+        }
     }
 
     /// Rows whose second edge was never found as a line: next to a shadow,
