@@ -23,7 +23,12 @@ pub struct RowConfig {
     /// Row width bounds, as fractions of the image width.
     pub min_width_frac: f32,
     pub max_width_frac: f32,
-    /// Minimum row width in pixels whatever the image size.
+    /// Minimum row width in working pixels whatever the image size (18 px
+    /// of a 640 px frame, which is worked at half size). Narrower bands
+    /// cannot be told from the ruts of a track or a fence's shadow: the
+    /// texture test compares profiles a few tenths of the width apart, and
+    /// below this the 5x5 blur alone makes them agree (docs/perf.md:
+    /// measured).
     pub min_width_px: f32,
     /// Minimum grey-level difference between the row and the ground on
     /// each side.
@@ -68,7 +73,7 @@ impl Default for RowConfig {
             orientation_tol_deg: 4.0,
             min_width_frac: 0.02,
             max_width_frac: 0.7,
-            min_width_px: 6.0,
+            min_width_px: 9.0,
             min_contrast: 8.0,
             min_overlap_frac: 0.3,
             min_confidence: 0.33,
