@@ -175,7 +175,11 @@ pub fn categories(truth: &FrameTruth, scene: Option<&testset::Scene>) -> Vec<Str
         }
         let luma = 0.299 * p.frame_rgb[0] + 0.587 * p.frame_rgb[1] + 0.114 * p.frame_rgb[2];
         if m.modality == "rgb" {
-            c.push(if luma > 100.0 { "rgb white frames".into() } else { "rgb dark frames".to_string() });
+            c.push(if luma > 100.0 {
+                "rgb white frames".into()
+            } else {
+                "rgb dark frames".to_string()
+            });
         }
         if m.sun_elevation_deg < 40.0 {
             c.push("low sun (long shadows)".into());
@@ -186,7 +190,8 @@ pub fn categories(truth: &FrameTruth, scene: Option<&testset::Scene>) -> Vec<Str
 
 /// Render samples `0..count` of set `seed` and run the detector on each.
 pub fn evaluate(seed: u64, count: u64, cfg: DetectorConfig) -> (Vec<SampleResult>, Summary) {
-    let (mut results, summary) = evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg);
+    let (mut results, summary) =
+        evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg);
     for r in &mut results {
         let sc = testset::scene(seed, r.index);
         r.categories = categories(&sc.truth, Some(&sc));
