@@ -993,8 +993,8 @@ impl RowGrouper {
         self.halves
             .sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         let (gw, gh) = (gray.width as u32, gray.height as u32);
-        for k in 0..self.halves.len() {
-            let r = self.halves[k];
+        let halves = std::mem::take(&mut self.halves);
+        for &r in &halves {
             // Already absorbed into a whole row.
             if !self
                 .rows
@@ -1076,6 +1076,7 @@ impl RowGrouper {
                 self.rows.push(whole);
             }
         }
+        self.halves = halves;
     }
 
     /// Rows whose second edge was never found as a line: next to a shadow,
