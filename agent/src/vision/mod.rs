@@ -690,7 +690,7 @@ mod tests {
                 90.0
             } else {
                 let module = (yf / 40.0) as u32 * 2 + (d > 0.0) as u32;
-                let var = ((module * 2_654_435_761) >> 28) as f32; // 0..15
+                let var = (module.wrapping_mul(2_654_435_761) >> 28) as f32; // 0..15
                 if yf.rem_euclid(40.0) < 2.0 {
                     120.0
                 } else {
