@@ -330,6 +330,11 @@ pub enum Entry {
 /// near it along the row, metres.
 pub const ENTRY_REACHED_M: f64 = 1.0;
 
+/// Where the vehicle waits: this far before the entry, metres. The row's
+/// start is in view from there, and a position loop's small overshoot
+/// stays off the first module.
+pub const ENTRY_WAIT_BEFORE_M: f64 = 0.5;
+
 /// The vehicle counts as past exit + run_out within this distance of it: a
 /// position loop approaches a fixed set-point only asymptotically.
 pub const FINISH_TOLERANCE_M: f64 = 0.5;
@@ -993,7 +998,7 @@ impl RowGuidance {
         let carrot_dist = (self.speed_m_s * self.cfg.lookahead_s).max(1.0);
         let mut carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
         if waiting {
-            carrot = carrot.min(0.0);
+            carrot = carrot.min(-ENTRY_WAIT_BEFORE_M);
         }
         let ne = [
             self.line.entry[0] + self.line.along[0] * carrot + self.line.right[0] * c,
@@ -1008,7 +1013,7 @@ impl RowGuidance {
         };
         // The speed ramps down over the last carrot distance before where
         // the carrot stops: the exit plus run-out, or the entry while waiting.
-        let stop = if waiting { 0.0 } else { end };
+        let stop = if waiting { -ENTRY_WAIT_BEFORE_M } else { end };
         let ramp = ((stop - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
         RowSetpoint {
@@ -1042,7 +1047,7 @@ impl RowGuidance {
             self.entry = Entry::Released { timed_out: false };
             return;
         }
-        if along_m >= -ENTRY_REACHED_M && time_s.is_finite() {
+        if along_m >= -ENTRY_WAIT_BEFORE_M - ENTRY_REACHED_M && time_s.is_finite() {
             let since = *reached_s.get_or_insert(time_s);
             if time_s - since >= self.cfg.entry_hold_s {
                 self.entry = Entry::Released { timed_out: true };
@@ -1677,7 +1682,7 @@ mod tests {
             first.velocity_ne[0] > 0.0,
             "the run-in is flown towards the entry"
         );
-        let at = g.setpoint(1.0, [-0.3, 0.0]);
+        let at = g.setpoint(1.0, [-0.8, 0.0]);
         assert!(at.waiting_at_entry);
         assert!(at.velocity_ne[0] < 0.5, "slows down to wait at the entry");
         let later = g.setpoint(1.0 + cfg.entry_hold_s, [-0.2, 0.0]);
