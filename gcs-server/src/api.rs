@@ -212,24 +212,31 @@ impl axum::extract::FromRequest<AppState> for JsonBody {
     type Rejection = ApiError;
 
     async fn from_request(req: axum::extract::Request, state: &AppState) -> ApiResult<Self> {
-        let ct = req
-            .headers()
-            .get(CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .unwrap_or("");
-        let essence = ct.split(';').next().unwrap_or("").trim();
-        if !essence.eq_ignore_ascii_case("application/json") {
-            return Err(ApiError::new(
-                StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                format!(
-                    "the body must be sent as Content-Type: application/json, not {:?}",
-                    if ct.is_empty() { "(none)" } else { ct }
-                ),
-            ));
-        }
+        require_json(req.headers())?;
         let b = Bytes::from_request(req, state).await;
         Ok(JsonBody(body(b)?))
     }
+}
+
+/// A body is taken as JSON only when sent as `application/json`, which an
+/// HTML form on another site cannot send (with the Origin check, the
+/// API's defence against cross-site requests).
+pub(crate) fn require_json(headers: &axum::http::HeaderMap) -> ApiResult<()> {
+    let ct = headers
+        .get(CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let essence = ct.split(';').next().unwrap_or("").trim();
+    if essence.eq_ignore_ascii_case("application/json") {
+        return Ok(());
+    }
+    Err(ApiError::new(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        format!(
+            "the body must be sent as Content-Type: application/json, not {:?}",
+            if ct.is_empty() { "(none)" } else { ct }
+        ),
+    ))
 }
 
 fn text(b: &[u8]) -> ApiResult<&str> {

@@ -128,6 +128,11 @@ pub struct ApScore {
     /// run-out included: the SITL bench's definition, which also counts a
     /// wait at the entry ([`rowpilot_agent::guidance::GuidanceConfig::entry_settle_m`]).
     pub xtrack_rms_settled_m: f64,
+    /// Per row, the median |cross-track| over the row, metres: a row flown
+    /// at about the pitch was flown one row over (the truth scores the
+    /// nearest true row, so rows flown one over before the plant's edge
+    /// score near 0 and only the edge row shows it).
+    pub row_median_m: Vec<f64>,
     pub heading_rms_deg: f64,
     pub heading_max_deg: f64,
     pub samples: usize,
@@ -835,9 +840,20 @@ impl Station {
             .get(((abs.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
             .copied()
             .unwrap_or(f64::NAN);
+        let row_median_m = (0..mission.rows.len())
+            .map(|i| {
+                let mut v: Vec<f64> = (self.scored.iter().filter(over_row))
+                    .filter(|s| s.row == i)
+                    .map(|s| s.xtrack_m.abs())
+                    .collect();
+                v.sort_by(f64::total_cmp);
+                v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+            })
+            .collect();
         ApScore {
             vision: o.vision,
             rows: mission.rows.len(),
+            row_median_m,
             xtrack_rms_m: rms(&x),
             xtrack_rms_settled_m: rms(&settled),
             xtrack_p95_m: p95,

@@ -353,20 +353,7 @@ struct CacheRequest {
 /// A JSON body, refused unless sent as `application/json` (what an HTML
 /// form cannot send), as the rest of the API does.
 fn json_body(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
-    let ct = headers
-        .get(CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("");
-    let essence = ct.split(';').next().unwrap_or("").trim();
-    if !essence.eq_ignore_ascii_case("application/json") {
-        return Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            format!(
-                "the body must be sent as Content-Type: application/json, not {:?}",
-                if ct.is_empty() { "(none)" } else { ct }
-            ),
-        ));
-    }
+    crate::api::require_json(headers)?;
     let b = body.map_err(|r| ApiError::new(r.status(), r.body_text()))?;
     if b.is_empty() {
         return Err(ApiError::bad("request body is empty: expected JSON"));
