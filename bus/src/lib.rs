@@ -202,15 +202,16 @@ impl BusAuth {
 
 /// Zenoh's access control for a session that lets `users` in: everything
 /// denied unless allowed; each user may send only under its own vehicle's
-/// keys; the session may send them anything of ours (where it actually
-/// sends is still decided by what each declared, which the ingress rules
-/// bound).
+/// keys, and is sent data only under them (the ingress rules bound what it
+/// may declare; the egress rule holds even for a declaration that slipped
+/// through); the session's own declarations, queries and replies go to
+/// every vehicle.
 fn access_control(users: &[VehicleId]) -> serde_json::Value {
     let mut rules = vec![json!({
         "id": "to-vehicles",
         "permission": "allow",
         "flows": ["egress"],
-        "messages": ["put", "delete", "declare_subscriber", "query", "declare_queryable",
+        "messages": ["declare_subscriber", "query", "declare_queryable",
                      "reply", "liveliness_token", "declare_liveliness_subscriber",
                      "liveliness_query"],
         "key_exprs": [format!("{ROOT}/**")],
@@ -225,10 +226,17 @@ fn access_control(users: &[VehicleId]) -> serde_json::Value {
             "messages": ["put", "declare_subscriber", "liveliness_token"],
             "key_exprs": [format!("{ROOT}/{u}/**")],
         }));
+        rules.push(json!({
+            "id": format!("to-{u}"),
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["put", "delete"],
+            "key_exprs": [format!("{ROOT}/{u}/**")],
+        }));
         subjects.push(json!({"id": u.as_str(), "usernames": [u.as_str()]}));
         policies.push(json!({
             "id": u.as_str(),
-            "rules": ["to-vehicles", format!("own-{u}")],
+            "rules": ["to-vehicles", format!("own-{u}"), format!("to-{u}")],
             "subjects": [u.as_str()],
         }));
     }

@@ -21,8 +21,11 @@ use rowpilot_e2e::sweep::{self, SweepOptions};
 /// rows on a loaded machine.
 const SMALL_SWEEP_RMS_M: f64 = 0.5;
 const SMALL_SWEEP_RATIO: f64 = 3.0;
-/// Share of its frames a flight's camera must have had to be judged.
-const FED_SHARE: f64 = 0.8;
+/// Share of its frames a flight's camera must have had to be judged: the
+/// SITL's one render worker at 5x gives draw 0 (11 fps) 76-82 % of its
+/// frames with the binary's other tests beside it (docs/perf.md), and
+/// 7.7 fps of an 11 fps camera still feeds the loop.
+const FED_SHARE: f64 = 0.7;
 
 /// The flights of this file take both cores: one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
