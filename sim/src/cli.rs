@@ -100,6 +100,32 @@ pub struct CameraArgs {
     pub camera_format: Option<CameraFormat>,
 }
 
+/// The feed of `run` and `camera` alike: the Zenoh flags (listening on
+/// [`DEFAULT_ZENOH_LISTEN`] when none is given) and what to publish.
+fn feed_config(
+    vehicle: &VehicleId,
+    listen: &[String],
+    connect: &[String],
+    camera: bool,
+    format: CameraFormat,
+) -> FeedConfig {
+    let listen = if listen.is_empty() {
+        vec![DEFAULT_ZENOH_LISTEN.to_string()]
+    } else {
+        listen.to_vec()
+    };
+    FeedConfig {
+        vehicle: vehicle.clone(),
+        bus: BusConfig {
+            listen,
+            connect: connect.to_vec(),
+            ..BusConfig::default()
+        },
+        camera,
+        format,
+    }
+}
+
 fn parse_autopilot_url(s: &str) -> Result<AutopilotUrl, String> {
     AutopilotUrl::parse(s)
 }
@@ -107,21 +133,13 @@ fn parse_autopilot_url(s: &str) -> Result<AutopilotUrl, String> {
 impl CameraArgs {
     /// The Zenoh session and what to publish (frames and truth).
     pub fn feed_config(&self, scenario: &Scenario) -> FeedConfig {
-        let listen = if self.zenoh_listen.is_empty() {
-            vec![DEFAULT_ZENOH_LISTEN.to_string()]
-        } else {
-            self.zenoh_listen.clone()
-        };
-        FeedConfig {
-            vehicle: self.vehicle.clone(),
-            bus: BusConfig {
-                listen,
-                connect: self.zenoh_connect.clone(),
-                ..BusConfig::default()
-            },
-            camera: true,
-            format: self.camera_format.unwrap_or(scenario.camera.format),
-        }
+        feed_config(
+            &self.vehicle,
+            &self.zenoh_listen,
+            &self.zenoh_connect,
+            true,
+            self.camera_format.unwrap_or(scenario.camera.format),
+        )
     }
 }
 
@@ -255,21 +273,13 @@ impl RunArgs {
 
     /// The Zenoh session and what to publish, for `scenario`.
     pub fn feed_config(&self, scenario: &Scenario) -> FeedConfig {
-        let listen = if self.zenoh_listen.is_empty() {
-            vec![DEFAULT_ZENOH_LISTEN.to_string()]
-        } else {
-            self.zenoh_listen.clone()
-        };
-        FeedConfig {
-            vehicle: self.vehicle.clone(),
-            bus: BusConfig {
-                listen,
-                connect: self.zenoh_connect.clone(),
-                ..BusConfig::default()
-            },
-            camera: !self.no_camera,
-            format: self.camera_format.unwrap_or(scenario.camera.format),
-        }
+        feed_config(
+            &self.vehicle,
+            &self.zenoh_listen,
+            &self.zenoh_connect,
+            !self.no_camera,
+            self.camera_format.unwrap_or(scenario.camera.format),
+        )
     }
 
     /// The links asked for: PX4 SITL's with the addresses given.
