@@ -37,6 +37,13 @@ impl Row {
         (self.end[1] - self.start[1]).atan2(self.end[0] - self.start[0])
     }
 
+    /// Distance, metres, of point (north, east) along the centre line from
+    /// its start (negative before it): with `0..=length_m()`, over the row.
+    pub fn along_m(&self, n: f64, e: f64) -> f64 {
+        let (dn, de) = (self.end[0] - self.start[0], self.end[1] - self.start[1]);
+        ((n - self.start[0]) * dn + (e - self.start[1]) * de) / dn.hypot(de)
+    }
+
     /// Signed distance, metres, of point (north, east) from the centre line:
     /// positive to the right of start -> end.
     pub fn cross_track_m(&self, n: f64, e: f64) -> f64 {
@@ -130,6 +137,8 @@ mod tests {
         let r = &Plant::regular([0.0, 0.0], 0.0, 1, 50.0, 6.0, 2.0, 1.0).rows[0];
         assert!((r.cross_track_m(10.0, 1.5) - 1.5).abs() < 1e-9);
         assert!((r.cross_track_m(10.0, -2.0) + 2.0).abs() < 1e-9);
+        assert!((r.along_m(10.0, 1.5) - 10.0).abs() < 1e-9);
+        assert!(r.along_m(-3.0, 0.0) < 0.0);
     }
 
     #[test]

@@ -125,7 +125,8 @@ pub struct Flight {
     pub xtrack: Vec<(f64, f64)>,
 }
 
-/// Seconds on a row before its samples count.
+/// Seconds on a row before its samples count; of those, only the samples
+/// over the true row (between its ends) are scored.
 pub const SETTLE_S: f64 = 5.0;
 
 /// The scenario's example file.
@@ -478,7 +479,11 @@ fn ground_station(
             sim_s = t.time_s;
             if let Some((i, since)) = sc.row_since {
                 if t.time_s - since >= SETTLE_S {
-                    if let (Some(row), Some(h)) = (planned(i), t.heading_error_deg) {
+                    let over = |r: &&Row| {
+                        let a = r.along_m(t.true_ned[0], t.true_ned[1]);
+                        (0.0..=r.length_m()).contains(&a)
+                    };
+                    if let (Some(row), Some(h)) = (planned(i).filter(over), t.heading_error_deg) {
                         let x = row.cross_track_m(t.true_ned[0], t.true_ned[1]);
                         sc.xtrack.push(x);
                         sc.heading.push(h);

@@ -317,10 +317,18 @@ pub struct RowSetpoint {
 /// [`GuidanceConfig::entry_settle_m`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Entry {
-    /// The vehicle is not yet on the corrected line: the carrot stops at the
-    /// entry. `reached_s`: when the vehicle came within
-    /// [`ENTRY_REACHED_M`] of the entry, the start of the wait.
-    Waiting { reached_s: Option<f64> },
+    /// The vehicle is not yet on the corrected line: the carrot stops at
+    /// `stop_m` along the row (from [`ENTRY_WAIT_BEFORE_M`] before the
+    /// entry). `reached_s`: when the vehicle came within
+    /// [`ENTRY_REACHED_M`] of it, the start of the wait; `acquired_s`: when
+    /// the row was first seen during it. While no row is seen the stop
+    /// creeps forward ([`ENTRY_CREEP_M_S`]): the map's entry may lie
+    /// before the true row's start by more than the camera sees ahead.
+    Waiting {
+        reached_s: Option<f64>,
+        acquired_s: Option<f64>,
+        stop_m: f64,
+    },
     /// The row is flown; `timed_out` when the wait ran out rather than the
     /// vehicle reached the line.
     Released { timed_out: bool },
@@ -334,6 +342,15 @@ pub const ENTRY_REACHED_M: f64 = 1.0;
 /// start is in view from there, and a position loop's small overshoot
 /// stays off the first module.
 pub const ENTRY_WAIT_BEFORE_M: f64 = 0.5;
+
+/// With no row seen this long after reaching the entry, seconds, the
+/// vehicle searches forward along the row ...
+pub const ENTRY_SEARCH_S: f64 = 1.0;
+
+/// ... at this speed, m/s: slow enough that the correction, once the row
+/// is seen, has the vehicle on the line within a few metres, and fast
+/// enough to cover a map's usual along-row error (5-10 m) within the wait.
+pub const ENTRY_CREEP_M_S: f64 = 1.0;
 
 /// The vehicle counts as past exit + run_out within this distance of it: a
 /// position loop approaches a fixed set-point only asymptotically.
@@ -827,7 +844,11 @@ impl RowGuidance {
             far_since: None,
             pattern: None,
             entry: if cfg.entry_hold_s > 0.0 {
-                Entry::Waiting { reached_s: None }
+                Entry::Waiting {
+                    reached_s: None,
+                    acquired_s: None,
+                    stop_m: -ENTRY_WAIT_BEFORE_M,
+                }
             } else {
                 Entry::Released { timed_out: false }
             },
@@ -993,12 +1014,16 @@ impl RowGuidance {
         self.lateral.at_setpoint(time_s);
         let c = self.lateral.output();
         self.update_entry(time_s, sv, self.line.right_of(vehicle_ne) - c);
-        let waiting = matches!(self.entry, Entry::Waiting { .. });
+        let stop_at = match self.entry {
+            Entry::Waiting { stop_m, .. } => Some(stop_m),
+            Entry::Released { .. } => None,
+        };
+        let waiting = stop_at.is_some();
         let end = self.length_m + self.run_out_m;
         let carrot_dist = (self.speed_m_s * self.cfg.lookahead_s).max(1.0);
         let mut carrot = (sv + carrot_dist).clamp(-self.run_in_m, end);
-        if waiting {
-            carrot = carrot.min(-ENTRY_WAIT_BEFORE_M);
+        if let Some(stop) = stop_at {
+            carrot = carrot.min(stop);
         }
         let ne = [
             self.line.entry[0] + self.line.along[0] * carrot + self.line.right[0] * c,
@@ -1013,7 +1038,7 @@ impl RowGuidance {
         };
         // The speed ramps down over the last carrot distance before where
         // the carrot stops: the exit plus run-out, or the entry while waiting.
-        let stop = if waiting { -ENTRY_WAIT_BEFORE_M } else { end };
+        let stop = stop_at.unwrap_or(end);
         let ramp = ((stop - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
         RowSetpoint {
@@ -1033,25 +1058,48 @@ impl RowGuidance {
     /// Lets the entry through once the row is acquired, the correction has
     /// caught up with the offset seen and the vehicle is within
     /// `entry_settle_m` of the corrected line (`lateral_error_m`), or once
-    /// it has waited `entry_hold_s` at the entry.
+    /// it has waited `entry_hold_s` (from reaching the entry, or from
+    /// seeing the row when it did during the wait). Until the row is seen
+    /// the wait's stop creeps forward.
     fn update_entry(&mut self, time_s: f64, along_m: f64, lateral_error_m: f64) {
-        let Entry::Waiting { reached_s } = &mut self.entry else {
+        let Entry::Waiting {
+            reached_s,
+            acquired_s,
+            stop_m,
+        } = &mut self.entry
+        else {
             return;
         };
-        let on_line = self.offset_filtered.is_some()
+        let acquired = self.offset_filtered.is_some();
+        let on_line = acquired
             && !self.lateral.rate_limited()
             && lateral_error_m.abs() <= self.cfg.entry_settle_m;
-        // A vehicle already past the entry (a row resumed mid-way) is never
-        // sent back to it.
-        if on_line || along_m > ENTRY_REACHED_M {
+        // A vehicle already past where it waits (a row resumed mid-way) is
+        // never sent back.
+        if on_line || along_m > *stop_m + ENTRY_WAIT_BEFORE_M + ENTRY_REACHED_M {
             self.entry = Entry::Released { timed_out: false };
             return;
         }
-        if along_m >= -ENTRY_WAIT_BEFORE_M - ENTRY_REACHED_M && time_s.is_finite() {
-            let since = *reached_s.get_or_insert(time_s);
-            if time_s - since >= self.cfg.entry_hold_s {
-                self.entry = Entry::Released { timed_out: true };
+        if !time_s.is_finite() {
+            return;
+        }
+        if reached_s.is_none() && along_m >= *stop_m - ENTRY_REACHED_M {
+            *reached_s = Some(time_s);
+        }
+        let Some(since) = *reached_s else {
+            return;
+        };
+        if acquired && acquired_s.is_none() {
+            *acquired_s = Some(time_s);
+        }
+        if !acquired {
+            let searching = time_s - since - ENTRY_SEARCH_S;
+            if searching > 0.0 {
+                *stop_m = -ENTRY_WAIT_BEFORE_M + ENTRY_CREEP_M_S * searching;
             }
+        }
+        if time_s - acquired_s.unwrap_or(since) >= self.cfg.entry_hold_s {
+            self.entry = Entry::Released { timed_out: true };
         }
     }
 
@@ -1171,6 +1219,21 @@ mod tests {
 
     /// [`fly`] with a run-in of `run_in` metres.
     fn fly_from(cfg: &GuidanceConfig, length: f64, bias: [f64; 2], run_in: f64) -> Trace {
+        fly_case(cfg, length, bias, run_in, f64::NEG_INFINITY)
+    }
+
+    /// What the camera sees ahead of the vehicle, metres.
+    const VIEW_AHEAD_M: f64 = 4.0;
+
+    /// [`fly_from`] with the true row starting `row_start` metres along the
+    /// map row: no sighting before the camera sees that far.
+    fn fly_case(
+        cfg: &GuidanceConfig,
+        length: f64,
+        bias: [f64; 2],
+        run_in: f64,
+        row_start: f64,
+    ) -> Trace {
         let psi = 30f64.to_radians();
         let (u, r) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
         let exit = [u[0] * length, u[1] * length];
@@ -1192,7 +1255,8 @@ mod tests {
         };
         while t < 200.0 && trace.finished_at.is_none() {
             let truth = [est[0] - bias[0], est[1] - bias[1]];
-            if t >= next_frame - 1e-9 {
+            let in_view = truth[0] * u[0] + truth[1] * u[1] + VIEW_AHEAD_M >= row_start;
+            if t >= next_frame - 1e-9 && in_view {
                 let mut s = sighting(truth, true_a, psi);
                 let n = 0.05 * rng.noise();
                 s.nearest_ne = [s.nearest_ne[0] + n * r[0], s.nearest_ne[1] + n * r[1]];
@@ -1673,6 +1737,28 @@ mod tests {
     }
 
     #[test]
+    fn the_vehicle_searches_forward_for_a_row_that_starts_past_the_maps_entry() {
+        // The map's entry 7 m before the true row's start: 3 m more than
+        // the camera sees ahead from where the vehicle waits.
+        let bias = [0.0, 1.0];
+        let row_start = 7.0;
+        let trace = fly_case(&GuidanceConfig::default(), 60.0, bias, 2.0, row_start);
+        assert!(trace.finished_at.is_some(), "the row was never finished");
+        let over_row: Vec<f64> = (trace.samples.iter())
+            .filter(|s| s.2 >= row_start)
+            .map(|s| s.1.abs())
+            .collect();
+        let worst = over_row.iter().copied().fold(0.0f64, f64::max);
+        let waited = (trace.samples.iter())
+            .filter(|s| s.2 > 0.0 && s.2 < row_start)
+            .count() as f64
+            * 0.05;
+        eprintln!("worst cross-track over the row {worst:.3} m, {waited:.1} s before it");
+        assert!(!over_row.is_empty());
+        assert!(worst < 0.4, "{worst:.3} m off the row over it");
+    }
+
+    #[test]
     fn the_wait_at_the_entry_ends_without_a_row_in_view() {
         let cfg = GuidanceConfig::default();
         let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
@@ -1685,7 +1771,15 @@ mod tests {
         let at = g.setpoint(1.0, [-0.8, 0.0]);
         assert!(at.waiting_at_entry);
         assert!(at.velocity_ne[0] < 0.5, "slows down to wait at the entry");
-        let later = g.setpoint(1.0 + cfg.entry_hold_s, [-0.2, 0.0]);
+        // Nothing in view: the stop creeps forward along the row.
+        let search = g.setpoint(1.0 + ENTRY_SEARCH_S + 2.0, [0.8, 0.0]);
+        assert!(search.waiting_at_entry);
+        assert!(
+            (search.carrot_along_m - (2.0 * ENTRY_CREEP_M_S - ENTRY_WAIT_BEFORE_M)).abs() < 1e-9,
+            "the search creeps at {ENTRY_CREEP_M_S} m/s: {}",
+            search.carrot_along_m
+        );
+        let later = g.setpoint(1.0 + cfg.entry_hold_s, [2.0, 0.0]);
         assert!(!later.waiting_at_entry);
         assert_eq!(g.entry(), Entry::Released { timed_out: true });
         assert!(
