@@ -2,24 +2,30 @@
 // binary WebSocket message) in an <img>, and over it a <canvas> with the
 // detection attached to that frame: the target Row's edges, its MidLine
 // (x_px where it crosses the image's middle row, angle_deg from image-up,
-// clockwise) and the image centre; confidence, latency and offset below.
+// clockwise) and the image centre; confidence, latency and offset below,
+// and the vehicle's mission state and line as the vehicle panel has them
+// (vehicleState.ts): a frame without a row says so of itself only.
 
 import { el, num } from "./dom";
 import type { OverlayFrame } from "./types";
+import type { VehicleState } from "./vehicleState";
 
 export class CameraPanel {
   readonly root: HTMLElement;
   private img: HTMLImageElement;
   private canvas: HTMLCanvasElement;
   private info: HTMLElement;
+  private status: HTMLElement;
   private url: string | null = null;
 
   constructor() {
     this.img = el("img", { alt: "latest camera frame from the vehicle", class: "camera-img" });
     this.canvas = el("canvas", { class: "camera-overlay", "aria-hidden": "true" });
     this.info = el("div", { class: "camera-info" }, "No camera frame yet.");
+    this.status = el("div", { class: "camera-status", "data-line": "no_telemetry" }, "Line: no telemetry yet");
     this.root = el("section", { class: "camera panel", "aria-label": "camera" },
       el("h2", {}, "Camera"),
+      this.status,
       el("div", { class: "camera-view" }, this.img, this.canvas),
       this.info);
   }
@@ -32,6 +38,15 @@ export class CameraPanel {
     this.info.textContent = "No camera frame yet.";
     delete this.root.dataset.seq;
     delete this.root.dataset.found;
+  }
+
+  /** The vehicle's state, as every panel of the page shows it. */
+  setState(s: VehicleState): void {
+    const text = `Line: ${s.lineLabel}${s.row ? ` (row ${s.row})` : ""} · ${s.state ? s.state.replace("_", " ") : "no mission state"}`;
+    if (this.status.textContent !== text) this.status.textContent = text;
+    this.status.dataset.line = s.line;
+    this.status.dataset.state = s.state ?? "";
+    this.status.classList.toggle("alarm", s.line === "lost");
   }
 
   show(f: OverlayFrame): void {
@@ -94,7 +109,7 @@ export class CameraPanel {
     } else {
       g.fillStyle = "rgba(211,47,47,0.85)";
       g.font = `${Math.round(H / 12)}px system-ui, sans-serif`;
-      g.fillText("no row", W / 20, H / 8);
+      g.fillText("no row in this frame", W / 20, H / 8);
     }
     this.info.replaceChildren(
       el("span", {}, `frame ${f.meta.seq}`),

@@ -6,6 +6,7 @@
 // header bar and the Fly page.
 
 import type { AgentEvent, DetectionMsg, LiveMessage, OverlayFrame, Progress, Proposal, Telemetry } from "./types";
+import { plottedCrossTrack } from "./vehicleState";
 
 export type LinkState = "connecting" | "open" | "closed";
 
@@ -175,7 +176,7 @@ export class Live {
         }
         const lastP = v.plot[v.plot.length - 1];
         if (lastP && t.time_s < lastP.t - 1) v.plot = []; // the vehicle rebooted
-        v.plot.push({ t: t.time_s, crossTrack: t.cross_track_m, headingError: t.heading_error_deg, correction: t.correction_m });
+        v.plot.push({ t: t.time_s, crossTrack: plottedCrossTrack(t), headingError: t.heading_error_deg, correction: t.correction_m });
         while (v.plot.length > 0 && v.plot[0].t < t.time_s - PLOT_MAX_S) v.plot.shift();
         break;
       }

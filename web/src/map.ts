@@ -146,7 +146,11 @@ const placed = new WeakSet<L.Map>();
 
 export function markPlaced(map: L.Map, what = "placed"): void {
   placed.add(map);
-  map.getContainer().dataset.view = what;
+  const el = map.getContainer();
+  el.dataset.view = what;
+  // The map now shows something: the "nothing to show" hint goes.
+  const hint = el.querySelector<HTMLElement>(".map-hint");
+  if (hint) hint.hidden = true;
 }
 
 /** The view of a map no page has placed: a vehicle's position, else the

@@ -1,7 +1,8 @@
 // A live time-series plot on a <canvas> (no chart library): the last
 // window of a few series against vehicle time, autoscaled, with a zero line,
 // a legend with the latest values, and the count of points drawn exposed as
-// data-points / data-last-t (what the tests watch advance).
+// data-points / data-last-t / data-last-value (the first series' latest,
+// empty when it has none): what the tests watch.
 
 export interface Series {
   name: string;
@@ -109,6 +110,8 @@ export class TimePlot {
     });
     c.dataset.points = String(shown.length);
     c.dataset.lastT = shown.length ? last.toFixed(2) : "";
+    const v0 = lastV[0];
+    c.dataset.lastValue = v0 === null || v0 === undefined ? "" : v0.toFixed(2);
   }
 }
 

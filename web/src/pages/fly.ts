@@ -18,6 +18,7 @@ import { TimePlot } from "../plot";
 import { applyRole, canOperate } from "../session";
 import { loadSettings } from "../settings";
 import type { StoredMission } from "../types";
+import { vehicleState } from "../vehicleState";
 
 const FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
 const COMMANDS = [
@@ -211,23 +212,24 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     const t = v?.telemetry;
     const pr = v?.progress;
     title.textContent = v ? `Vehicle ${v.id}` : "Vehicle";
-    const row = t?.row_id ?? pr?.row_id;
+    const vs = vehicleState(t ?? null, pr ?? null);
+    const row = vs.row;
     const items: [string, string, string][] = t
       ? [
-          ["state", "Mission state", (pr?.state ?? t.state).replace("_", " ")],
+          ["state", "Mission state", (vs.state ?? t.state).replace("_", " ")],
           ["mode", "Mode", t.mode],
           ["armed", "Armed", t.armed ? "yes" : "no"],
           ["battery", "Battery", `${num(t.battery_pct, 0, "%")} ${t.battery_v !== null ? `(${num(t.battery_v, 1, "V")})` : ""}`],
           ["gnss", "GNSS", `${t.gnss_fix !== null ? FIX[t.gnss_fix] ?? `fix ${t.gnss_fix}` : "–"}, ${t.satellites ?? "–"} satellites`],
           ["link", "Link", `autopilot ${t.link.autopilot ? "ok" : "LOST"} (heartbeat ${t.link.heartbeat_age_s.toFixed(1)} s), camera ${t.link.camera ? "ok" : "LOST"}`],
           ["row", "Current row", row ? `${row}${pr ? ` (${pr.rows_done}/${pr.rows_total} done)` : ""}` : "–"],
-          ["line_lost", "Line", t.line_lost ? "LOST" : "tracked"],
+          ["line_lost", "Line", vs.lineLabel],
           ["cross_track", "Cross-track", num(t.cross_track_m, 2, "m")],
           ["correction", "Correction", num(t.correction_m, 2, "m")],
           ["altitude", "Altitude (down)", num(-t.position_ned[2], 1, "m")],
         ]
       : [["state", "State", v ? (v.alive ? "online, no telemetry yet" : "offline") : "select a vehicle"]];
-    fill(status, ...items.flatMap(([k, label, val]) => [el("dt", {}, label), el("dd", { "data-status": k, class: (k === "line_lost" && t?.line_lost) || (k === "link" && t && !t.link.autopilot) ? "alarm" : "" }, val)]));
+    fill(status, ...items.flatMap(([k, label, val]) => [el("dt", {}, label), el("dd", { "data-status": k, ...(k === "line_lost" ? { "data-line": vs.line } : {}), class: (k === "line_lost" && vs.line === "lost") || (k === "link" && t && !t.link.autopilot) ? "alarm" : "" }, val)]));
     fill(events, ...(v?.events ?? []).slice(-12).reverse().map((e) =>
       el("li", { "data-kind": e.kind }, el("span", { class: "t" }, `${e.time_s.toFixed(1)} s`), ` ${e.kind.replace(/_/g, " ")}: ${e.message}`)));
     const can = !!v?.alive;
@@ -272,6 +274,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     }
     const v = selected ? live.vehicles.get(selected) : undefined;
     renderStatus(v);
+    camera.setState(vehicleState(v?.telemetry ?? null, v?.progress ?? null));
     renderMap(v);
     const pts = v?.plot ?? [];
     plots[0].set(pts.map((p) => ({ t: p.t, v: [p.crossTrack] })));
