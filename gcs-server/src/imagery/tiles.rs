@@ -29,7 +29,10 @@ use crate::api::ApiError;
 #[serde(deny_unknown_fields)]
 pub struct TileSource {
     /// XYZ template with `{z}`, `{x}` and `{y}`:
-    /// `https://tiles.example.org/{z}/{x}/{y}.jpg`.
+    /// `https://tiles.example.org/{z}/{x}/{y}.jpg`; or a WMTS RESTful
+    /// template in the Web Mercator tile matrix set (OGC's
+    /// `WebMercatorQuad`, "GoogleMapsCompatible") with `{TileMatrix}`,
+    /// `{TileCol}` and `{TileRow}`, the same grid under WMTS's names.
     pub url: String,
     /// Shown on the map under the imagery (the source's terms ask for it).
     pub attribution: String,
@@ -80,9 +83,18 @@ impl TileSource {
             .strip_prefix("https://")
             .or_else(|| u.strip_prefix("http://"))
             .ok_or_else(|| format!("imagery.url {u:?}: expected an http:// or https:// URL"))?;
-        for p in ["{z}", "{x}", "{y}"] {
+        let wmts = WMTS_PLACEHOLDERS.iter().any(|p| u.contains(p));
+        let needed = if wmts {
+            WMTS_PLACEHOLDERS
+        } else {
+            XYZ_PLACEHOLDERS
+        };
+        for p in needed {
             if !u.contains(p) {
-                return Err(format!("imagery.url {u:?}: has no {p}"));
+                return Err(format!(
+                    "imagery.url {u:?}: has no {p} ({} template)",
+                    if wmts { "a WMTS" } else { "an XYZ" }
+                ));
             }
         }
         let authority = rest.split('/').next().unwrap_or("");
@@ -146,11 +158,22 @@ pub struct Tile {
     pub data: Vec<u8>,
 }
 
+/// An XYZ template's placeholders: zoom, column, row (rows from the north).
+const XYZ_PLACEHOLDERS: [&str; 3] = ["{z}", "{x}", "{y}"];
+/// The same in a WMTS RESTful template over the Web Mercator matrix set,
+/// whose tile matrix is the zoom and whose rows also run from the north.
+const WMTS_PLACEHOLDERS: [&str; 3] = ["{TileMatrix}", "{TileCol}", "{TileRow}"];
+
 fn fill(template: &str, k: TileKey) -> String {
-    template
-        .replace("{z}", &k.z.to_string())
-        .replace("{x}", &k.x.to_string())
-        .replace("{y}", &k.y.to_string())
+    let (z, x, y) = (k.z.to_string(), k.x.to_string(), k.y.to_string());
+    let mut out = template.to_string();
+    for names in [XYZ_PLACEHOLDERS, WMTS_PLACEHOLDERS] {
+        out = out
+            .replace(names[0], &z)
+            .replace(names[1], &x)
+            .replace(names[2], &y);
+    }
+    out
 }
 
 /// The image type of a tile's bytes, by their signature (what the source
@@ -729,5 +752,23 @@ mod tests {
         assert!(src("https://u@example.org/{z}/{x}/{y}").validate().is_err());
         assert!(src("ftp://example.org/{z}/{x}/{y}").validate().is_err());
         assert!(src("https://example.org/{z}/{x}").validate().is_err());
+        // WMTS RESTful, the Web Mercator matrix set under WMTS's names.
+        let wmts = "https://wmts.example.org/ortho/default/GoogleMapsCompatible/{TileMatrix}/{TileRow}/{TileCol}.jpeg";
+        assert!(src(wmts).validate().is_ok());
+        assert_eq!(
+            fill(
+                wmts,
+                TileKey {
+                    z: 17,
+                    x: 68955,
+                    y: 46419
+                }
+            ),
+            "https://wmts.example.org/ortho/default/GoogleMapsCompatible/17/46419/68955.jpeg"
+        );
+        let e = src("https://wmts.example.org/{TileMatrix}/{TileRow}.png")
+            .validate()
+            .unwrap_err();
+        assert!(e.contains("{TileCol}") && e.contains("WMTS"), "{e}");
     }
 }
