@@ -76,7 +76,7 @@ impl Default for AgentConfig {
 
 /// The downward camera: where frames come from and what lens made them.
 /// It is mounted looking straight down with image-up = body-forward
-/// (DESIGN.md); `yaw_offset_deg = 180` is the same camera mounted the other
+/// (docs/design.md); `yaw_offset_deg = 180` is the same camera mounted the other
 /// way round (image-up = body-backward), as cable routing often makes it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

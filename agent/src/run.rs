@@ -16,7 +16,7 @@
 //!   set-points, and publishes telemetry, progress, proposals and events.
 //!
 //! Time is the vehicle's: MAVLink `time_boot_ms` and the frames' own stamps
-//! (DESIGN.md), so the loop is the same in the SITL at 1x and at 10x.
+//! (docs/design.md), so the loop is the same in the SITL at 1x and at 10x.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender};

@@ -1,14 +1,14 @@
 //! The camera model: pinhole intrinsics, radial distortion, the mounting of a
 //! downward camera on the body, and the ground sample distance (GSD).
 //!
-//! Image coordinates follow DESIGN.md: origin at the top-left corner of the
+//! Image coordinates follow docs/design.md: origin at the top-left corner of the
 //! top-left pixel, x right, y down, so the centre of pixel (i, j) is at
 //! (i + 0.5, j + 0.5) and the image centre of a W x H image is (W/2, H/2).
 //! The camera frame is the usual optical one: x right in the image, y down in
 //! the image, z along the optical axis. Mounted looking down with image-up =
 //! body-forward, the camera axes are x_c = y_b, y_c = -x_b, z_c = z_b.
 //!
-//! GSD (seed thesis, 3.2.3): the ground footprint of one pixel at height `h`
+//! GSD (thesis, 3.2.3): the ground footprint of one pixel at height `h`
 //! above the observed plane is `GSD = h * pixel_pitch / focal_length`, which
 //! is `h / f_px` with the focal length in pixels (`f_px = f / pitch`).
 
@@ -200,7 +200,7 @@ impl CameraModel {
     }
 
     /// Ground sample distance, metres per pixel, at `height_m` above the
-    /// observed plane, looking straight down (seed 3.2.3).
+    /// observed plane, looking straight down (thesis 3.2.3).
     pub fn gsd_m(&self, height_m: f64) -> f64 {
         height_m * self.pixel_pitch_m / self.focal_m()
     }

@@ -1,6 +1,6 @@
 //! RowPilot core: the vocabulary every other crate speaks.
 //!
-//! It owns the conventions of `DESIGN.md` in code: the camera model and the
+//! It owns the conventions of `docs/design.md` in code: the camera model and the
 //! ground sample distance ([`camera`]), the image-line convention of a row's
 //! mid-line ([`midline`]), and the PV plant and row model in the local NED
 //! frame ([`plant`]). It does no I/O, so the agent, the SITL and the ground

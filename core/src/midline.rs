@@ -1,5 +1,5 @@
 //! The mid-line of a PV row as seen in an image, in the convention of
-//! DESIGN.md: `x_px` is the column where the line crosses the image's middle
+//! docs/design.md: `x_px` is the column where the line crosses the image's middle
 //! row (y = H/2), `angle_deg` its direction from image-up, clockwise
 //! positive, in (-90, 90]. Image coordinates: origin top-left, x right,
 //! y down, pixel centres at half-integers.

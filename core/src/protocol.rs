@@ -2,7 +2,7 @@
 //! once, so the agent, the SITL, the ground station and the tests cannot
 //! disagree on a topic name or a field.
 //!
-//! Conventions (DESIGN.md): payloads are JSON with a `v` version field,
+//! Conventions (docs/design.md): payloads are JSON with a `v` version field,
 //! except image frames, which are raw bytes with a [`FrameMeta`] (JSON) in
 //! the Zenoh attachment. Every payload carries the time it refers to
 //! (`time_s`: the vehicle's boot time, or sim time in the SITL), never the
@@ -300,7 +300,7 @@ pub struct DetectionMsg {
     pub height: u32,
     /// Whether a target row was found.
     pub found: bool,
-    /// The target row's mid-line (DESIGN.md image convention).
+    /// The target row's mid-line (docs/design.md image convention).
     pub x_px: Option<f64>,
     pub angle_deg: Option<f64>,
     /// In [0, 1].

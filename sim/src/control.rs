@@ -1,4 +1,4 @@
-//! The SITL vehicle's autopilot: a PX4-like multicopter cascade (seed
+//! The SITL vehicle's autopilot: a PX4-like multicopter cascade (thesis
 //! chapter 4, hierarchical attitude and position control, section 4.2).
 //!
 //! It owns the controller's gains and limits ([`ControllerParams`]), its
@@ -8,11 +8,11 @@
 //! commands:
 //!
 //! position P -> velocity PID -> acceleration -> thrust vector with
-//! tilt-angle saturation (seed 4.3, PX4 `MPC_TILTMAX_AIR`, which keeps the
+//! tilt-angle saturation (thesis 4.3, PX4 `MPC_TILTMAX_AIR`, which keeps the
 //! row in the downward camera's view) -> attitude set-point -> attitude P on
 //! the quaternion error -> body-rate PID -> quad-X mixer.
 //!
-//! The velocity and rate integrators use back-calculation anti-windup (seed
+//! The velocity and rate integrators use back-calculation anti-windup (thesis
 //! 4.4, figure 4.3): while the output is saturated, each integrator is
 //! driven by `K_aw * (saturated - unsaturated)` besides its error, so it
 //! stops winding up instead of overshooting when the saturation ends.
@@ -74,7 +74,7 @@ pub struct ControllerParams {
     /// Largest descent rate set-point [m/s] (`MPC_Z_VEL_MAX_DN`).
     pub z_vel_max_dn_mps: f64,
     /// Largest tilt of the thrust vector from the vertical [deg]
-    /// (`MPC_TILTMAX_AIR`); seed section 4.3: the camera must keep the row
+    /// (`MPC_TILTMAX_AIR`); thesis section 4.3: the camera must keep the row
     /// in view.
     pub tilt_max_deg: f64,
     /// Smallest collective thrust, as a fraction of all motors at full
@@ -84,7 +84,7 @@ pub struct ControllerParams {
     pub thr_max: f64,
 
     /// Back-calculation anti-windup on the velocity and rate integrators
-    /// (seed 4.4). Off only to show what it is for.
+    /// (thesis 4.4). Off only to show what it is for.
     pub anti_windup: bool,
     /// Back-calculation gain of the velocity integrators [1/s]: the
     /// inverse of the tracking time constant. The default is PX4's
@@ -552,7 +552,7 @@ impl Controller {
         let (t_min, t_max) = (p.thr_min * total_max, p.thr_max * total_max);
 
         // Vertical first (altitude has priority, as in PX4), then the tilt
-        // limit on the horizontal part (seed 4.3), then what thrust is left.
+        // limit on the horizontal part (thesis 4.3), then what thrust is left.
         let fz = f.z.clamp(-t_max, -t_min);
         let thrust_saturated = fz != f.z;
         let fxy = f.xy();
@@ -568,7 +568,7 @@ impl Controller {
         let thrust_vec = Vector3::new(fxy.x, fxy.y, fz);
         let accel_sat = thrust_vec / m + Vector3::new(0.0, 0.0, GRAVITY_MPS2);
 
-        // Back-calculation (seed figure 4.3): the saturation error bleeds the
+        // Back-calculation (thesis figure 4.3): the saturation error bleeds the
         // integrator so it tracks what the vehicle can actually do.
         let mut d_int = ki.component_mul(&err);
         if p.anti_windup {
@@ -585,7 +585,7 @@ impl Controller {
     /// Attitude P on the quaternion error (PX4's `AttitudeControl`): tilt is
     /// corrected along the shortest arc first and yaw only with the weight
     /// `yaw_weight`, so a large heading change never costs tilt
-    /// authority. Quaternion algebra as in seed eqs. (1.16)-(1.18).
+    /// authority. Quaternion algebra as in thesis eqs. (1.16)-(1.18).
     fn attitude_control(&self, q: &UnitQuaternion<f64>, qd: &UnitQuaternion<f64>) -> Vector3<f64> {
         let p = &self.params;
         let e_z = q * Vector3::z();
@@ -644,7 +644,7 @@ impl Controller {
         let err = rate_sp - w;
         let alpha = Vector3::from(p.rate_p).component_mul(&err) + self.rate_int
             - Vector3::from(p.rate_d).component_mul(&self.rates_dot);
-        // Torque = J alpha + w x J w (seed eq. (1.25) solved for the torque),
+        // Torque = J alpha + w x J w (thesis eq. (1.25) solved for the torque),
         // so the gains mean the same on every airframe.
         let jw = self.inertia.component_mul(&w);
         let torque = self.inertia.component_mul(&alpha) + w.cross(&jw);

@@ -1,4 +1,4 @@
-//! Rigid-body flight dynamics of the simulated quadrotor (seed chapter 1,
+//! Rigid-body flight dynamics of the simulated quadrotor (thesis chapter 1,
 //! section 1.1).
 //!
 //! It owns the airframe's physical parameters ([`Airframe`], read from
@@ -9,7 +9,7 @@
 //! geometry and a flat ground at z = 0. It knows nothing about control: it
 //! takes motor thrust commands and returns where the vehicle went.
 //!
-//! Frames follow DESIGN.md: positions and velocities in local NED (z down,
+//! Frames follow docs/design.md: positions and velocities in local NED (z down,
 //! altitude = -z), body frame x forward, y right, z down, attitude as the
 //! unit quaternion that rotates body vectors into NED, all SI, radians.
 
@@ -34,7 +34,7 @@ pub struct Airframe {
     /// Take-off mass [kg].
     pub mass_kg: f64,
     /// Principal moments of inertia [Ixx, Iyy, Izz] about body x, y, z
-    /// [kg m^2]; products of inertia are neglected (symmetric frame, seed
+    /// [kg m^2]; products of inertia are neglected (symmetric frame, thesis
     /// eq. (1.24) with Jxy = Jxz = Jyz = 0).
     pub inertia_kg_m2: [f64; 3],
     /// Distance from the centre of mass to each motor axis [m]; arms at 45
@@ -48,10 +48,10 @@ pub struct Airframe {
     pub yaw_torque_per_thrust_m: f64,
     /// Time constant of the first-order lag of thrust behind command [s].
     pub motor_time_constant_s: f64,
-    /// Linear drag along body x, y, z per m/s of airspeed [N / (m/s)], seed
+    /// Linear drag along body x, y, z per m/s of airspeed [N / (m/s)], thesis
     /// eq. (1.27).
     pub linear_drag_n_per_mps: [f64; 3],
-    /// Angular damping about body x, y, z per rad/s [N m / (rad/s)], seed
+    /// Angular damping about body x, y, z per rad/s [N m / (rad/s)], thesis
     /// eq. (1.28).
     pub angular_drag_nm_per_radps: [f64; 3],
 }
@@ -381,7 +381,7 @@ impl Vehicle {
         let s = &mut self.state;
         s.position_ned_m = y.p;
         s.velocity_ned_mps = y.v;
-        // RK4 does not preserve |q| = 1 (seed eq. (1.13)): project back.
+        // RK4 does not preserve |q| = 1 (thesis eq. (1.13)): project back.
         s.attitude = UnitQuaternion::from_quaternion(y.q);
         s.body_rates_radps = y.w;
         s.motor_thrusts_n = y.t.map(|t| t.max(0.0)).into();
@@ -394,7 +394,7 @@ impl Vehicle {
         let thrusts = x.t.map(|t| t.max(0.0));
         let wrench = self.allocation * thrusts;
 
-        // Translational motion in NED, where the inertial form of seed eq.
+        // Translational motion in NED, where the inertial form of thesis eq.
         // (1.22) has no omega x v term: m dv/dt = R f_B + m g e3 (1.26),
         // with the drag of (1.27) acting on the airspeed, so wind pushes the
         // vehicle through drag.
@@ -403,7 +403,7 @@ impl Vehicle {
         let thrust_body = Vector3::new(0.0, 0.0, -wrench[0]);
         let dv = r * (thrust_body + drag_body) / af.mass_kg + Vector3::new(0.0, 0.0, GRAVITY_MPS2);
 
-        // Rotational motion, seed eq. (1.25) with the torques of (1.28) and
+        // Rotational motion, thesis eq. (1.25) with the torques of (1.28) and
         // (1.30): J dw/dt = tau_c + tau_d - w x J w.
         let j = af.inertia();
         let tau_c = Vector3::new(wrench[1], wrench[2], wrench[3]);
@@ -411,7 +411,7 @@ impl Vehicle {
         let dw = (tau_c + tau_d - x.w.cross(&j.component_mul(&x.w))).component_div(&j);
 
         // Attitude kinematics: dq/dt = 1/2 q (x) (w, 0), the Hamilton product
-        // of seed eq. (1.17) with the body rates as a pure quaternion.
+        // of thesis eq. (1.17) with the body rates as a pure quaternion.
         let dq = x.q * Quaternion::from_imag(x.w) * 0.5;
 
         // Motor lag: dT/dt = (T_cmd - T) / tau.

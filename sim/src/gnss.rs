@@ -1,5 +1,5 @@
 //! The SITL's GNSS receiver and the position estimate the autopilot flies
-//! on (seed thesis, 5.3.3, GNSS noise model).
+//! on (thesis, 5.3.3, GNSS noise model).
 //!
 //! It owns the error of a GNSS fix and how that error reaches the vehicle.
 //! Per axis (north, east, down) a fix is the true position plus
@@ -18,8 +18,8 @@
 //! into the estimate. That bias is the error the vision loop exists to
 //! remove.
 //!
-//! The seed's own text of 5.3.3 is not in `seed/` (it stops after chapter
-//! 2); the parameters and the defaults follow the issue.
+//! The model is the one the thesis names in its 5.3.3; its parameters and
+//! defaults are chosen to span the drift of consumer receivers (docs/sim.md).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

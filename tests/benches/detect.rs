@@ -63,7 +63,7 @@ fn detector() -> Detector {
     Detector::new(DetectorConfig::default()).expect("default config is valid")
 }
 
-/// The seed's thresholds: Otsu level of the grey image as the high
+/// The thesis's thresholds: Otsu level of the grey image as the high
 /// threshold, low = 0.4 x high.
 fn thresholds(gray: &GrayImage) -> (f32, f32) {
     let high = imageproc::contrast::otsu_level(gray) as f32;

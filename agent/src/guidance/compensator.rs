@@ -1,11 +1,11 @@
-//! The PI compensator in the set-point path (seed 3.3; anti-windup by back
-//! calculation, seed 4.4 and its Figure 4.3).
+//! The PI compensator in the set-point path (thesis 3.3; anti-windup by back
+//! calculation, thesis 4.4 and its Figure 4.3).
 //!
 //! It owns one scalar: the lateral correction `c`, metres, that is added to
 //! the map's row line before the set-point goes to the autopilot. The
 //! autopilot's position loop stays closed on GNSS; this loop only moves its
 //! reference, so map error and slowly varying GNSS bias (which enter the
-//! position loop at the same point, seed 1.2 eq. 1.31) are absorbed by the
+//! position loop at the same point, thesis 1.2 eq. 1.31) are absorbed by the
 //! integral action.
 //!
 //! Per update, with `e` the error and `dt` the time between the frames the
@@ -136,7 +136,7 @@ impl Pi {
         let sat = unsat.clamp(-c.max_correction_m, c.max_correction_m);
         let step = c.max_rate_m_s * dt_s;
         let applied = sat.clamp(self.out - step, self.out + step);
-        // Back calculation (seed 4.4): bleed the integrator by the amount the
+        // Back calculation (thesis 4.4): bleed the integrator by the amount the
         // limits took off the output, so it tracks what is applied.
         self.i += (c.ki * error_m + c.kaw * (applied - unsat)) * dt_s;
         self.p = p;

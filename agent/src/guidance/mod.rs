@@ -1,15 +1,15 @@
-//! Guidance: the pure maths of the vision loop (seed thesis, chapter 3), no
+//! Guidance: the pure maths of the vision loop (thesis, chapter 3), no
 //! I/O and no clock. Every time it uses comes from message timestamps, so the
 //! loop is the same at 1x and 10x simulation speed.
 //!
 //! - [`observe`]: a detected mid-line (pixels) -> the row's centre line in
 //!   metres relative to the vehicle, in NED, with roll and pitch compensated
-//!   (seed 3.2.3, 3.2.4).
+//!   (thesis 3.2.3, 3.2.4).
 //! - [`drift`]: the Kalman filter on the row's offset in the autopilot's
 //!   frame, through a model of the GNSS drift; predicts it to the
 //!   set-point's time (the default law).
 //! - [`compensator`]: the PI in the set-point path, with saturation,
-//!   back-calculation anti-windup and a rate limit (seed 3.3, 4.4; the
+//!   back-calculation anti-windup and a rate limit (thesis 3.3, 4.4; the
 //!   other law).
 //! - [`row`]: following one row: gating of sightings, the compensator on
 //!   the vision cross-track, the carrot set-point and line-lost handling.

@@ -3,14 +3,14 @@
 //! tilt (the vehicle's roll and pitch) compensated.
 //!
 //! This module owns the geometry of one observation and nothing else: no
-//! state, no filtering. It implements the seed's pixel-to-metre conversion
-//! (seed 3.2.3, `GSD = h * pixel_pitch / f`) and the change of reference
-//! frame (seed 3.2.4, camera -> body -> NED), exactly, by casting rays
+//! state, no filtering. It implements the thesis's pixel-to-metre conversion
+//! (thesis 3.2.3, `GSD = h * pixel_pitch / f`) and the change of reference
+//! frame (thesis 3.2.4, camera -> body -> NED), exactly, by casting rays
 //! through the camera model and intersecting them with the panel plane; the
-//! first-order form the seed's explanation uses is [`sight_row_small_angle`],
+//! first-order form the thesis's explanation uses is [`sight_row_small_angle`],
 //! kept for the docs and checked against the exact form in the tests.
 //!
-//! Frames (DESIGN.md): NED, headings from North clockwise; body x forward,
+//! Frames (docs/design.md): NED, headings from North clockwise; body x forward,
 //! y right, z down; camera x right, y down in the image, z along the optical
 //! axis, with `x_c = y_b, y_c = -x_b, z_c = z_b` ([`body_to_camera`]).
 //! Euler angles are the usual aerospace Z-Y-X sequence:
@@ -70,7 +70,7 @@ fn ground_point(
     Some(r * (height_m / r.z))
 }
 
-/// The row's centre line on the ground relative to the vehicle (seed 3.2.3
+/// The row's centre line on the ground relative to the vehicle (thesis 3.2.3
 /// and 3.2.4, exact form).
 ///
 /// `mid` is in the pixels of a frame of `width` x `height`; `camera` may be

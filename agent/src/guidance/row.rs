@@ -8,7 +8,7 @@
 //! clock. It never reads a clock: every time is a message timestamp.
 //!
 //! The law (docs/guidance.md, "Row following" and "Rejecting GNSS drift";
-//! seed 1.2 and 3.3): the set-point line is the map row line shifted
+//! thesis 1.2 and 3.3): the set-point line is the map row line shifted
 //! laterally by the correction `c`. Each sighting gives `m`, the true row's
 //! offset from the map row line as the autopilot's estimate sees it (its
 //! estimated position at the frame's exposure time plus the line seen from

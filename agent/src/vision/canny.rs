@@ -1,5 +1,5 @@
 //! The edge stage of the row detector: Canny with Otsu-derived thresholds
-//! (seed thesis 2.2.4-2.2.6), written for speed on one core.
+//! (thesis 2.2.4-2.2.6), written for speed on one core.
 //!
 //! imageproc's `edges::canny` allocates float images per call and costs tens
 //! of milliseconds on a 640x480 frame; here every stage works in integers on
@@ -28,7 +28,7 @@ pub enum OtsuOn {
     /// Gradient magnitudes of the image: the split between flat or weakly
     /// textured areas and edges, whatever the exposure.
     Gradient,
-    /// Grey levels of the blurred image, as in the seed thesis; the level is
+    /// Grey levels of the blurred image, as in the thesis; the level is
     /// used directly as the high threshold on the Sobel magnitude scale.
     Intensity,
 }

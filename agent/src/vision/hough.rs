@@ -5,7 +5,7 @@
 //!
 //! Lines are in normal form `x cos(theta) + y sin(theta) = rho` with (x, y)
 //! measured from the image centre (W/2, H/2) and theta in [0, pi). The
-//! gradient of an edge pixel is normal to the edge it lies on (seed 2.2.4),
+//! gradient of an edge pixel is normal to the edge it lies on (thesis 2.2.4),
 //! so it votes only for theta within `window` of its gradient direction:
 //! an order of magnitude fewer votes than the full 180 degrees, and far fewer
 //! spurious peaks from texture.
@@ -79,7 +79,7 @@ impl EdgeLine {
         self.t_max - self.t_min
     }
 
-    /// The line in the mid-line convention of DESIGN.md, for a W x H image.
+    /// The line in the mid-line convention of docs/design.md, for a W x H image.
     pub fn midline(&self, width: u32, height: u32) -> Option<MidLine> {
         line_to_midline(self.theta, self.rho, width, height)
     }

@@ -1,5 +1,5 @@
 //! The row detector: from one downward camera frame to the PV row under the
-//! vehicle and its mid-line (seed thesis, chapters 2 and 3.2).
+//! vehicle and its mid-line (thesis, chapters 2 and 3.2).
 //!
 //! Pipeline: grey level ([`colour`]: palette inversion, luminance or the
 //! colours' principal component) -> Gaussian 5x5 -> Sobel -> non-maximum suppression
@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields, default)]
 pub struct DetectorConfig {
     /// Hysteresis low threshold as a fraction of the high one, in [0.4, 0.5]
-    /// per the seed (accepted in [0.1, 0.9]).
+    /// per the thesis (accepted in [0.1, 0.9]).
     pub k_low: f32,
     pub otsu_on: OtsuOn,
     pub hough: HoughConfig,
