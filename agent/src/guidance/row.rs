@@ -328,6 +328,8 @@ pub enum Entry {
         reached_s: Option<f64>,
         acquired_s: Option<f64>,
         stop_m: f64,
+        /// When the stop was last moved on (message time).
+        crept_s: Option<f64>,
     },
     /// The row is flown; `timed_out` when the wait ran out rather than the
     /// vehicle reached the line.
@@ -769,6 +771,9 @@ pub struct RowGuidance {
     /// When a line nearer a neighbour's place than this row's was first
     /// seen, before acquisition.
     far_since: Option<f64>,
+    /// The latest sighting of a row of the right direction, accepted or
+    /// not (message time): a row is in view, even if not yet this one.
+    seen_s: Option<f64>,
     pattern: Option<RowPattern>,
     entry: Entry,
 }
@@ -842,12 +847,14 @@ impl RowGuidance {
             last_direction: None,
             row_pitch_m: None,
             far_since: None,
+            seen_s: None,
             pattern: None,
             entry: if cfg.entry_hold_s > 0.0 {
                 Entry::Waiting {
                     reached_s: None,
                     acquired_s: None,
                     stop_m: -ENTRY_WAIT_BEFORE_M,
+                    crept_s: None,
                 }
             } else {
                 Entry::Released { timed_out: false }
@@ -932,6 +939,7 @@ impl RowGuidance {
             Ok(m) => m,
             Err(offset_deg) => return SightingUse::Rejected(WrongDirection { offset_deg }),
         };
+        self.seen_s = Some(self.seen_s.map_or(time_s, |s| s.max(time_s)));
         let (dir, offset, d) = (m.direction_rad, m.offset_m, m.cross_track_m);
         let was_lost = self.line_lost;
         let dt = match self.last_accepted {
@@ -1066,6 +1074,7 @@ impl RowGuidance {
             reached_s,
             acquired_s,
             stop_m,
+            crept_s,
         } = &mut self.entry
         else {
             return;
@@ -1092,11 +1101,16 @@ impl RowGuidance {
         if acquired && acquired_s.is_none() {
             *acquired_s = Some(time_s);
         }
-        if !acquired {
-            let searching = time_s - since - ENTRY_SEARCH_S;
-            if searching > 0.0 {
-                *stop_m = -ENTRY_WAIT_BEFORE_M + ENTRY_CREEP_M_S * searching;
-            }
+        // The search goes on only while no row at all is in view: rows seen
+        // but not yet taken for this one (a neighbour's place, a jump) are
+        // weighed where the vehicle is, not while it moves along.
+        let nothing_seen = self
+            .seen_s
+            .is_none_or(|s| time_s - s > ENTRY_SEARCH_S);
+        let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
+        *crept_s = Some(time_s);
+        if !acquired && nothing_seen && time_s - since > ENTRY_SEARCH_S {
+            *stop_m += ENTRY_CREEP_M_S * dt.min(time_s - since - ENTRY_SEARCH_S);
         }
         if time_s - acquired_s.unwrap_or(since) >= self.cfg.entry_hold_s {
             self.entry = Entry::Released { timed_out: true };
@@ -1756,6 +1770,38 @@ mod tests {
         eprintln!("worst cross-track over the row {worst:.3} m, {waited:.1} s before it");
         assert!(!over_row.is_empty());
         assert!(worst < 0.4, "{worst:.3} m off the row over it");
+    }
+
+    #[test]
+    fn the_search_stands_while_a_row_is_in_view_but_not_yet_taken() {
+        let cfg = GuidanceConfig::default();
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0)
+            .with_row_pitch(7.5);
+        let v = [-0.5, 0.0];
+        assert!(g.setpoint(1.0, v).waiting_at_entry);
+        // A line where the neighbour should be, weighed for FAR_ACQUIRE_S.
+        let far = sighting(v, [0.0, 4.3], 0.0);
+        for k in 0..9 {
+            let t = 1.5 + 0.1 * k as f64;
+            assert!(matches!(
+                g.on_sighting(t, v, &far, 0.9),
+                SightingUse::Rejected(RejectReason::NearerNeighbour { .. })
+            ));
+            g.setpoint(t, v);
+        }
+        let stood = g.setpoint(3.0, v);
+        assert!(
+            (stood.carrot_along_m + ENTRY_WAIT_BEFORE_M).abs() < 1e-9,
+            "crept with a row in view: {}",
+            stood.carrot_along_m
+        );
+        // Nothing in view since: the search goes on.
+        let on = g.setpoint(5.0, v);
+        assert!(
+            on.carrot_along_m > 0.5,
+            "no search without a row: {}",
+            on.carrot_along_m
+        );
     }
 
     #[test]
