@@ -29,14 +29,17 @@ export function addUser(db, name, role, password) {
   execFileSync(GCS, ["user", "add", name, "--role", role, "--password", password, "--db", db], { stdio: ["ignore", "ignore", "pipe"] });
 }
 
-/** Waits for a line matching `re` on a child's stream; resolves with the match. */
+/** Waits for a line matching `re` on a child's stream; resolves with the
+ * match. Only whole lines are matched: a line that arrives in two chunks
+ * would otherwise match its first half (an address cut after "127"). */
 export function waitForLine(child, stream, re, timeoutMs, what) {
   return new Promise((resolve, reject) => {
     let buf = "";
     const timer = setTimeout(() => reject(new Error(`${what}: no line matching ${re} within ${timeoutMs} ms; output so far:\n${buf}`)), timeoutMs);
     const onData = (d) => {
       buf += d.toString();
-      const m = re.exec(buf);
+      const whole = buf.slice(0, buf.lastIndexOf("\n") + 1);
+      const m = whole.split("\n").map((l) => re.exec(l)).find((x) => x);
       if (m) {
         clearTimeout(timer);
         child[stream].off("data", onData);
