@@ -630,13 +630,23 @@ impl Runner {
     /// A row's line in the autopilot frame with the correction `k`.
     fn row_line_with(&self, i: usize, k: Option<&MapCorrection>) -> ([f64; 2], [f64; 2]) {
         let r = &self.rows[i];
+        self.place_line(r.map_entry, r.map_exit, k)
+    }
+
+    /// A line of the map in the autopilot frame with the correction `k`.
+    fn place_line(
+        &self,
+        a: [f64; 2],
+        b: [f64; 2],
+        k: Option<&MapCorrection>,
+    ) -> ([f64; 2], [f64; 2]) {
         let frames = self.frames.as_ref().expect("prepared");
         let place = |p: [f64; 2]| {
             let p = k.map_or(p, |c| c.apply(p));
             let l = frames.to_local([p[0], p[1], 0.0]);
             [l[0], l[1]]
         };
-        (place(r.map_entry), place(r.map_exit))
+        (place(a), place(b))
     }
 
     /// The run-in point of row `i` and its course.
@@ -664,14 +674,12 @@ impl Runner {
         -self.carry_ne[0] * course.sin() + self.carry_ne[1] * course.cos()
     }
 
-    /// Centre-to-centre distance from row `i` to the nearest other row of
-    /// the mission that runs alongside it (within 10 degrees of its
-    /// direction and overlapping it along the row), metres; `None` for a
-    /// lone row. Rows of the plant outside the mission are not known here,
-    /// so for a mission that skips rows this is a multiple of the pitch.
     /// The signed distances (right of row `i`'s flight direction positive)
-    /// of the mission's other rows that run beside row `i`: parallel within
-    /// 10 degrees and overlapping it along the row.
+    /// of the rows that run beside row `i`, the mission's own and the
+    /// plant's it names beside them (`Mission::other_rows`): parallel within
+    /// 10 degrees and overlapping it along the row. The nearest is the
+    /// pitch that gates the acquisition; a mission that skips rows without
+    /// naming them sees a multiple of it.
     fn rows_beside(&self, i: usize) -> Vec<f64> {
         let (a, b) = self.row_line(i);
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
@@ -681,10 +689,19 @@ impl Runner {
         let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
         let along = |p: [f64; 2]| (p[0] - a[0]) * u[0] + (p[1] - a[1]) * u[1];
         let across = |p: [f64; 2]| -(p[0] - a[0]) * u[1] + (p[1] - a[1]) * u[0];
-        (0..self.rows.len())
+        // The mission's other rows, and the plant's rows it names beside
+        // them, placed as the rows flown are (the same correction).
+        let others = self.mission.as_ref().map_or(&[][..], |m| &m.other_rows[..]);
+        let lines = (0..self.rows.len())
             .filter(|&j| j != i)
-            .filter_map(|j| {
-                let (c, d) = self.row_line(j);
+            .map(|j| self.row_line(j))
+            .chain(
+                others
+                    .iter()
+                    .map(|r| self.place_line(r.start, r.end, self.applied.as_ref())),
+            );
+        lines
+            .filter_map(|(c, d)| {
                 let lj = (d[0] - c[0]).hypot(d[1] - c[1]);
                 let cos = ((d[0] - c[0]) * u[0] + (d[1] - c[1]) * u[1]) / lj.max(1e-9);
                 let (s0, s1) = (along(c).min(along(d)), along(c).max(along(d)));

@@ -62,6 +62,7 @@ fn mission(n: usize) -> Mission {
         transit_height_m: None,
         end_action: EndAction::Rtl,
         rows_complete: false,
+        other_rows: Vec::new(),
     }
 }
 
@@ -555,6 +556,41 @@ fn a_row_is_acquired_where_it_is_expected_not_where_a_neighbour_is() {
     let x = s.runner.expected_row().expect("on a row");
     assert!(x.acquired());
     assert!((x.offset_m() + 3.3).abs() < 0.05, "{}", x.offset_m());
+}
+
+#[test]
+fn a_sortie_of_one_row_knows_the_plants_pattern_from_the_rows_it_names() {
+    // The sortie flies R1, the plant's west edge row; R2 and R3 (7.5 and
+    // 15 m east) are flown by others and named beside it. The true rows
+    // lie 3.9 m west of the map: from the map line the true R1 is seen
+    // 3.9 m west and the true R2 3.6 m east, nearer where R1 is expected.
+    let plant = Plant::regular([0.0, 0.0], 0.0, 3, 40.0, 7.5, 3.0, 1.2);
+    let candidates_at = |s: &Sim| {
+        let v = [s.pos[0], s.pos[1]];
+        (
+            v,
+            [
+                (sighting(v, [0.0, 3.6], 0.0), 0.9),
+                (sighting(v, [0.0, -3.9], 0.0), 0.9),
+            ],
+        )
+    };
+    let choice = |other_rows: Vec<rowpilot_core::Row>| {
+        let mut m = mission(1);
+        m.rows_complete = true;
+        m.other_rows = other_rows;
+        let mut s = Sim::new(&AgentConfig::default(), m, 0.0);
+        s.vision = false;
+        s.command("c1", CommandKind::Start);
+        assert!(s.run_until(100.0, |s| s.runner.state() == MissionState::OnRow));
+        let (v, c) = candidates_at(&s);
+        s.runner.expected_row().expect("on a row").choose(v, &c)
+    };
+    // Alone, the nearest line is taken: the neighbour.
+    assert_eq!(choice(Vec::new()), Some(0));
+    // With the plant's other rows: a line 7.5 m west of R2 would be where
+    // the plant has no row, so the line 3.9 m west is R1.
+    assert_eq!(choice(plant.rows[1..].to_vec()), Some(1));
 }
 
 #[test]

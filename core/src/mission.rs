@@ -103,15 +103,24 @@ pub struct Mission {
     /// After the last row.
     #[serde(default)]
     pub end_action: EndAction,
-    /// The mission's rows are every row of the plant beside them: no row of
-    /// the plant lies next to one of them that the mission leaves out (a
-    /// whole plant or block, not a sortie of it). The vision side then
-    /// tells the planned row from its neighbours by the pattern of the rows
-    /// in view, the plant's edge included, when the map is off by about
-    /// half the row pitch and position alone cannot.
+    /// The mission's rows with `other_rows` are every row of the plant
+    /// beside them: no row of the plant lies next to one of them that the
+    /// mission does not name. The vision side then tells the planned row
+    /// from its neighbours by the pattern of the rows in view, the plant's
+    /// edge included, when the map is off by about half the row pitch and
+    /// position alone cannot.
     #[serde(default)]
     pub rows_complete: bool,
+    /// Rows of the plant beside the mission's that it does not fly (a
+    /// sortie of a larger plant), in the same frame: where the pattern has
+    /// rows besides the ones flown. At most [`MAX_OTHER_ROWS`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub other_rows: Vec<Row>,
 }
+
+/// Most rows a mission names beside its own: the pattern looks at the
+/// nearest few of each row, and a mission message stays small.
+pub const MAX_OTHER_ROWS: usize = 1024;
 
 impl Mission {
     /// Check every field; the first fault is named.
@@ -132,6 +141,17 @@ impl Mission {
             .validate()
             .map_err(|e| bad(format!("rows[{i}]"), e.to_string()))?;
         }
+        if self.other_rows.len() > MAX_OTHER_ROWS {
+            return Err(bad(
+                "other_rows",
+                format!("{} rows: at most {MAX_OTHER_ROWS}", self.other_rows.len()),
+            ));
+        }
+        crate::plant::Plant {
+            rows: self.other_rows.clone(),
+        }
+        .validate()
+        .map_err(|e| bad("other_rows", e.to_string()))?;
         let positive = |field: &str, v: f64, max: f64| {
             if v.is_finite() && v > 0.0 && v <= max {
                 Ok(())
@@ -193,6 +213,7 @@ mod tests {
             transit_height_m: None,
             end_action: EndAction::Rtl,
             rows_complete: false,
+            other_rows: Vec::new(),
         }
     }
 
@@ -222,5 +243,21 @@ mod tests {
         let mut m = example();
         m.origin.lat_deg = 95.0;
         assert!(m.validate().unwrap_err().to_string().contains("origin"));
+        // The rows beside: each checked, and a bounded number of them.
+        let mut m = example();
+        let mut beside = m.rows[0].row.clone();
+        beside.end = [f64::NAN, 0.0];
+        m.other_rows = vec![beside];
+        let e = m.validate().unwrap_err().to_string();
+        assert!(e.contains("other_rows") && e.contains("finite"), "{e}");
+        let mut m = example();
+        m.other_rows = vec![m.rows[0].row.clone(); MAX_OTHER_ROWS + 1];
+        let e = m.validate().unwrap_err().to_string();
+        assert!(e.contains("other_rows") && e.contains("at most"), "{e}");
+        // An old message without them still reads.
+        let mut v = serde_json::to_value(example()).unwrap();
+        v.as_object_mut().unwrap().remove("other_rows");
+        let back: Mission = serde_json::from_value(v).unwrap();
+        assert!(back.other_rows.is_empty());
     }
 }

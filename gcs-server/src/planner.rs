@@ -24,6 +24,7 @@ use rowpilot_core::{
     CameraConfig, CameraModel, EndAction, GeoPoint, LocalFrame, Mission, MissionRow, Row,
 };
 use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
 use thiserror::Error;
 
 use crate::interchange::{
@@ -310,7 +311,6 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
     }
 
     let rows = order_rows(plant, p)?;
-    let plant_rows = plant.rows.len();
     // The footprint check, on the widest row flown.
     let widest = rows
         .iter()
@@ -426,6 +426,7 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         transit_height_m: p.transit_height_m,
         end_action: p.end_action,
         rows_complete: false,
+        other_rows: Vec::new(),
     };
     template
         .validate()
@@ -528,11 +529,14 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         let (length_m, flight_time_s) = ctx.stats(&group, end);
         let items = ctx.items(&frame, home, &group, end);
         let row_ids = group.iter().map(|r| r.row.id.clone()).collect();
+        // The plant's rows beside the sortie's that it does not fly: with
+        // them the vision side knows the plant's whole pattern around
+        // every row flown, its edges included.
+        let (other_rows, complete) = rows_beside(&plant.rows, &group);
         let mission = Mission {
             id: sortie_id(mission_id, k, n),
-            // One sortie over every row of the plant: its rows are the
-            // plant's whole pattern, its outer rows the plant's edges.
-            rows_complete: group.len() == plant_rows,
+            rows_complete: complete,
+            other_rows,
             rows: group,
             end_action: end,
             ..template.clone()
@@ -571,6 +575,46 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
 
 /// The id of sortie `k` (0-based) of `n`: the mission's own id when it is
 /// the only one, else `{id}-s1`, `-s2`, ...
+/// Rows of the plant a sortie does not fly are named beside it within this
+/// distance of its rows' bounding box, metres: eight pitches of a usual
+/// plant, more than the vision side weighs around a row.
+const BESIDE_MARGIN_M: f64 = 60.0;
+
+/// Most rows named beside a sortie (a mission message stays small).
+const MAX_BESIDE_ROWS: usize = 256;
+
+/// The plant's rows within [`BESIDE_MARGIN_M`] of `group` that it does not
+/// fly, nearest first, and whether they are all of them (none cut at
+/// [`MAX_BESIDE_ROWS`]): then the sortie with them is the plant's whole
+/// pattern around its rows. Linear in the plant's rows.
+fn rows_beside(plant: &[Row], group: &[MissionRow]) -> (Vec<Row>, bool) {
+    let flown: HashSet<&str> = group.iter().map(|r| r.row.id.as_str()).collect();
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in group.iter().flat_map(|r| [r.row.start, r.row.end]) {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let outside = |p: [f64; 2]| {
+        let d = |k: usize| (lo[k] - p[k]).max(p[k] - hi[k]).max(0.0);
+        d(0).hypot(d(1))
+    };
+    let mut near: Vec<(f64, &Row)> = plant
+        .iter()
+        .filter(|r| !flown.contains(r.id.as_str()))
+        .map(|r| {
+            let mid = [(r.start[0] + r.end[0]) / 2.0, (r.start[1] + r.end[1]) / 2.0];
+            (outside(mid), r)
+        })
+        .filter(|(d, _)| *d <= BESIDE_MARGIN_M)
+        .collect();
+    near.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let complete = near.len() <= MAX_BESIDE_ROWS;
+    near.truncate(MAX_BESIDE_ROWS);
+    (near.into_iter().map(|(_, r)| r.clone()).collect(), complete)
+}
+
 fn sortie_id(mission_id: &str, k: usize, n: usize) -> String {
     if n == 1 {
         mission_id.to_string()
@@ -1053,6 +1097,22 @@ mod tests {
             s.mission.validate().unwrap();
         }
         assert_eq!(split.sorties[1].mission.id, "m-s2");
+        // Each sortie names the plant's rows it leaves to the other, so the
+        // vision side knows the whole pattern around its rows.
+        assert!(whole.sorties[0].mission.rows_complete);
+        assert!(whole.sorties[0].mission.other_rows.is_empty());
+        let whole_plant = plant();
+        for (k, s) in split.sorties.iter().enumerate() {
+            let m = &s.mission;
+            assert!(m.rows_complete, "sortie {k}");
+            let mut ids: Vec<&str> = (m.rows.iter().map(|r| r.row.id.as_str()))
+                .chain(m.other_rows.iter().map(|r| r.id.as_str()))
+                .collect();
+            ids.sort();
+            let mut all: Vec<&str> = whole_plant.rows.iter().map(|r| r.id.as_str()).collect();
+            all.sort();
+            assert_eq!(ids, all, "sortie {k}: flown and named are the plant");
+        }
         p.battery = Some(Battery {
             flight_time_s: 30.0,
             reserve_fraction: 0.0,

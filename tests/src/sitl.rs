@@ -154,7 +154,9 @@ fn free_tcp() -> u16 {
 pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
     let rows = scenario.map_plant().rows;
     let n = o.rows.unwrap_or(rows.len()).min(rows.len());
-    let rows_complete = n == rows.len();
+    // The rows not flown are named beside the ones flown, as the planner
+    // does for a sortie: the mission knows the plant's whole pattern.
+    let other_rows = rows[n..].to_vec();
     Mission {
         id: "bench".into(),
         origin: scenario.plant.origin.geo_point(),
@@ -173,7 +175,8 @@ pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
         run_out_m: o.run_out_m,
         transit_height_m: None,
         end_action: EndAction::Rtl,
-        rows_complete,
+        rows_complete: true,
+        other_rows,
     }
 }
 
