@@ -73,6 +73,11 @@ pub struct GuidanceConfig {
     /// then flown on the correction in force. 0 flies through the entry
     /// without waiting, seconds.
     pub entry_hold_s: f64,
+    /// While no row is in view at the entry, the vehicle searches this far
+    /// either side of the line (and forward along it): the map may be off
+    /// across the row by more than half the camera's footprint. 0: no
+    /// search across, metres.
+    pub entry_search_across_m: f64,
 }
 
 /// How the lateral correction follows the row's offset seen.
@@ -103,6 +108,7 @@ impl Default for GuidanceConfig {
             max_sighting_jump_m: 2.5,
             entry_settle_m: 0.3,
             entry_hold_s: 8.0,
+            entry_search_across_m: 3.0,
         }
     }
 }
@@ -132,6 +138,7 @@ struct GuidanceToml {
     max_sighting_jump_m: f64,
     entry_settle_m: f64,
     entry_hold_s: f64,
+    entry_search_across_m: f64,
 }
 
 impl Default for GuidanceToml {
@@ -167,6 +174,7 @@ impl From<GuidanceToml> for GuidanceConfig {
             max_sighting_jump_m: t.max_sighting_jump_m,
             entry_settle_m: t.entry_settle_m,
             entry_hold_s: t.entry_hold_s,
+            entry_search_across_m: t.entry_search_across_m,
         }
     }
 }
@@ -194,6 +202,7 @@ impl From<GuidanceConfig> for GuidanceToml {
             max_sighting_jump_m: c.max_sighting_jump_m,
             entry_settle_m: c.entry_settle_m,
             entry_hold_s: c.entry_hold_s,
+            entry_search_across_m: c.entry_search_across_m,
         }
     }
 }
@@ -252,6 +261,12 @@ impl GuidanceConfig {
             c.entry_hold_s,
             (0.0..=120.0).contains(&c.entry_hold_s),
             "between 0 and 120 s",
+        )?;
+        check(
+            "entry_search_across_m",
+            c.entry_search_across_m,
+            (0.0..=20.0).contains(&c.entry_search_across_m),
+            "between 0 and 20 m",
         )?;
         Ok(())
     }
@@ -330,6 +345,10 @@ pub enum Entry {
         stop_m: f64,
         /// When the stop was last moved on (message time).
         crept_s: Option<f64>,
+        /// Seconds searched so far (nothing in view), and where across the
+        /// line that puts the vehicle, metres right of the correction.
+        searched_s: f64,
+        across_m: f64,
     },
     /// The row is flown; `timed_out` when the wait ran out rather than the
     /// vehicle reached the line.
@@ -353,6 +372,37 @@ pub const ENTRY_SEARCH_S: f64 = 1.0;
 /// is seen, has the vehicle on the line within a few metres, and fast
 /// enough to cover a map's usual along-row error (5-10 m) within the wait.
 pub const ENTRY_CREEP_M_S: f64 = 1.0;
+
+/// ... and across it at this speed, m/s, out to
+/// [`GuidanceConfig::entry_search_across_m`] right, then left, and back.
+pub const ENTRY_SWEEP_M_S: f64 = 2.0;
+
+/// One sweep across out to `a` either side and back, seconds.
+fn sweep_period_s(a: f64) -> f64 {
+    if a > 0.0 {
+        4.0 * a / ENTRY_SWEEP_M_S
+    } else {
+        0.0
+    }
+}
+
+/// Where across the line the search puts the vehicle after `t` seconds of
+/// it, metres right: a triangle wave 0 -> +a -> -a -> 0 at
+/// [`ENTRY_SWEEP_M_S`].
+fn sweep_across(t: f64, a: f64) -> f64 {
+    if a <= 0.0 || !t.is_finite() {
+        return 0.0;
+    }
+    let period = sweep_period_s(a);
+    let x = (t % period) / period * 4.0;
+    a * if x < 1.0 {
+        x
+    } else if x < 3.0 {
+        2.0 - x
+    } else {
+        x - 4.0
+    }
+}
 
 /// The vehicle counts as past exit + run_out within this distance of it: a
 /// position loop approaches a fixed set-point only asymptotically.
@@ -855,6 +905,8 @@ impl RowGuidance {
                     acquired_s: None,
                     stop_m: -ENTRY_WAIT_BEFORE_M,
                     crept_s: None,
+                    searched_s: 0.0,
+                    across_m: 0.0,
                 }
             } else {
                 Entry::Released { timed_out: false }
@@ -1022,9 +1074,11 @@ impl RowGuidance {
         self.lateral.at_setpoint(time_s);
         let c = self.lateral.output();
         self.update_entry(time_s, sv, self.line.right_of(vehicle_ne) - c);
-        let stop_at = match self.entry {
-            Entry::Waiting { stop_m, .. } => Some(stop_m),
-            Entry::Released { .. } => None,
+        let (stop_at, search) = match self.entry {
+            Entry::Waiting {
+                stop_m, across_m, ..
+            } => (Some(stop_m), across_m),
+            Entry::Released { .. } => (None, 0.0),
         };
         let waiting = stop_at.is_some();
         let end = self.length_m + self.run_out_m;
@@ -1033,9 +1087,10 @@ impl RowGuidance {
         if let Some(stop) = stop_at {
             carrot = carrot.min(stop);
         }
+        let across = c + search;
         let ne = [
-            self.line.entry[0] + self.line.along[0] * carrot + self.line.right[0] * c,
-            self.line.entry[1] + self.line.along[1] * carrot + self.line.right[1] * c,
+            self.line.entry[0] + self.line.along[0] * carrot + self.line.right[0] * across,
+            self.line.entry[1] + self.line.along[1] * carrot + self.line.right[1] * across,
         ];
         let yaw = match self.heading_filtered {
             Some(h) if self.cfg.heading_from_vision => {
@@ -1075,6 +1130,8 @@ impl RowGuidance {
             acquired_s,
             stop_m,
             crept_s,
+            searched_s,
+            across_m,
         } = &mut self.entry
         else {
             return;
@@ -1104,15 +1161,35 @@ impl RowGuidance {
         // The search goes on only while no row at all is in view: rows seen
         // but not yet taken for this one (a neighbour's place, a jump) are
         // weighed where the vehicle is, not while it moves along.
-        let nothing_seen = self
-            .seen_s
-            .is_none_or(|s| time_s - s > ENTRY_SEARCH_S);
+        let nothing_seen = self.seen_s.is_none_or(|s| time_s - s > ENTRY_SEARCH_S);
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
         *crept_s = Some(time_s);
+        // First one sweep across at the entry, then on along the row on the
+        // line: searching forward first would carry the vehicle over the
+        // row's first panels off the line when the row is beside the view
+        // rather than ahead of it, and sweeping across while moving on
+        // would take the row out of view as often as into it.
+        let a = self.cfg.entry_search_across_m;
+        let sweep_s = sweep_period_s(a);
         if !acquired && nothing_seen && time_s - since > ENTRY_SEARCH_S {
-            *stop_m += ENTRY_CREEP_M_S * dt.min(time_s - since - ENTRY_SEARCH_S);
+            let step = dt.min(time_s - since - ENTRY_SEARCH_S);
+            let forward = (*searched_s + step - sweep_s).clamp(0.0, step);
+            *stop_m += ENTRY_CREEP_M_S * forward;
+            *searched_s += step;
+            *across_m = if *searched_s < sweep_s {
+                sweep_across(*searched_s, a)
+            } else {
+                0.0
+            };
         }
-        if time_s - acquired_s.unwrap_or(since) >= self.cfg.entry_hold_s {
+        if acquired {
+            // The correction now says where the row is.
+            *across_m = 0.0;
+        }
+        // The hold counts from the row's first sighting; without one, from
+        // the end of the sweep across.
+        let hold_from = acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s);
+        if time_s - hold_from >= self.cfg.entry_hold_s {
             self.entry = Entry::Released { timed_out: true };
         }
     }
@@ -1248,6 +1325,19 @@ mod tests {
         run_in: f64,
         row_start: f64,
     ) -> Trace {
+        fly_seen(cfg, length, bias, run_in, row_start, f64::INFINITY)
+    }
+
+    /// [`fly_case`] with a camera that sees a row only within
+    /// `view_across` metres either side of the vehicle.
+    fn fly_seen(
+        cfg: &GuidanceConfig,
+        length: f64,
+        bias: [f64; 2],
+        run_in: f64,
+        row_start: f64,
+        view_across: f64,
+    ) -> Trace {
         let psi = 30f64.to_radians();
         let (u, r) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
         let exit = [u[0] * length, u[1] * length];
@@ -1269,7 +1359,9 @@ mod tests {
         };
         while t < 200.0 && trace.finished_at.is_none() {
             let truth = [est[0] - bias[0], est[1] - bias[1]];
-            let in_view = truth[0] * u[0] + truth[1] * u[1] + VIEW_AHEAD_M >= row_start;
+            let across = (truth[0] - true_a[0]) * r[0] + (truth[1] - true_a[1]) * r[1];
+            let in_view = truth[0] * u[0] + truth[1] * u[1] + VIEW_AHEAD_M >= row_start
+                && across.abs() <= view_across;
             if t >= next_frame - 1e-9 && in_view {
                 let mut s = sighting(truth, true_a, psi);
                 let n = 0.05 * rng.noise();
@@ -1773,6 +1865,42 @@ mod tests {
     }
 
     #[test]
+    fn the_search_sweeps_across_for_a_row_beside_the_cameras_view() {
+        assert_eq!(sweep_across(0.0, 3.0), 0.0);
+        assert!((sweep_across(1.5, 3.0) - 3.0).abs() < 1e-9);
+        assert!((sweep_across(4.5, 3.0) + 3.0).abs() < 1e-9);
+        assert!(sweep_across(6.0, 3.0).abs() < 1e-9);
+        assert_eq!(sweep_across(5.0, 0.0), 0.0);
+        // The true row 3.9 m right of the vehicle flying the map line, the
+        // camera seeing 3 m either side: out of view at the entry.
+        let bias = [0.0, 1.0];
+        let worst_over_row = |cfg: &GuidanceConfig| {
+            let trace = fly_seen(cfg, 60.0, bias, 2.0, 0.0, 3.0);
+            assert!(trace.finished_at.is_some(), "the row was never finished");
+            (trace.samples.iter())
+                .filter(|s| s.2 >= 0.0)
+                .map(|s| s.1.abs())
+                .fold(0.0f64, f64::max)
+        };
+        let searched = worst_over_row(&GuidanceConfig::default());
+        let along_only = worst_over_row(&GuidanceConfig {
+            entry_search_across_m: 0.0,
+            ..GuidanceConfig::default()
+        });
+        eprintln!(
+            "worst over the row: searching across {searched:.3} m, along only {along_only:.3} m"
+        );
+        assert!(
+            searched < 0.5,
+            "searching across: {searched:.3} m off the row"
+        );
+        assert!(
+            along_only > 3.0,
+            "along only: {along_only:.3} m off the row"
+        );
+    }
+
+    #[test]
     fn the_search_stands_while_a_row_is_in_view_but_not_yet_taken() {
         let cfg = GuidanceConfig::default();
         let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0)
@@ -1795,13 +1923,14 @@ mod tests {
             "crept with a row in view: {}",
             stood.carrot_along_m
         );
-        // Nothing in view since: the search goes on.
-        let on = g.setpoint(5.0, v);
         assert!(
-            on.carrot_along_m > 0.5,
-            "no search without a row: {}",
-            on.carrot_along_m
+            stood.ne[1].abs() < 1e-9,
+            "swept with a row in view: {:?}",
+            stood.ne
         );
+        // Nothing in view since: the search goes on (across first).
+        let on = g.setpoint(5.0, v);
+        assert!(on.ne[1] > 0.5, "no search without a row: {:?}", on.ne);
     }
 
     #[test]
@@ -1817,15 +1946,24 @@ mod tests {
         let at = g.setpoint(1.0, [-0.8, 0.0]);
         assert!(at.waiting_at_entry);
         assert!(at.velocity_ne[0] < 0.5, "slows down to wait at the entry");
-        // Nothing in view: the stop creeps forward along the row.
-        let search = g.setpoint(1.0 + ENTRY_SEARCH_S + 2.0, [0.8, 0.0]);
+        // Nothing in view: first a sweep across at the entry ...
+        let a = cfg.entry_search_across_m;
+        let sweep = sweep_period_s(a);
+        let quarter = g.setpoint(1.0 + ENTRY_SEARCH_S + sweep / 4.0, [-0.5, 0.0]);
+        assert!(quarter.waiting_at_entry);
+        assert!((quarter.ne[1] - a).abs() < 1e-9, "{:?}", quarter.ne);
+        assert!((quarter.carrot_along_m + ENTRY_WAIT_BEFORE_M).abs() < 1e-9);
+        // ... then on along the row, on the line.
+        let t = 1.0 + ENTRY_SEARCH_S + sweep + 2.0;
+        let search = g.setpoint(t, [0.8, 0.0]);
         assert!(search.waiting_at_entry);
+        assert!(search.ne[1].abs() < 1e-9, "{:?}", search.ne);
         assert!(
             (search.carrot_along_m - (2.0 * ENTRY_CREEP_M_S - ENTRY_WAIT_BEFORE_M)).abs() < 1e-9,
             "the search creeps at {ENTRY_CREEP_M_S} m/s: {}",
             search.carrot_along_m
         );
-        let later = g.setpoint(1.0 + cfg.entry_hold_s, [2.0, 0.0]);
+        let later = g.setpoint(1.0 + ENTRY_SEARCH_S + sweep + cfg.entry_hold_s, [2.0, 0.0]);
         assert!(!later.waiting_at_entry);
         assert_eq!(g.entry(), Entry::Released { timed_out: true });
         assert!(
