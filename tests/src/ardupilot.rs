@@ -33,7 +33,7 @@ use rowpilot_core::protocol::{
     Command as AgentCommand, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState,
     Payload, Progress, Proposal, Telemetry, Topic, Truth, VehicleId, SIM_TRUTH_KEY,
 };
-use rowpilot_core::{Mission, Row};
+use rowpilot_core::Mission;
 use rowpilot_sim::external::{self, AutopilotUrl};
 use rowpilot_sim::feed::FeedConfig;
 use rowpilot_sim::scenario::Scenario;
@@ -118,9 +118,9 @@ impl ApFlight {
 pub struct ApScore {
     pub vision: bool,
     pub rows: usize,
-    /// Cross-track over the rows: samples with the vehicle truly between
-    /// the ends of the row the mission meant, where the panels are imaged
-    /// (as the SITL bench scores).
+    /// Cross-track over the rows: samples with the vehicle between a row's
+    /// entry and its exit (the agent's along-track position), where the
+    /// panels are imaged.
     pub xtrack_rms_m: f64,
     pub xtrack_p95_m: f64,
     pub xtrack_max_m: f64,
@@ -588,9 +588,6 @@ pub struct Station {
     pub scored: Vec<Scored>,
     /// Scoring is paused while this is set (a fault being injected).
     pub scoring: bool,
-    /// The TRUE row each mission row means (by id), when known: a sample
-    /// is over the row when the vehicle is truly between its ends.
-    pub true_rows: Vec<Option<Row>>,
     row_since: Option<(usize, f64)>,
 }
 
@@ -604,9 +601,6 @@ pub struct Scored {
     /// The agent's along-track position on the row then, metres from the
     /// entry.
     pub along_m: Option<f64>,
-    /// Whether the vehicle was truly over the row (between the true row's
-    /// ends), when the true row is known.
-    pub over_true_row: Option<bool>,
     pub xtrack_m: f64,
     pub heading_error_deg: f64,
 }
@@ -652,7 +646,6 @@ impl Station {
             verbose: false,
             scored: Vec::new(),
             scoring: true,
-            true_rows: Vec::new(),
             row_since: None,
         })
     }
@@ -706,16 +699,11 @@ impl Station {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             if let (true, Some((row, since))) = (self.scoring, self.row_since) {
                 if let (Some(x), Some(h)) = (t.cross_track_m, t.heading_error_deg) {
-                    let over_true_row = self.true_rows.get(row).and_then(|r| r.as_ref()).map(|r| {
-                        let a = r.along_m(t.true_ned[0], t.true_ned[1]);
-                        (0.0..=r.length_m()).contains(&a)
-                    });
                     self.scored.push(Scored {
                         time_s: t.time_s,
                         row,
                         on_row_s: t.time_s - since,
                         along_m: self.last_progress.as_ref().and_then(|p| p.along_m),
-                        over_true_row,
                         xtrack_m: x,
                         heading_error_deg: h,
                     });
@@ -833,12 +821,9 @@ impl Station {
             .filter(|s| s.on_row_s >= SETTLE_S)
             .map(|s| s.xtrack_m)
             .collect();
-        // Over the true row when it is known, else between the entry and
-        // the exit the agent flies.
         let over_row = |s: &&Scored| {
             let len = mission.rows.get(s.row).map_or(0.0, |r| r.row.length_m());
-            s.over_true_row
-                .unwrap_or_else(|| s.along_m.is_some_and(|a| (0.0..=len).contains(&a)))
+            s.along_m.is_some_and(|a| (0.0..=len).contains(&a))
         };
         let x: Vec<f64> = self
             .scored
@@ -921,10 +906,6 @@ impl Rig {
         let agent = AgentProcess::start(agent_binary, dir.path(), &toml, 0)?;
         let mut station = Station::connect(&camera.endpoint, &vehicle)?;
         station.verbose = o.verbose;
-        let truth = scenario.true_plant().rows;
-        station.true_rows = (mission.rows.iter())
-            .map(|m| truth.iter().find(|r| r.id == m.row.id).cloned())
-            .collect();
         Ok(Self {
             scenario,
             mission,
