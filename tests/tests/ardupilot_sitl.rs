@@ -83,9 +83,9 @@ fn ardupilot_flies_the_true_rows_with_vision_and_beats_the_map_alone() {
         );
         return;
     }
-    // The level measured (docs/perf.md: 0.17-0.46 m over the rows, the
-    // issue's 0.2 m met in few runs, the first row's acquisition is what
-    // spreads it), the ratio and the yaw targets of the issue.
+    // A level with margin for a loaded machine (docs/perf.md: 0.10-0.15 m
+    // over the rows on a quiet machine, 0.17-0.46 m loaded; ardupilot-bench
+    // over drawn maps), the ratio and the yaw targets of the issue.
     assert!(s_on.xtrack_rms_m <= 0.5, "vision on: {s_on:?}");
     let ratio = s_off.xtrack_rms_m / s_on.xtrack_rms_m;
     assert!(

@@ -1,5 +1,5 @@
-//! `sitl-bench` refuses bad flags with the flag named, before it starts
-//! anything.
+//! `sitl-bench` and `ardupilot-bench` refuse bad flags with the flag named,
+//! before they start anything.
 
 use std::process::Command;
 
@@ -81,4 +81,28 @@ fn bad_sweep_flags_are_named_before_anything_flies() {
     let (c, err) = bench(&["--sweep", "1", "--sweep-dir", dir.to_str().unwrap()]);
     assert_eq!(c, 1, "{err}");
     assert!(err.contains("cannot create the sweep directory"), "{err}");
+}
+
+#[test]
+fn ardupilot_bench_names_a_bad_draw_count_before_anything_flies() {
+    for (args, want) in [
+        (
+            &["--draws", "0"][..],
+            "--draws must be between 1 and 200, got 0",
+        ),
+        (
+            &["--draws", "100000"][..],
+            "--draws must be between 1 and 200",
+        ),
+        (&["--draws", "-1"][..], "-1"),
+        (&["--seed", "x"][..], "--seed"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_ardupilot-bench"))
+            .args(args)
+            .output()
+            .expect("ardupilot-bench runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
 }

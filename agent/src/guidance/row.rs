@@ -73,10 +73,11 @@ pub struct GuidanceConfig {
     /// then flown on the correction in force. 0 flies through the entry
     /// without waiting, seconds.
     pub entry_hold_s: f64,
-    /// While no row is in view at the entry, the vehicle searches this far
-    /// either side of the line (and forward along it): the map may be off
-    /// across the row by more than half the camera's footprint. 0: no
-    /// search across, metres.
+    /// While no row is in view at the entry, the vehicle first searches
+    /// this far either side of the line, then forward along it: for a map
+    /// off across the row by more than half the camera's footprint. 0 (the
+    /// default): the search goes along only, metres (docs/guidance.md says
+    /// what each measured).
     pub entry_search_across_m: f64,
 }
 
@@ -108,7 +109,7 @@ impl Default for GuidanceConfig {
             max_sighting_jump_m: 2.5,
             entry_settle_m: 0.3,
             entry_hold_s: 8.0,
-            entry_search_across_m: 3.0,
+            entry_search_across_m: 0.0,
         }
     }
 }
@@ -1882,11 +1883,11 @@ mod tests {
                 .map(|s| s.1.abs())
                 .fold(0.0f64, f64::max)
         };
-        let searched = worst_over_row(&GuidanceConfig::default());
-        let along_only = worst_over_row(&GuidanceConfig {
-            entry_search_across_m: 0.0,
+        let searched = worst_over_row(&GuidanceConfig {
+            entry_search_across_m: 3.0,
             ..GuidanceConfig::default()
         });
+        let along_only = worst_over_row(&GuidanceConfig::default());
         eprintln!(
             "worst over the row: searching across {searched:.3} m, along only {along_only:.3} m"
         );
@@ -1902,7 +1903,10 @@ mod tests {
 
     #[test]
     fn the_search_stands_while_a_row_is_in_view_but_not_yet_taken() {
-        let cfg = GuidanceConfig::default();
+        let cfg = GuidanceConfig {
+            entry_search_across_m: 3.0,
+            ..GuidanceConfig::default()
+        };
         let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0)
             .with_row_pitch(7.5);
         let v = [-0.5, 0.0];
@@ -1935,7 +1939,10 @@ mod tests {
 
     #[test]
     fn the_wait_at_the_entry_ends_without_a_row_in_view() {
-        let cfg = GuidanceConfig::default();
+        let cfg = GuidanceConfig {
+            entry_search_across_m: 3.0,
+            ..GuidanceConfig::default()
+        };
         let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
         let first = g.setpoint(0.0, [-5.0, 0.0]);
         assert!(first.waiting_at_entry && first.carrot_along_m <= 0.0);
