@@ -346,10 +346,9 @@ pub enum Entry {
         stop_m: f64,
         /// When the stop was last moved on (message time).
         crept_s: Option<f64>,
-        /// Seconds searched so far (nothing in view), and where across the
-        /// line that puts the vehicle, metres right of the correction.
+        /// Seconds searched so far (nothing in view): where the search has
+        /// the vehicle follows from it ([`RowGuidance::search_across_m`]).
         searched_s: f64,
-        across_m: f64,
     },
     /// The row is flown; `timed_out` when the wait ran out rather than the
     /// vehicle reached the line.
@@ -907,7 +906,6 @@ impl RowGuidance {
                     stop_m: -ENTRY_WAIT_BEFORE_M,
                     crept_s: None,
                     searched_s: 0.0,
-                    across_m: 0.0,
                 }
             } else {
                 Entry::Released { timed_out: false }
@@ -1077,8 +1075,8 @@ impl RowGuidance {
         self.update_entry(time_s, sv, self.line.right_of(vehicle_ne) - c);
         let (stop_at, search) = match self.entry {
             Entry::Waiting {
-                stop_m, across_m, ..
-            } => (Some(stop_m), across_m),
+                stop_m, searched_s, ..
+            } => (Some(stop_m), self.search_across_m(searched_s)),
             Entry::Released { .. } => (None, 0.0),
         };
         let waiting = stop_at.is_some();
@@ -1132,7 +1130,6 @@ impl RowGuidance {
             stop_m,
             crept_s,
             searched_s,
-            across_m,
         } = &mut self.entry
         else {
             return;
@@ -1170,28 +1167,31 @@ impl RowGuidance {
         // row's first panels off the line when the row is beside the view
         // rather than ahead of it, and sweeping across while moving on
         // would take the row out of view as often as into it.
-        let a = self.cfg.entry_search_across_m;
-        let sweep_s = sweep_period_s(a);
+        let sweep_s = sweep_period_s(self.cfg.entry_search_across_m);
         if !acquired && nothing_seen && time_s - since > ENTRY_SEARCH_S {
             let step = dt.min(time_s - since - ENTRY_SEARCH_S);
             let forward = (*searched_s + step - sweep_s).clamp(0.0, step);
             *stop_m += ENTRY_CREEP_M_S * forward;
             *searched_s += step;
-            *across_m = if *searched_s < sweep_s {
-                sweep_across(*searched_s, a)
-            } else {
-                0.0
-            };
-        }
-        if acquired {
-            // The correction now says where the row is.
-            *across_m = 0.0;
         }
         // The hold counts from the row's first sighting; without one, from
         // the end of the sweep across.
         let hold_from = acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s);
         if time_s - hold_from >= self.cfg.entry_hold_s {
             self.entry = Entry::Released { timed_out: true };
+        }
+    }
+
+    /// Where across the line the entry search puts the vehicle after
+    /// `searched_s` of it, metres right of the correction: during the one
+    /// sweep across, and never once the row is acquired (the correction
+    /// then says where the row is).
+    fn search_across_m(&self, searched_s: f64) -> f64 {
+        let a = self.cfg.entry_search_across_m;
+        if self.offset_filtered.is_some() || searched_s >= sweep_period_s(a) {
+            0.0
+        } else {
+            sweep_across(searched_s, a)
         }
     }
 
@@ -2081,6 +2081,13 @@ mod tests {
                     ..d
                 },
                 "guidance.entry_hold_s",
+            ),
+            (
+                GuidanceConfig {
+                    entry_search_across_m: 1e9,
+                    ..d
+                },
+                "guidance.entry_search_across_m",
             ),
             (
                 GuidanceConfig {
