@@ -28,7 +28,7 @@ use rowpilot_core::protocol::VehicleId;
 
 use crate::autopilot::Autopilot;
 use crate::external::{self, AutopilotUrl};
-use crate::feed::{FeedConfig, FeedReport, SimFeed, DEFAULT_VEHICLE};
+use crate::feed::{FeedConfig, FeedReport, FramePacing, SimFeed, DEFAULT_VEHICLE};
 use crate::mavlink_link::{Endpoint, LinkConfig, MavlinkLink, LOOP_STEP_S};
 use crate::scenario::{CameraFormat, Scenario, ScenarioError};
 use crate::sitl::{Pacer, Sitl};
@@ -108,6 +108,7 @@ fn feed_config(
     connect: &[String],
     camera: bool,
     format: CameraFormat,
+    pacing: FramePacing,
 ) -> FeedConfig {
     let listen = if listen.is_empty() {
         vec![DEFAULT_ZENOH_LISTEN.to_string()]
@@ -123,6 +124,7 @@ fn feed_config(
         },
         camera,
         format,
+        pacing,
     }
 }
 
@@ -139,6 +141,8 @@ impl CameraArgs {
             &self.zenoh_connect,
             true,
             self.camera_format.unwrap_or(scenario.camera.format),
+            // The external SITL runs on its own clock: nothing to hold.
+            FramePacing::Drop,
         )
     }
 }
@@ -219,6 +223,12 @@ pub struct RunArgs {
     /// camera.format, rgb8 unless it says otherwise).
     #[arg(long, value_enum, value_name = "FORMAT", conflicts_with = "no_camera")]
     pub camera_format: Option<CameraFormat>,
+    /// drop: a frame due while the last one renders is dropped, the loop
+    /// keeps its pace (a real camera); lockstep: the loop waits for every
+    /// frame, running slower than --speed when rendering cannot keep up
+    /// (benches that must measure the guidance, not this machine).
+    #[arg(long, value_enum, value_name = "PACING", default_value = "drop", conflicts_with = "no_camera")]
+    pub frame_pacing: FramePacing,
 }
 
 fn parse_speed(s: &str) -> Result<f64, String> {
@@ -279,6 +289,7 @@ impl RunArgs {
             &self.zenoh_connect,
             !self.no_camera,
             self.camera_format.unwrap_or(scenario.camera.format),
+            self.frame_pacing,
         )
     }
 

@@ -18,7 +18,10 @@
 //!   [`FrameMeta`] attachment stamped with the exposure's sim time. No pose
 //!   is attached: the agent must use the autopilot's ATTITUDE, as on a real
 //!   vehicle. When the worker is behind, the frame is dropped and counted,
-//!   never waited for;
+//!   never waited for ([`FramePacing::Drop`], a real camera's behaviour);
+//!   or, in [`FramePacing::Lockstep`], the loop waits until each frame is
+//!   published, so that a bench measures the guidance and not how fast
+//!   this machine renders (PX4's Gazebo lockstep, for the camera);
 //! - the truth ([`crate::truth::Truth`], JSON) goes out at [`TRUTH_RATE_HZ`] of sim time
 //!   from the loop itself: it is a small message on a dropping publisher.
 
@@ -66,6 +69,20 @@ pub enum FeedError {
     Worker(String),
 }
 
+/// Whether the sim loop waits for the camera.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum FramePacing {
+    /// A frame due while the worker is busy is dropped: the loop keeps
+    /// real-time pace, as a real vehicle does with a slow camera.
+    #[default]
+    Drop,
+    /// Every frame due is rendered and published before the loop passes
+    /// its exposure: none is dropped, and the loop runs slower than asked
+    /// when rendering cannot keep up (the real-time factor shows by how
+    /// much).
+    Lockstep,
+}
+
 /// What to publish and where.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeedConfig {
@@ -74,6 +91,7 @@ pub struct FeedConfig {
     /// Render and publish camera frames (off: truth only).
     pub camera: bool,
     pub format: CameraFormat,
+    pub pacing: FramePacing,
 }
 
 /// What the feed did, for the run's report.
@@ -236,6 +254,8 @@ struct CameraFeed {
     epoch_t: f64,
     tx: Option<SyncSender<FrameJob>>,
     worker: Option<JoinHandle<WorkerStats>>,
+    /// In lockstep, the worker's word that a frame is out (its seq).
+    done: Option<Receiver<u64>>,
     due: u64,
     dropped: u64,
 }
@@ -247,6 +267,8 @@ struct Worker {
     seed: u64,
     session: Session,
     key: String,
+    /// Lockstep: where the worker says each frame is out.
+    done: Option<SyncSender<u64>>,
 }
 
 impl Worker {
@@ -290,6 +312,9 @@ impl Worker {
                     stats.first_error.get_or_insert_with(|| e.to_string());
                 }
             }
+            if let Some(done) = &self.done {
+                let _ = done.send(job.seq);
+            }
         }
         stats
     }
@@ -301,13 +326,22 @@ impl CameraFeed {
         session: &Session,
         key: String,
         format: CameraFormat,
+        pacing: FramePacing,
     ) -> Result<Self, FeedError> {
+        let (done_tx, done_rx) = match pacing {
+            FramePacing::Drop => (None, None),
+            FramePacing::Lockstep => {
+                let (tx, rx) = mpsc::sync_channel(QUEUE_DEPTH);
+                (Some(tx), Some(rx))
+            }
+        };
         let worker = Worker {
             renderer: LiveRenderer::new(camera_world(scenario)?, scenario.camera()),
             format,
             seed: scenario.seed,
             session: session.clone(),
             key,
+            done: done_tx,
         };
         let (tx, rx) = mpsc::sync_channel(QUEUE_DEPTH);
         let (ready_tx, ready_rx) = mpsc::sync_channel(1);
@@ -329,6 +363,7 @@ impl CameraFeed {
             epoch_t: 0.0,
             tx: Some(tx),
             worker: Some(handle),
+            done: done_rx,
             due: 0,
             dropped: 0,
         })
@@ -352,6 +387,10 @@ impl CameraFeed {
             };
             self.next_seq += 1;
             self.due += 1;
+            if self.done.is_some() {
+                self.lockstep(job);
+                continue;
+            }
             let sent = self.tx.as_ref().map(|tx| tx.try_send(job));
             match sent {
                 Some(Ok(())) => {}
@@ -361,6 +400,21 @@ impl CameraFeed {
                     self.dropped += 1
                 }
             }
+        }
+    }
+
+    /// Hands `job` to the worker and waits until it is published. A worker
+    /// gone (its error is reported at the end) counts the frame dropped.
+    fn lockstep(&mut self, job: FrameJob) {
+        let seq = job.seq;
+        let sent = self.tx.as_ref().is_some_and(|tx| tx.send(job).is_ok());
+        let out = sent
+            && self
+                .done
+                .as_ref()
+                .is_some_and(|d| d.recv().is_ok_and(|s| s == seq));
+        if !out {
+            self.dropped += 1;
         }
     }
 
@@ -402,6 +456,7 @@ impl SimFeed {
                 &session,
                 config.vehicle.key(Topic::Camera),
                 config.format,
+                config.pacing,
             )?)
         } else {
             None
@@ -424,7 +479,8 @@ impl SimFeed {
     }
 
     /// Called once per loop pass with the Sitl as it is now: publishes the
-    /// truth if due and queues the frames due. Never blocks.
+    /// truth if due and queues the frames due. Never blocks on the network;
+    /// waits for rendering only in [`FramePacing::Lockstep`].
     pub fn observe(&mut self, sitl: &Sitl) {
         self.observe_sample(PoseSample::of(sitl), || sitl.truth());
     }

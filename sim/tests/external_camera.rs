@@ -22,7 +22,7 @@ use rowpilot_bus::{self as bus, BusConfig};
 use rowpilot_core::geodesy::LocalFrame;
 use rowpilot_core::protocol::{FrameMeta, Topic, Truth, VehicleId, SIM_TRUTH_KEY};
 use rowpilot_sim::external::{run_camera, AutopilotUrl};
-use rowpilot_sim::feed::FeedConfig;
+use rowpilot_sim::feed::{FeedConfig, FramePacing};
 use rowpilot_sim::scenario::{CameraFormat, Scenario};
 
 fn free_port() -> u16 {
@@ -71,6 +71,7 @@ fn frames_follow_the_external_autopilots_true_pose_and_clock() {
         bus: BusConfig::peer(&[endpoint.as_str()], &[]),
         camera: true,
         format: CameraFormat::Rgb8,
+        pacing: FramePacing::Drop,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let camera = {

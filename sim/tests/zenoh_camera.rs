@@ -21,7 +21,7 @@ use rowpilot_core::protocol::{FrameMeta, PixelFormat, Topic, VehicleId, SIM_TRUT
 use rowpilot_sim::autopilot::FORCE_MAGIC;
 use rowpilot_sim::camera::{row_truth, Pose};
 use rowpilot_sim::cli::{run_sim_with, RunArgs, RunReport};
-use rowpilot_sim::feed::{camera_world, frame_post, render_frame};
+use rowpilot_sim::feed::{camera_world, frame_post, render_frame, FramePacing};
 use rowpilot_sim::scenario::{CameraFormat, Scenario};
 use rowpilot_sim::truth::Truth;
 
@@ -278,4 +278,43 @@ fn gray8_frames_are_the_luma_on_the_vehicle_s_key() {
         .fold(0.0, f64::max);
     assert!(worst <= 4.0, "gray differs from the luma by {worst}");
     assert!(report.feed.frames_published >= 1);
+}
+
+/// Runs the hover for `sim_s` of sim time at 100x with a 1280x960 camera at
+/// 30 fps (3000 frames a wall second asked of one render worker), paced by
+/// `pacing`.
+fn flood_of_frames(pacing: FramePacing, sim_s: f64) -> RunReport {
+    let mut scenario = hover_scenario(CameraFormat::Rgb8);
+    (scenario.camera.width, scenario.camera.height, scenario.camera.fps) = (1280, 960, 30.0);
+    let dir = tempfile::tempdir().unwrap();
+    let path: PathBuf = dir.path().join("flood.toml");
+    std::fs::write(&path, toml::to_string(&scenario).unwrap()).unwrap();
+    let mut a = RunArgs::new(&path);
+    a.speed = 100.0;
+    a.duration_s = Some(sim_s);
+    a.zenoh_listen = vec![format!("tcp/127.0.0.1:{}", free_port())];
+    a.mavlink_bind = "127.0.0.1:0".parse().unwrap();
+    a.mavlink_remote = "127.0.0.1:9".parse().unwrap();
+    a.no_gcs = true;
+    a.frame_pacing = pacing;
+    run_sim_with(&a, &AtomicBool::new(false), |_, _| {}).unwrap()
+}
+
+#[test]
+fn lockstep_publishes_every_frame_a_dropping_camera_cannot_keep_up_with() {
+    let drop = flood_of_frames(FramePacing::Drop, 2.0).feed;
+    assert!(drop.frames_dropped > 0, "{drop:?}");
+    let lock = flood_of_frames(FramePacing::Lockstep, 2.0);
+    let f = &lock.feed;
+    // Frames 0..=60 are due in [0, 2] s at 30 fps.
+    assert!((60..=61).contains(&f.frames_due), "{f:?}");
+    assert_eq!(f.frames_dropped, 0, "{f:?}");
+    assert_eq!(f.frames_rendered, f.frames_due, "{f:?}");
+    assert_eq!(f.frames_published, f.frames_due, "{f:?}");
+    // The sim waited for them: slower than asked, and it says so.
+    assert!(
+        lock.real_time_factor.is_some_and(|r| r < 100.0),
+        "{:?}",
+        lock.real_time_factor
+    );
 }

@@ -35,7 +35,7 @@ use rowpilot_core::protocol::{
 };
 use rowpilot_core::Mission;
 use rowpilot_sim::external::{self, AutopilotUrl};
-use rowpilot_sim::feed::FeedConfig;
+use rowpilot_sim::feed::{FeedConfig, FramePacing};
 use rowpilot_sim::scenario::Scenario;
 use serde::Serialize;
 
@@ -538,6 +538,7 @@ impl Camera {
             bus: BusConfig::peer(&[endpoint.as_str()], &[]),
             camera: frames,
             format: scenario.camera.format,
+            pacing: FramePacing::Drop,
         };
         let url = AutopilotUrl::UdpIn(format!("127.0.0.1:{mavlink_port}"));
         let stop = Arc::new(AtomicBool::new(false));

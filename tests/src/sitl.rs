@@ -35,6 +35,7 @@ use rowpilot_core::protocol::{
 };
 use rowpilot_core::{EndAction, Mission, MissionRow, Row};
 use rowpilot_sim::cli::{RunArgs, RunReport};
+use rowpilot_sim::feed::FramePacing;
 use rowpilot_sim::scenario::Scenario;
 use serde::Serialize;
 
@@ -61,6 +62,8 @@ pub struct FlightOptions {
     pub verbose: bool,
     /// The agent's guidance (its default when `None`).
     pub guidance: Option<GuidanceConfig>,
+    /// Whether the SITL waits for its camera (`--frame-pacing`).
+    pub pacing: FramePacing,
 }
 
 impl FlightOptions {
@@ -78,6 +81,7 @@ impl FlightOptions {
             rows: None,
             verbose: false,
             guidance: None,
+            pacing: FramePacing::Drop,
         }
     }
 }
@@ -196,16 +200,18 @@ impl Vehicle {
     /// Starts the SITL on `scenario` at `speed`, and an agent with the
     /// default configuration (camera on or off) on its MAVLink port.
     pub fn start(scenario: &Path, speed: f64, vision: bool, id: VehicleId) -> Self {
-        Self::start_with(scenario, speed, vision, id, None)
+        Self::start_with(scenario, speed, vision, id, None, FramePacing::Drop)
     }
 
-    /// As [`Vehicle::start`], the agent flying `guidance` when given.
+    /// As [`Vehicle::start`], the agent flying `guidance` when given, the
+    /// SITL's camera paced by `pacing`.
     pub fn start_with(
         scenario: &Path,
         speed: f64,
         vision: bool,
         id: VehicleId,
         guidance: Option<GuidanceConfig>,
+        pacing: FramePacing,
     ) -> Self {
         let (agent_port, zport) = (free_udp(), free_tcp());
         let endpoint = format!("tcp/127.0.0.1:{zport}");
@@ -224,6 +230,7 @@ impl Vehicle {
             zenoh_connect: vec![],
             no_camera: !vision,
             camera_format: None,
+            frame_pacing: pacing,
         };
         let sim = {
             let stop = stop.clone();
@@ -296,6 +303,7 @@ pub fn fly_traced(o: &FlightOptions) -> anyhow::Result<Flight> {
         o.vision,
         VehicleId::new("bench").unwrap(),
         o.guidance,
+        o.pacing,
     );
     let result = ground_station(o, &vehicle.id, &vehicle.endpoint, mission, &true_rows);
     let report = vehicle.stop_with_report()?;

@@ -40,6 +40,8 @@ pub struct SweepOptions {
     pub verbose: bool,
     /// The agent's guidance (its default when `None`).
     pub guidance: Option<rowpilot_agent::guidance::GuidanceConfig>,
+    /// Whether the SITL waits for its camera.
+    pub pacing: rowpilot_sim::feed::FramePacing,
 }
 
 /// One draw, flown both ways: the JSON line.
@@ -123,6 +125,7 @@ fn flight_options(d: &DrawnFlight, path: &Path, o: &SweepOptions, vision: bool) 
     f.timeout = o.timeout;
     f.verbose = o.verbose;
     f.guidance = o.guidance;
+    f.pacing = o.pacing;
     f.rows = if vision { o.on_rows } else { o.off_rows };
     f
 }

@@ -13,6 +13,7 @@
 use std::sync::Mutex;
 use std::time::Duration;
 
+use rowpilot_sim::feed::FramePacing;
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
 use rowpilot_e2e::sweep::{self, SweepOptions};
 
@@ -86,6 +87,7 @@ fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
         timeout: Duration::from_secs(300),
         verbose: false,
         guidance: None,
+        pacing: FramePacing::Drop,
     };
     let mut lines = Vec::new();
     let s = sweep::run(&o, |line| {

@@ -15,6 +15,7 @@ use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use rowpilot_agent::guidance::{GuidanceConfig, Law};
+use rowpilot_sim::feed::FramePacing;
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
 use rowpilot_e2e::sweep::{self, SweepOptions};
 
@@ -83,6 +84,11 @@ struct Args {
     /// Rows flown on the map alone in a sweep (from the first).
     #[arg(long, default_value_t = 2, requires = "sweep")]
     sweep_off_rows: usize,
+    /// The SITL's camera: drop frames it cannot render in time (a real
+    /// camera), or lockstep (every frame, the sim slower than --speed when
+    /// rendering cannot keep up).
+    #[arg(long, value_enum, default_value = "drop")]
+    frame_pacing: FramePacing,
 }
 
 /// The agent's guidance for `--guidance-law`.
@@ -129,6 +135,7 @@ fn main() -> ExitCode {
     o.verbose = a.verbose;
     o.timeout = Duration::from_secs(a.timeout_s);
     o.guidance = guidance(a.guidance_law);
+    o.pacing = a.frame_pacing;
     match fly(&o) {
         Ok(score) => {
             println!(
@@ -165,6 +172,7 @@ fn run_sweep(a: &Args, n: u32) -> ExitCode {
         timeout: Duration::from_secs(a.timeout_s),
         verbose: a.verbose,
         guidance: guidance(a.guidance_law),
+        pacing: a.frame_pacing,
     };
     match sweep::run(&o, |line| println!("{line}")) {
         Ok(_) => ExitCode::SUCCESS,
