@@ -41,6 +41,7 @@ pub enum EndAction {
 
 /// One row as the mission flies it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct MissionRow {
     /// The row as the map (the plant version the mission was planned on)
     /// has it, in the plant's local NED frame.
@@ -78,6 +79,7 @@ impl MissionRow {
 
 /// A mission over PV rows.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Mission {
     /// Identifier, unique per ground station (the planner's mission id).
     pub id: String,

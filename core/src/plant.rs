@@ -14,6 +14,7 @@ pub enum PlantError {
 
 /// One PV row: a straight band of modules.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Row {
     #[serde(default)]
     pub id: String,

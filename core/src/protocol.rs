@@ -475,6 +475,7 @@ payload!(Command, "command", 1);
 /// move the map by (north, east) and rotate it by `rotation_deg` about the
 /// mission's origin (clockwise seen from above) to lay it on the true rows.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Proposal {
     pub v: u32,
     /// Unique per agent run.

@@ -17,7 +17,9 @@ pub const COOKIE: &str = "rowpilot_session";
 pub const TOKEN_TTL_S: i64 = 7 * 24 * 3600;
 
 /// Roles, in increasing power: each can do what the ones before it can.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     /// Reads plants, missions, vehicles, flights, proposals.

@@ -10,7 +10,7 @@
 //! `Origin`, its `Sec-Fetch-Site` is `cross-site`. Clients that are not
 //! browsers send neither and are let through: they must still carry a
 //! token. JSON bodies must also be sent as `Content-Type:
-//! application/json` (see `api::JsonBody`), which an HTML form cannot do.
+//! application/json` (see `http::JsonBody`), which an HTML form cannot do.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -21,7 +21,7 @@ use axum::http::{HeaderMap, Method, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
-use crate::api::ApiError;
+use crate::http::ApiError;
 
 #[derive(Clone, Debug)]
 pub struct Guard {

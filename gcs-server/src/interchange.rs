@@ -27,7 +27,7 @@ pub const FRAME_MISSION: u8 = 2;
 pub const FRAME_GLOBAL_RELATIVE_ALT: u8 = 3;
 
 /// One MAVLink mission item.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct MissionItem {
     pub command: u16,
     pub frame: u8,
@@ -80,7 +80,7 @@ impl MissionItem {
 
 /// A mission as exchanged: its items and the planned home position
 /// (latitude, longitude, altitude AMSL).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ItemList {
     pub home: [f64; 3],
     pub items: Vec<MissionItem>,

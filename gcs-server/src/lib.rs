@@ -9,10 +9,10 @@
 //! source and its cache, orthophotos), [`bridge`] (the Zenoh session to the
 //! agents) and [`live`] (fan-out to browsers).
 
-pub mod api;
 pub mod auth;
 pub mod bridge;
 pub mod guard;
+pub mod http;
 pub mod imagery;
 pub mod interchange;
 pub mod live;
@@ -101,8 +101,8 @@ pub fn open_store(path: &std::path::Path) -> anyhow::Result<store::Store> {
 /// The whole application: the API, and the web UI: from `--web DIR` when
 /// that exists (so a newer build can be served), else the copy embedded in
 /// a release binary, else none.
-pub fn app(config: &Config, state: api::AppState, imagery: Arc<imagery::Imagery>) -> Router {
-    let api = api::router(state.clone()).merge(imagery::router(state, imagery));
+pub fn app(config: &Config, state: http::AppState, imagery: Arc<imagery::Imagery>) -> Router {
+    let api = http::router(state.clone()).merge(imagery::router(state, imagery));
     match config.web.as_ref().filter(|d| d.is_dir()) {
         Some(dir) => api.fallback_service(
             tower_http::services::ServeDir::new(dir)
@@ -198,7 +198,7 @@ pub async fn start_station(
     };
     let app = app(
         &config,
-        api::AppState {
+        http::AppState {
             store,
             hub,
             bridge,

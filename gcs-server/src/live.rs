@@ -90,7 +90,7 @@ pub enum Sent {
 }
 
 /// Percentiles of one kind of message, milliseconds.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct DelaySummary {
     pub sent: u64,
     pub p50_ms: f64,
@@ -99,7 +99,7 @@ pub struct DelaySummary {
 }
 
 /// What `GET /api/live/stats` answers.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct LiveStats {
     pub clients: usize,
     /// Zenoh arrival to the end of the WebSocket send, per client message.

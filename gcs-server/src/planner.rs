@@ -203,7 +203,7 @@ pub const MAX_ALTITUDE_M: f64 = 120.0;
 /// Row speed when none is given, m/s: what the vision loop follows well.
 pub const DEFAULT_SPEED_M_S: f64 = 3.0;
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 pub struct SortieStats {
     pub rows: usize,
     pub row_ids: Vec<String>,
@@ -213,14 +213,14 @@ pub struct SortieStats {
     pub flight_time_s: f64,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 pub struct Sortie {
     pub mission: Mission,
     pub items: ItemList,
     pub stats: SortieStats,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 pub struct PlanStats {
     /// Flight height above the panels, metres.
     pub height_m: f64,
@@ -239,7 +239,7 @@ pub struct PlanStats {
     pub rows_per_sortie: Vec<usize>,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 pub struct Plan {
     pub stats: PlanStats,
     pub sorties: Vec<Sortie>,

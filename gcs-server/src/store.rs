@@ -16,6 +16,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use rowpilot_core::{GeoPoint, Row};
 use rusqlite::{params, Connection, OptionalExtension, Transaction};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -184,13 +185,13 @@ pub fn now() -> i64 {
 
 /// A plant version's content: the reference point and the rows in the
 /// local NED frame about it (core's model, what missions are planned on).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PlantContent {
     pub origin: GeoPoint,
     pub rows: Vec<Row>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct PlantSummary {
     pub id: i64,
     pub name: String,
@@ -199,7 +200,7 @@ pub struct PlantSummary {
     pub rows: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct PlantVersion {
     /// The version's own id (what missions refer to).
     pub id: i64,
@@ -213,6 +214,7 @@ pub struct PlantVersion {
     pub content: PlantContent,
 }
 
+/// A mission as stored; the API's answer is `http::missions::MissionReply`.
 #[derive(Debug, Clone, Serialize)]
 pub struct StoredMission {
     pub id: i64,
@@ -223,6 +225,31 @@ pub struct StoredMission {
     pub plan: serde_json::Value,
     pub created_by: String,
     pub created_at: i64,
+}
+
+/// A mission in the list, without its plan.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct MissionSummary {
+    pub id: i64,
+    pub name: String,
+    pub source: String,
+    pub plant_version_id: Option<i64>,
+    pub created_by: String,
+    pub created_at: i64,
+}
+
+/// One telemetry sample of a flight's track (1 Hz).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TrackPoint {
+    pub time_s: f64,
+    pub lat_deg: Option<f64>,
+    pub lon_deg: Option<f64>,
+    pub alt_m: Option<f64>,
+    /// North, east, down in the mission's frame, m.
+    pub ned: [f64; 3],
+    pub row_id: Option<String>,
+    pub cross_track_m: Option<f64>,
+    pub line_lost: bool,
 }
 
 /// A plant version with its rows as JSON text.
@@ -286,7 +313,7 @@ impl RawMission {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct VehicleRow {
     pub id: String,
     pub first_seen: i64,
@@ -294,7 +321,7 @@ pub struct VehicleRow {
     pub alive: bool,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct FlightRow {
     pub id: i64,
     pub vehicle_id: String,
@@ -304,20 +331,21 @@ pub struct FlightRow {
     pub state: String,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct ProposalRow {
     pub id: i64,
     pub vehicle_id: String,
     pub proposal_id: String,
     pub mission_id: String,
     pub flight_id: Option<i64>,
+    #[schemars(with = "rowpilot_core::protocol::Proposal")]
     pub proposal: serde_json::Value,
     pub status: String,
     pub received_at: i64,
     pub decision: Option<DecisionRow>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct DecisionRow {
     pub id: i64,
     pub proposal: i64,
@@ -703,20 +731,20 @@ impl Store {
     }
 
     /// Missions, newest first, without their plans.
-    pub fn list_missions(&self) -> Result<Vec<serde_json::Value>> {
+    pub fn list_missions(&self) -> Result<Vec<MissionSummary>> {
         let mut st = self.conn.prepare(
             "SELECT id, name, source, plant_version_id, created_by, created_at
              FROM missions ORDER BY id DESC",
         )?;
         let rows = st.query_map([], |r| {
-            Ok(serde_json::json!({
-                "id": r.get::<_, i64>(0)?,
-                "name": r.get::<_, String>(1)?,
-                "source": r.get::<_, String>(2)?,
-                "plant_version_id": r.get::<_, Option<i64>>(3)?,
-                "created_by": r.get::<_, String>(4)?,
-                "created_at": r.get::<_, i64>(5)?,
-            }))
+            Ok(MissionSummary {
+                id: r.get(0)?,
+                name: r.get(1)?,
+                source: r.get(2)?,
+                plant_version_id: r.get(3)?,
+                created_by: r.get(4)?,
+                created_at: r.get(5)?,
+            })
         })?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
@@ -858,24 +886,24 @@ impl Store {
         }
     }
 
-    /// A flight's track as `[time_s, north, east, down, cross_track_m]`.
-    pub fn track(&self, flight_id: i64) -> Result<Vec<serde_json::Value>> {
+    /// A flight's track, oldest first.
+    pub fn track(&self, flight_id: i64) -> Result<Vec<TrackPoint>> {
         self.flight_exists(flight_id)?;
         let mut st = self.conn.prepare(
             "SELECT time_s, lat, lon, alt, north, east, down, row_id, cross_track_m, line_lost
              FROM telemetry WHERE flight_id = ?1 ORDER BY time_s",
         )?;
         let rows = st.query_map([flight_id], |r| {
-            Ok(serde_json::json!({
-                "time_s": r.get::<_, f64>(0)?,
-                "lat_deg": r.get::<_, Option<f64>>(1)?,
-                "lon_deg": r.get::<_, Option<f64>>(2)?,
-                "alt_m": r.get::<_, Option<f64>>(3)?,
-                "ned": [r.get::<_, f64>(4)?, r.get::<_, f64>(5)?, r.get::<_, f64>(6)?],
-                "row_id": r.get::<_, Option<String>>(7)?,
-                "cross_track_m": r.get::<_, Option<f64>>(8)?,
-                "line_lost": r.get::<_, bool>(9)?,
-            }))
+            Ok(TrackPoint {
+                time_s: r.get(0)?,
+                lat_deg: r.get(1)?,
+                lon_deg: r.get(2)?,
+                alt_m: r.get(3)?,
+                ned: [r.get(4)?, r.get(5)?, r.get(6)?],
+                row_id: r.get(7)?,
+                cross_track_m: r.get(8)?,
+                line_lost: r.get(9)?,
+            })
         })?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }

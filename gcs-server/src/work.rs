@@ -14,7 +14,7 @@ use std::sync::Arc;
 use axum::http::StatusCode;
 use tokio::sync::Semaphore;
 
-use crate::api::ApiError;
+use crate::http::ApiError;
 
 /// A bounded set of blocking jobs.
 #[derive(Clone)]

@@ -352,13 +352,14 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
 
 #[test]
 fn the_flight_report_sums_line_lost_time_and_cross_track_per_row() {
-    let track = vec![
-        json!({"time_s": 0.0, "row_id": "R1", "cross_track_m": 0.3, "line_lost": false}),
-        json!({"time_s": 1.0, "row_id": "R1", "cross_track_m": -0.4, "line_lost": true}),
-        json!({"time_s": 3.0, "row_id": "R1", "cross_track_m": null, "line_lost": true}),
-        json!({"time_s": 4.0, "row_id": "R2", "cross_track_m": 0.1, "line_lost": false}),
-        json!({"time_s": 5.0, "row_id": null, "cross_track_m": null, "line_lost": false}),
-    ];
+    let track: Vec<rowpilot_gcs::store::TrackPoint> = serde_json::from_value(json!([
+        json!({"time_s": 0.0, "row_id": "R1", "cross_track_m": 0.3, "line_lost": false, "ned": [0.0, 0.0, -10.0]}),
+        json!({"time_s": 1.0, "row_id": "R1", "cross_track_m": -0.4, "line_lost": true, "ned": [0.0, 0.0, -10.0]}),
+        json!({"time_s": 3.0, "row_id": "R1", "cross_track_m": null, "line_lost": true, "ned": [0.0, 0.0, -10.0]}),
+        json!({"time_s": 4.0, "row_id": "R2", "cross_track_m": 0.1, "line_lost": false, "ned": [0.0, 0.0, -10.0]}),
+        json!({"time_s": 5.0, "row_id": null, "cross_track_m": null, "line_lost": false, "ned": [0.0, 0.0, -10.0]}),
+    ]))
+    .unwrap();
     let events = vec![
         (
             2.0,
@@ -368,7 +369,11 @@ fn the_flight_report_sums_line_lost_time_and_cross_track_per_row() {
         ),
         (2.5, "row_done".to_string(), "R1".to_string(), None),
     ];
-    let r = rowpilot_gcs::api::flight_report(3, &track, &events);
+    // As the API answers it.
+    let r = serde_json::to_value(rowpilot_gcs::http::flights::flight_report(
+        3, &track, &events,
+    ))
+    .unwrap();
     assert_eq!(r["rows"][0]["row_id"], "R1");
     assert_eq!(r["rows"][0]["line_lost_s"], 3.0); // 1 -> 3 and 3 -> 4
     assert!((r["rows"][0]["cross_track_rms_m"].as_f64().unwrap() - 0.125f64.sqrt()).abs() < 1e-12);

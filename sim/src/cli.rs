@@ -227,7 +227,13 @@ pub struct RunArgs {
     /// keeps its pace (a real camera); lockstep: the loop waits for every
     /// frame, running slower than --speed when rendering cannot keep up
     /// (benches that must measure the guidance, not this machine).
-    #[arg(long, value_enum, value_name = "PACING", default_value = "drop", conflicts_with = "no_camera")]
+    #[arg(
+        long,
+        value_enum,
+        value_name = "PACING",
+        default_value = "drop",
+        conflicts_with = "no_camera"
+    )]
     pub frame_pacing: FramePacing,
 }
 

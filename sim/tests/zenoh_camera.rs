@@ -285,7 +285,11 @@ fn gray8_frames_are_the_luma_on_the_vehicle_s_key() {
 /// `pacing`.
 fn flood_of_frames(pacing: FramePacing, sim_s: f64) -> RunReport {
     let mut scenario = hover_scenario(CameraFormat::Rgb8);
-    (scenario.camera.width, scenario.camera.height, scenario.camera.fps) = (1280, 960, 30.0);
+    (
+        scenario.camera.width,
+        scenario.camera.height,
+        scenario.camera.fps,
+    ) = (1280, 960, 30.0);
     let dir = tempfile::tempdir().unwrap();
     let path: PathBuf = dir.path().join("flood.toml");
     std::fs::write(&path, toml::to_string(&scenario).unwrap()).unwrap();

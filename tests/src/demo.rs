@@ -176,8 +176,14 @@ pub fn seed(store: &mut Store, scenario: &Scenario) -> anyhow::Result<i64> {
         "end_action": "rtl",
     }))
     .context("the demo's plan parameters")?;
-    rowpilot_gcs::api::store_planned_mission(store, &v, &params, "Example rows", "rowpilot-demo")
-        .map_err(|e| anyhow::anyhow!("planning the demo mission: {}", e.error))
+    rowpilot_gcs::http::missions::store_planned_mission(
+        store,
+        &v,
+        &params,
+        "Example rows",
+        "rowpilot-demo",
+    )
+    .map_err(|e| anyhow::anyhow!("planning the demo mission: {}", e.error))
 }
 
 /// Runs the demo until `stop` is set (Ctrl-C in `rowpilot-demo`), or until

@@ -13,9 +13,9 @@
 use std::sync::Mutex;
 use std::time::Duration;
 
-use rowpilot_sim::feed::FramePacing;
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
 use rowpilot_e2e::sweep::{self, SweepOptions};
+use rowpilot_sim::feed::FramePacing;
 
 /// The small sweep's levels, per flight whose camera the SITL fed: the
 /// sweep's (docs/perf.md, 0.29-0.36 m where fed) with margin for three

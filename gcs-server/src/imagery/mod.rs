@@ -32,8 +32,8 @@ use rusqlite::Connection;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-use crate::api::{ApiError, AppState, Caller};
 use crate::auth::Role;
+use crate::http::{ApiError, AppState, Caller};
 
 pub use crate::station::{Home, MapConfig, StationFile};
 pub use tiles::{TileKey, TileSource};
@@ -213,7 +213,7 @@ pub fn router(app: AppState, img: Arc<Imagery>) -> Router {
             get(ortho_tile),
         )
         .route("/api/imagery/orthophotos/{id}", delete(delete_ortho))
-        .layer(DefaultBodyLimit::max(crate::api::BODY_LIMIT))
+        .layer(DefaultBodyLimit::max(crate::http::BODY_LIMIT))
         .layer(axum::middleware::from_fn_with_state(
             guard,
             crate::guard::check,
@@ -353,7 +353,7 @@ struct CacheRequest {
 /// A JSON body, refused unless sent as `application/json` (what an HTML
 /// form cannot send), as the rest of the API does.
 fn json_body(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
-    crate::api::require_json(headers)?;
+    crate::http::require_json(headers)?;
     let b = body.map_err(|r| ApiError::new(r.status(), r.body_text()))?;
     if b.is_empty() {
         return Err(ApiError::bad("request body is empty: expected JSON"));

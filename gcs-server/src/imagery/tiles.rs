@@ -22,7 +22,7 @@ use serde_json::{json, Value};
 use tokio::sync::Semaphore;
 
 use super::Imagery;
-use crate::api::ApiError;
+use crate::http::ApiError;
 
 /// The configured tile source (the station file's `[imagery]` table).
 #[derive(Debug, Clone, Deserialize)]

@@ -15,9 +15,9 @@ use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use rowpilot_agent::guidance::{GuidanceConfig, Law};
-use rowpilot_sim::feed::FramePacing;
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
 use rowpilot_e2e::sweep::{self, SweepOptions};
+use rowpilot_sim::feed::FramePacing;
 
 /// Most flights a sweep may draw (a bound against typos: each takes a
 /// minute or more).
