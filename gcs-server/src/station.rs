@@ -31,7 +31,7 @@ pub struct MapConfig {
     pub home: Option<Home>,
 }
 
-#[derive(Debug, Clone, Copy, serde::Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Home {
     pub lat_deg: f64,

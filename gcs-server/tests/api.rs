@@ -385,6 +385,13 @@ async fn a_planned_mission_exports_and_reimports_as_the_same_waypoints() {
     assert_eq!(plan["sorties"][0]["mission"]["id"], "m1");
     assert!((plan["stats"]["gsd_cm"].as_f64().unwrap() - 0.33).abs() < 1e-9);
     assert_eq!(plan["stats"]["rows"], 4);
+    // The answer assembled around the stored plan's JSON is the typed
+    // reply, and the same as reading the mission back.
+    let typed: rowpilot_gcs::http::missions::MissionReply =
+        serde_json::from_value(m.clone()).expect("POST /api/missions answers a Mission");
+    assert_eq!(typed.name, "morning");
+    let (_, again) = s.get("/api/missions/1", &op).await;
+    assert_eq!(again, m);
 
     let (st, text) = s.call("GET", "/api/missions/1/plan", Some(&op), None).await;
     assert_eq!(st, StatusCode::OK);
@@ -716,6 +723,38 @@ async fn the_openapi_document_lists_every_route_and_each_answers() {
         paths["/api/plants/import"]["post"]["requestBody"]["content"]
             ["application/vnd.google-earth.kml+xml"]
             .is_object()
+    );
+    // Every operation says what it answers: JSON of a schema, a file or
+    // the socket's upgrade; and the answers are the types' own schemas.
+    for (p, ops) in paths {
+        for (m, o) in ops.as_object().unwrap() {
+            let replies = o["responses"].as_object().unwrap();
+            let (code, r) = replies
+                .iter()
+                .find(|(c, _)| *c != "default")
+                .unwrap_or_else(|| panic!("{m} {p}: no success response"));
+            assert!(
+                code == "101" || r["content"].as_object().is_some_and(|c| !c.is_empty()),
+                "{m} {p}: {code} describes no content: {r}"
+            );
+        }
+    }
+    let reply = |p: &str, m: &str, code: &str| {
+        resolve(&paths[p][m]["responses"][code]["content"]["application/json"]["schema"])
+    };
+    let mission = reply("/api/missions/{id}", "get", "200");
+    let plan = resolve(&mission["properties"]["plan"]);
+    let kinds: Vec<&str> = plan["oneOf"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{plan}"))
+        .iter()
+        .map(|k| k["properties"]["kind"]["const"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["planned", "imported"]);
+    assert_eq!(reply("/api/missions", "post", "201"), mission);
+    assert_eq!(
+        reply("/api/imagery/cache", "post", "202")["properties"]["state"]["$ref"],
+        "#/components/schemas/JobState"
     );
     // Every $ref in the document resolves.
     let text = doc.to_string();

@@ -94,74 +94,107 @@ enum Reply {
     Upgrade,
 }
 
-/// One route: the router, its access layer and `/api/openapi.json` are
-/// all built from this list, so the document cannot miss or invent a
-/// route, and an access rule is declared once.
-pub(crate) struct RouteDoc {
+/// What `/api/openapi.json` says of one route.
+pub(crate) struct Operation {
     method: &'static str,
     path: &'static str,
     access: Access,
     summary: &'static str,
-    handler: MethodRouter<AppState>,
     body: Option<Body>,
     reply: Option<Reply>,
+}
+
+/// One route: the router, its access layer and `/api/openapi.json` are
+/// all built from the route tables (this module's resources and the
+/// imagery's, whose handlers have a state `S` of their own), so the
+/// document cannot miss or invent a route, and an access rule is declared
+/// once.
+pub(crate) struct RouteDoc<S = AppState> {
+    op: Operation,
+    handler: MethodRouter<S>,
 }
 
 fn schema_of<T: schemars::JsonSchema>(g: &mut schemars::SchemaGenerator) -> schemars::Schema {
     g.subschema_for::<T>()
 }
 
-impl RouteDoc {
+impl<S: Clone + Send + Sync + 'static> RouteDoc<S> {
     pub(crate) fn new(
         method: &'static str,
         path: &'static str,
         access: Access,
         summary: &'static str,
-        handler: MethodRouter<AppState>,
+        handler: MethodRouter<S>,
     ) -> Self {
         Self {
-            method,
-            path,
-            access,
-            summary,
+            op: Operation {
+                method,
+                path,
+                access,
+                summary,
+                body: None,
+                reply: None,
+            },
             handler,
-            body: None,
-            reply: None,
         }
     }
 
+    /// The route's handler behind its access rule: the caller is
+    /// authenticated and its role checked before any extractor runs.
+    pub(crate) fn guarded(self, app: &AppState) -> (&'static str, MethodRouter<S>) {
+        let handler = match self.op.access {
+            Access::Anyone => self.handler,
+            Access::At(role) => self
+                .handler
+                .route_layer(axum::middleware::from_fn_with_state(
+                    Gate {
+                        state: app.clone(),
+                        role,
+                    },
+                    gate,
+                )),
+        };
+        (self.op.path, handler)
+    }
+
     /// The request body is JSON of `T`.
-    fn json<T: schemars::JsonSchema>(mut self) -> Self {
-        self.body = Some(Body::Json(schema_of::<T>));
+    pub(crate) fn json<T: schemars::JsonSchema>(mut self) -> Self {
+        self.op.body = Some(Body::Json(schema_of::<T>));
         self
     }
 
     /// The request body is a file's text in one of `types`.
-    fn text(mut self, types: &'static [&'static str]) -> Self {
-        self.body = Some(Body::Text(types));
+    pub(crate) fn text(mut self, types: &'static [&'static str]) -> Self {
+        self.op.body = Some(Body::Text(types));
         self
     }
 
     /// Answers 200 with JSON of `T`.
-    fn returns<T: schemars::JsonSchema>(mut self) -> Self {
-        self.reply = Some(Reply::Json(StatusCode::OK, schema_of::<T>));
+    pub(crate) fn returns<T: schemars::JsonSchema>(mut self) -> Self {
+        self.op.reply = Some(Reply::Json(StatusCode::OK, schema_of::<T>));
         self
     }
 
     /// Answers 201 with JSON of `T`.
-    fn creates<T: schemars::JsonSchema>(mut self) -> Self {
-        self.reply = Some(Reply::Json(StatusCode::CREATED, schema_of::<T>));
+    pub(crate) fn creates<T: schemars::JsonSchema>(mut self) -> Self {
+        self.op.reply = Some(Reply::Json(StatusCode::CREATED, schema_of::<T>));
+        self
+    }
+
+    /// Answers 202 with JSON of `T`: work started, not done.
+    pub(crate) fn accepts<T: schemars::JsonSchema>(mut self) -> Self {
+        self.op.reply = Some(Reply::Json(StatusCode::ACCEPTED, schema_of::<T>));
         self
     }
 
     /// Answers with a file in one of `types`.
-    fn file(mut self, types: &'static [&'static str]) -> Self {
-        self.reply = Some(Reply::File(types));
+    pub(crate) fn file(mut self, types: &'static [&'static str]) -> Self {
+        self.op.reply = Some(Reply::File(types));
         self
     }
 
-    fn upgrade(mut self) -> Self {
-        self.reply = Some(Reply::Upgrade);
+    pub(crate) fn upgrade(mut self) -> Self {
+        self.op.reply = Some(Reply::Upgrade);
         self
     }
 }
@@ -212,12 +245,12 @@ fn reply_doc(reply: Option<Reply>, gen: &mut schemars::SchemaGenerator) -> (Stri
 /// access, the error shape, and the request and response bodies' JSON
 /// Schemas (derived from the types the handlers parse into and answer,
 /// doc comments included).
-fn openapi(routes: &[RouteDoc]) -> Value {
+fn openapi<'a>(ops: impl Iterator<Item = &'a Operation>) -> Value {
     let mut gen = schemars::generate::SchemaSettings::draft2020_12()
         .with(|s| s.definitions_path = "/components/schemas".into())
         .into_generator();
     let mut paths = serde_json::Map::new();
-    for r in routes {
+    for r in ops {
         let params: Vec<Value> = r
             .path
             .split('/')
@@ -279,7 +312,12 @@ fn openapi(routes: &[RouteDoc]) -> Value {
 /// The OpenAPI document of the whole API, the imagery routes included:
 /// what `/api/openapi.json` serves and `rowpilot-gcs openapi` prints.
 pub fn openapi_document() -> Value {
-    crate::imagery::extend_openapi(openapi(&routes()))
+    let (api, imagery) = (routes(), crate::imagery::routes());
+    openapi(
+        api.iter()
+            .map(|r| &r.op)
+            .chain(imagery.iter().map(|r| &r.op)),
+    )
 }
 
 async fn no_route() -> ApiError {
@@ -311,8 +349,7 @@ async fn gate(State(g): State<Gate>, req: Request, next: Next) -> Response {
 
 pub fn router(state: AppState) -> Router {
     let guard = state.guard.clone();
-    let routes = routes();
-    let doc = Arc::new(crate::imagery::extend_openapi(openapi(&routes)));
+    let doc = Arc::new(openapi_document());
     let mut router = Router::new().route(
         "/api/openapi.json",
         get(move || {
@@ -320,18 +357,9 @@ pub fn router(state: AppState) -> Router {
             async move { Json((*doc).clone()) }
         }),
     );
-    for r in routes {
-        let handler = match r.access {
-            Access::Anyone => r.handler,
-            Access::At(role) => r.handler.route_layer(axum::middleware::from_fn_with_state(
-                Gate {
-                    state: state.clone(),
-                    role,
-                },
-                gate,
-            )),
-        };
-        router = router.route(r.path, handler);
+    for r in routes() {
+        let (path, handler) = r.guarded(&state);
+        router = router.route(path, handler);
     }
     router
         // Unknown API paths answer JSON even when the web UI is served at

@@ -29,14 +29,15 @@ use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use rowpilot_core::geodesy::LocalFrame;
 use rusqlite::Connection;
-use serde::Deserialize;
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
 
-use crate::auth::Role;
-use crate::http::{ApiError, AppState, Caller};
+use crate::auth::Role::{Operator, Viewer};
+use crate::http::Access::At;
+use crate::http::{ApiError, AppState, Caller, RouteDoc};
 
 pub use crate::station::{Home, MapConfig, StationFile};
-pub use tiles::{TileKey, TileSource};
+pub use ortho::Orthophoto;
+pub use tiles::{CacheJob, TileKey, TileSource};
 
 /// Largest orthophoto upload, bytes: a 4000x4000 px RGB GeoTIFF is 48 MB
 /// uncompressed; mapping flights of a large plant come bigger.
@@ -80,7 +81,7 @@ impl Imagery {
 }
 
 #[derive(Clone)]
-struct ImgState {
+pub(crate) struct ImgState {
     app: AppState,
     img: Arc<Imagery>,
 }
@@ -96,123 +97,80 @@ impl FromRequestParts<ImgState> for Who {
     }
 }
 
-impl Who {
-    fn require(&self, role: Role) -> Result<(), ApiError> {
-        if self.0.role >= role {
-            return Ok(());
-        }
-        Err(ApiError::new(
-            StatusCode::FORBIDDEN,
-            format!(
-                "user {} is {}: this needs the {} role",
-                self.0.user.name,
-                self.0.role.as_str(),
-                role.as_str()
-            ),
-        ))
-    }
-}
-
-/// The routes, with their access and summary, as `/api/openapi.json`
-/// lists them (see [`openapi_paths`]).
-const ROUTES: &[(&str, &str, &str, &str)] = &[
-    (
-        "get",
-        "/api/imagery",
-        "viewer",
-        "the map's imagery: tile source, home view, orthophotos, cache size",
-    ),
-    (
-        "get",
-        "/api/imagery/tiles/{z}/{x}/{y}",
-        "viewer",
-        "a tile of the configured source: from the cache, else fetched and kept (?fallback=blank)",
-    ),
-    (
-        "post",
-        "/api/imagery/cache",
-        "operator",
-        "cache this plant: fetch its area's tiles at the useful zooms (a job)",
-    ),
-    (
-        "get",
-        "/api/imagery/cache/{job}",
-        "viewer",
-        "a cache job's progress",
-    ),
-    (
-        "post",
-        "/api/imagery/orthophotos",
-        "operator",
-        "import a GeoTIFF orthophoto (EPSG:4326 or UTM) as tiles (?name=)",
-    ),
-    (
-        "get",
-        "/api/imagery/orthophotos/{id}/tiles/{z}/{x}/{y}",
-        "viewer",
-        "a tile of an orthophoto (?fallback=blank)",
-    ),
-    (
-        "delete",
-        "/api/imagery/orthophotos/{id}",
-        "operator",
-        "delete an orthophoto and its tiles",
-    ),
-];
-
-/// This module's routes for the OpenAPI document.
-pub fn openapi_paths() -> Vec<(String, String, Value)> {
-    ROUTES
-        .iter()
-        .map(|(method, path, role, summary)| {
-            let params: Vec<Value> = path
-                .split('/')
-                .filter_map(|c| c.strip_prefix('{')?.strip_suffix('}'))
-                .map(|n| json!({"name": n, "in": "path", "required": true, "schema": {"type": "string"}}))
-                .collect();
-            (
-                method.to_string(),
-                path.to_string(),
-                json!({
-                    "summary": summary,
-                    "parameters": params,
-                    "x-role": role,
-                    "responses": {
-                        "200": {"description": "success (201 when something is created, 202 for a job)"},
-                        "default": {"description": "error", "content": {"application/json": {
-                            "schema": {"$ref": "#/components/schemas/Error"}}}},
-                    },
-                }),
-            )
-        })
-        .collect()
-}
-
-/// Adds this module's routes to the API's OpenAPI document.
-pub fn extend_openapi(mut doc: Value) -> Value {
-    for (method, path, op) in openapi_paths() {
-        doc["paths"][path][method] = op;
-    }
-    doc
+/// The imagery's routes, with their access and what they answer.
+pub(crate) fn routes() -> Vec<RouteDoc<ImgState>> {
+    const TILE: &[&str] = &["image/png", "image/jpeg", "image/webp"];
+    vec![
+        RouteDoc::new(
+            "get",
+            "/api/imagery",
+            At(Viewer),
+            "the map's imagery: tile source, home view, orthophotos, cache size",
+            get(summary),
+        )
+        .returns::<ImagerySummary>(),
+        RouteDoc::new(
+            "get",
+            "/api/imagery/tiles/{z}/{x}/{y}",
+            At(Viewer),
+            "a tile of the configured source: from the cache, else fetched and kept (?fallback=blank)",
+            get(source_tile),
+        )
+        .file(TILE),
+        RouteDoc::new(
+            "post",
+            "/api/imagery/cache",
+            At(Operator),
+            "cache this plant: fetch its area's tiles at the useful zooms (a job)",
+            post(start_cache),
+        )
+        .json::<CacheRequest>()
+        .accepts::<CacheJob>(),
+        RouteDoc::new(
+            "get",
+            "/api/imagery/cache/{job}",
+            At(Viewer),
+            "a cache job's progress",
+            get(cache_job),
+        )
+        .returns::<CacheJob>(),
+        RouteDoc::new(
+            "post",
+            "/api/imagery/orthophotos",
+            At(Operator),
+            "import a GeoTIFF orthophoto (EPSG:4326 or UTM) as tiles (?name=)",
+            post(import_ortho).layer(DefaultBodyLimit::max(ORTHO_BODY_LIMIT)),
+        )
+        .text(&["image/tiff"])
+        .creates::<Orthophoto>(),
+        RouteDoc::new(
+            "get",
+            "/api/imagery/orthophotos/{id}/tiles/{z}/{x}/{y}",
+            At(Viewer),
+            "a tile of an orthophoto (?fallback=blank)",
+            get(ortho_tile),
+        )
+        .file(&["image/png"]),
+        RouteDoc::new(
+            "delete",
+            "/api/imagery/orthophotos/{id}",
+            At(Operator),
+            "delete an orthophoto and its tiles",
+            delete(delete_ortho),
+        )
+        .returns::<Deleted>(),
+    ]
 }
 
 /// The imagery routes, guarded like the rest of the API.
 pub fn router(app: AppState, img: Arc<Imagery>) -> Router {
     let guard = app.guard.clone();
-    Router::new()
-        .route("/api/imagery", get(summary))
-        .route("/api/imagery/tiles/{z}/{x}/{y}", get(source_tile))
-        .route("/api/imagery/cache", post(start_cache))
-        .route("/api/imagery/cache/{job}", get(cache_job))
-        .route(
-            "/api/imagery/orthophotos",
-            post(import_ortho).layer(DefaultBodyLimit::max(ORTHO_BODY_LIMIT)),
-        )
-        .route(
-            "/api/imagery/orthophotos/{id}/tiles/{z}/{x}/{y}",
-            get(ortho_tile),
-        )
-        .route("/api/imagery/orthophotos/{id}", delete(delete_ortho))
+    let mut router = Router::new();
+    for r in routes() {
+        let (path, handler) = r.guarded(&app);
+        router = router.route(path, handler);
+    }
+    router
         .layer(DefaultBodyLimit::max(crate::http::BODY_LIMIT))
         .layer(axum::middleware::from_fn_with_state(
             guard,
@@ -221,14 +179,40 @@ pub fn router(app: AppState, img: Arc<Imagery>) -> Router {
         .with_state(ImgState { app, img })
 }
 
-async fn summary(_: Who, State(s): State<ImgState>) -> Result<Json<Value>, ApiError> {
-    let source = s.img.upstream.as_ref().map(|u| {
-        json!({
-            "tiles": "/api/imagery/tiles/{z}/{x}/{y}",
-            "attribution": u.source.attribution,
-            "min_zoom": u.source.min_zoom,
-            "max_zoom": u.source.max_zoom,
-        })
+/// The configured tile source, as the map uses it.
+#[derive(Serialize, schemars::JsonSchema)]
+pub struct SourceInfo {
+    /// The tiles' URL template (through this server).
+    pub tiles: String,
+    pub attribution: String,
+    pub min_zoom: u8,
+    pub max_zoom: u8,
+}
+
+/// What the map shows under the rows.
+#[derive(Serialize, schemars::JsonSchema)]
+pub struct ImagerySummary {
+    /// `None` when the station file configures no tile source.
+    pub source: Option<SourceInfo>,
+    /// The map's home view from the station file.
+    pub home: Option<Home>,
+    pub orthophotos: Vec<Orthophoto>,
+    /// Tiles of the source in the cache.
+    pub cached_tiles: i64,
+}
+
+/// An orthophoto deleted.
+#[derive(Serialize, schemars::JsonSchema)]
+pub struct Deleted {
+    pub deleted: i64,
+}
+
+async fn summary(State(s): State<ImgState>) -> Result<Json<ImagerySummary>, ApiError> {
+    let source = s.img.upstream.as_ref().map(|u| SourceInfo {
+        tiles: "/api/imagery/tiles/{z}/{x}/{y}".into(),
+        attribution: u.source.attribution.clone(),
+        min_zoom: u.source.min_zoom,
+        max_zoom: u.source.max_zoom,
     });
     let db = s.img.db();
     let orthos = ortho::list(&db).map_err(ApiError::internal)?;
@@ -236,12 +220,12 @@ async fn summary(_: Who, State(s): State<ImgState>) -> Result<Json<Value>, ApiEr
         Some(u) => tiles::count(&db, &u.key).map_err(ApiError::internal)?,
         None => 0,
     };
-    Ok(Json(json!({
-        "source": source,
-        "home": s.img.home,
-        "orthophotos": orthos,
-        "cached_tiles": cached,
-    })))
+    Ok(Json(ImagerySummary {
+        source,
+        home: s.img.home,
+        orthophotos: orthos,
+        cached_tiles: cached,
+    }))
 }
 
 #[derive(Deserialize)]
@@ -316,7 +300,6 @@ fn missing(q: &TileQuery, e: ApiError) -> Response {
 }
 
 async fn source_tile(
-    _: Who,
     State(s): State<ImgState>,
     Path((z, x, y)): Path<(String, String, String)>,
     Query(q): Query<TileQuery>,
@@ -340,7 +323,7 @@ async fn source_tile(
     }
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct CacheRequest {
     plant_id: i64,
@@ -362,12 +345,10 @@ fn json_body(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result
 }
 
 async fn start_cache(
-    c: Who,
     State(s): State<ImgState>,
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
-    c.require(Role::Operator)?;
+) -> Result<(StatusCode, Json<CacheJob>), ApiError> {
     let b = json_body(&headers, body)?;
     let r: CacheRequest = serde_json::from_slice(&b).map_err(|e| {
         ApiError::new(
@@ -424,10 +405,9 @@ async fn start_cache(
 }
 
 async fn cache_job(
-    _: Who,
     State(s): State<ImgState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<CacheJob>, ApiError> {
     let id: u64 = id
         .parse()
         .map_err(|_| ApiError::bad(format!("job {id:?} is not a job id")).field("job"))?;
@@ -449,8 +429,7 @@ async fn import_ortho(
     Query(q): Query<OrthoQuery>,
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
-    c.require(Role::Operator)?;
+) -> Result<(StatusCode, Json<Orthophoto>), ApiError> {
     let ct = headers
         .get(CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
@@ -515,7 +494,6 @@ async fn import_ortho(
 }
 
 async fn ortho_tile(
-    _: Who,
     State(s): State<ImgState>,
     Path((id, z, x, y)): Path<(String, String, String, String)>,
     Query(q): Query<TileQuery>,
@@ -548,11 +526,9 @@ async fn ortho_tile(
 }
 
 async fn delete_ortho(
-    c: Who,
     State(s): State<ImgState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
-    c.require(Role::Operator)?;
+) -> Result<Json<Deleted>, ApiError> {
     let id: i64 = id
         .parse()
         .map_err(|_| ApiError::bad(format!("{id:?} is not an orthophoto id")).field("id"))?;
@@ -563,5 +539,5 @@ async fn delete_ortho(
             format!("orthophoto {id} not found"),
         ));
     }
-    Ok(Json(json!({"deleted": id})))
+    Ok(Json(Deleted { deleted: id }))
 }

@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 
 use rusqlite::{params, Connection};
-use serde_json::{json, Value};
+
 use thiserror::Error;
 use tiff::decoder::{Decoder, DecodingResult};
 use tiff::tags::Tag;
@@ -618,22 +618,66 @@ pub fn source_key(id: i64) -> String {
     format!("ortho:{id}")
 }
 
-fn meta(id: i64, name: &str, crs: &str, w: i64, h: i64, b: [f64; 4], zooms: (i64, i64)) -> Value {
-    json!({
-        "id": id,
-        "name": name,
-        "crs": crs,
-        "width_px": w,
-        "height_px": h,
-        "bounds": {"west": b[0], "south": b[1], "east": b[2], "north": b[3]},
-        "min_zoom": zooms.0,
-        "max_zoom": zooms.1,
-        "tiles": format!("/api/imagery/orthophotos/{id}/tiles/{{z}}/{{x}}/{{y}}"),
-    })
+/// An orthophoto as the API lists it.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct Orthophoto {
+    pub id: i64,
+    pub name: String,
+    /// The GeoTIFF's CRS, `EPSG:<code>`.
+    pub crs: String,
+    pub width_px: i64,
+    pub height_px: i64,
+    /// WGS84 degrees.
+    pub bounds: Bounds,
+    pub min_zoom: i64,
+    pub max_zoom: i64,
+    /// Its tiles' URL template.
+    pub tiles: String,
+}
+
+/// A WGS84 box, degrees.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct Bounds {
+    pub west: f64,
+    pub south: f64,
+    pub east: f64,
+    pub north: f64,
+}
+
+fn meta(
+    id: i64,
+    name: &str,
+    crs: &str,
+    w: i64,
+    h: i64,
+    b: [f64; 4],
+    zooms: (i64, i64),
+) -> Orthophoto {
+    Orthophoto {
+        id,
+        name: name.to_string(),
+        crs: crs.to_string(),
+        width_px: w,
+        height_px: h,
+        bounds: Bounds {
+            west: b[0],
+            south: b[1],
+            east: b[2],
+            north: b[3],
+        },
+        min_zoom: zooms.0,
+        max_zoom: zooms.1,
+        tiles: format!("/api/imagery/orthophotos/{id}/tiles/{{z}}/{{x}}/{{y}}"),
+    }
 }
 
 /// Stores a rendered orthophoto and its tiles in one transaction.
-pub fn store(db: &mut Connection, name: &str, who: &str, r: &Rendered) -> rusqlite::Result<Value> {
+pub fn store(
+    db: &mut Connection,
+    name: &str,
+    who: &str,
+    r: &Rendered,
+) -> rusqlite::Result<Orthophoto> {
     let crs = format!("EPSG:{}", r.crs.epsg());
     let tx = db.transaction()?;
     tx.execute(
@@ -681,7 +725,7 @@ pub fn store(db: &mut Connection, name: &str, who: &str, r: &Rendered) -> rusqli
 }
 
 /// The orthophotos, newest first.
-pub fn list(db: &Connection) -> rusqlite::Result<Vec<Value>> {
+pub fn list(db: &Connection) -> rusqlite::Result<Vec<Orthophoto>> {
     let mut st = db.prepare(
         "SELECT id, name, crs, width_px, height_px, west, south, east, north, min_zoom, max_zoom
          FROM orthophotos ORDER BY id DESC",

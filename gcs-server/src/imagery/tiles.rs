@@ -17,8 +17,8 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use rusqlite::{params, Connection, OptionalExtension};
-use serde::Deserialize;
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
+
 use tokio::sync::Semaphore;
 
 use super::Imagery;
@@ -566,31 +566,67 @@ pub(crate) struct JobHandle {
     progress: Arc<Progress>,
 }
 
+/// Where a cache job is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JobState {
+    Running,
+    /// Every tile is in the cache.
+    Done,
+    /// No tile could be fetched.
+    Failed,
+    /// Some tiles could not be fetched (`last_error` says why).
+    Partial,
+}
+
+/// A cache job's progress, as `/api/imagery/cache/{job}` answers it.
+#[derive(Debug, Clone, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct CacheJob {
+    pub id: u64,
+    pub plant_id: i64,
+    pub state: JobState,
+    pub min_zoom: u8,
+    pub max_zoom: u8,
+    /// Tiles to have.
+    pub total: usize,
+    /// Tiles dealt with so far: fetched, already cached or failed.
+    pub done: usize,
+    pub fetched: usize,
+    pub already_cached: usize,
+    pub failed: usize,
+    pub last_error: Option<String>,
+    pub started_at: i64,
+}
+
 impl JobHandle {
-    pub fn progress(&self) -> Value {
+    pub fn progress(&self) -> CacheJob {
         let p = &self.progress;
         let finished = p.finished.load(Ordering::Acquire);
         let failed = p.failed.load(Ordering::Acquire);
         let state = match (finished, failed) {
-            (false, _) => "running",
-            (true, 0) => "done",
-            (true, f) if f == self.total => "failed",
-            (true, _) => "partial",
+            (false, _) => JobState::Running,
+            (true, 0) => JobState::Done,
+            (true, f) if f == self.total => JobState::Failed,
+            (true, _) => JobState::Partial,
         };
-        json!({
-            "id": self.id,
-            "plant_id": self.plant_id,
-            "state": state,
-            "min_zoom": self.min_zoom,
-            "max_zoom": self.max_zoom,
-            "total": self.total,
-            "done": p.done.load(Ordering::Acquire),
-            "fetched": p.fetched.load(Ordering::Acquire),
-            "already_cached": p.already.load(Ordering::Acquire),
-            "failed": failed,
-            "last_error": *p.last_error.lock().unwrap_or_else(|e| e.into_inner()),
-            "started_at": self.started_at,
-        })
+        CacheJob {
+            id: self.id,
+            plant_id: self.plant_id,
+            state,
+            min_zoom: self.min_zoom,
+            max_zoom: self.max_zoom,
+            total: self.total,
+            done: p.done.load(Ordering::Acquire),
+            fetched: p.fetched.load(Ordering::Acquire),
+            already_cached: p.already.load(Ordering::Acquire),
+            failed,
+            last_error: p
+                .last_error
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .clone(),
+            started_at: self.started_at,
+        }
     }
 }
 
@@ -600,7 +636,7 @@ pub(crate) fn start_job(
     up: Upstream,
     plant_id: i64,
     plan: JobPlan,
-) -> Result<Value, ApiError> {
+) -> Result<CacheJob, ApiError> {
     let progress = Arc::new(Progress::default());
     let mut jobs = img.jobs.lock().unwrap_or_else(|p| p.into_inner());
     let running = jobs
