@@ -64,6 +64,9 @@ enum Cmd {
         #[command(subcommand)]
         cmd: UserCmd,
     },
+    /// Print the API's OpenAPI document (what /api/openapi.json serves),
+    /// from which the web UI's types are generated.
+    Openapi,
 }
 
 #[derive(Subcommand)]
@@ -88,6 +91,11 @@ enum UserCmd {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::Openapi => {
+            let doc = rowpilot_gcs::http::openapi_document();
+            println!("{}", serde_json::to_string_pretty(&doc)?);
+            Ok(())
+        }
         Cmd::Serve {
             db,
             listen,

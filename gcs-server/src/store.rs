@@ -227,6 +227,16 @@ pub struct StoredMission {
     pub created_at: i64,
 }
 
+/// Where a proposal stands, as the `status` column holds it.
+#[derive(JsonSchema)]
+#[serde(rename_all = "snake_case")]
+#[allow(dead_code)] // a schema: the column is read as text
+enum ProposalStatus {
+    Pending,
+    Approved,
+    Rejected,
+}
+
 /// A mission in the list, without its plan.
 #[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct MissionSummary {
@@ -340,6 +350,7 @@ pub struct ProposalRow {
     pub flight_id: Option<i64>,
     #[schemars(with = "rowpilot_core::protocol::Proposal")]
     pub proposal: serde_json::Value,
+    #[schemars(with = "ProposalStatus")]
     pub status: String,
     pub received_at: i64,
     pub decision: Option<DecisionRow>,

@@ -64,9 +64,7 @@ pub struct RowReport {
 #[derive(Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ReportEvent {
     pub time_s: f64,
-    /// Absent in the corrections (all are `correction_applied`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kind: Option<String>,
+    pub kind: String,
     pub message: String,
     /// The proposal or command it refers to.
     pub ref_id: Option<String>,
@@ -126,9 +124,9 @@ pub fn flight_report(id: i64, track: &[TrackPoint], events: &[EventRow]) -> Flig
         r.cross_track_rms_m = (n > 0)
             .then(|| (r.cross_track.iter().map(|p| p[1] * p[1]).sum::<f64>() / n as f64).sqrt());
     }
-    let event = |e: &EventRow, kind: bool| ReportEvent {
+    let event = |e: &EventRow| ReportEvent {
         time_s: e.0,
-        kind: kind.then(|| e.1.clone()),
+        kind: e.1.clone(),
         message: e.2.clone(),
         ref_id: e.3.clone(),
     };
@@ -139,8 +137,8 @@ pub fn flight_report(id: i64, track: &[TrackPoint], events: &[EventRow]) -> Flig
         corrections: events
             .iter()
             .filter(|e| e.1 == "correction_applied")
-            .map(|e| event(e, false))
+            .map(event)
             .collect(),
-        events: events.iter().map(|e| event(e, true)).collect(),
+        events: events.iter().map(event).collect(),
     }
 }

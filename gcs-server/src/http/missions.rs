@@ -95,7 +95,7 @@ pub enum StoredPlan<P = Plan> {
 /// A stored mission as the API answers it: the store's row with its plan
 /// and parameters read.
 #[derive(Serialize, Deserialize, schemars::JsonSchema)]
-#[schemars(rename = "Mission")]
+#[schemars(rename = "StoredMission")]
 pub struct MissionReply {
     pub id: i64,
     pub name: String,

@@ -245,10 +245,16 @@ fn reply_doc(reply: Option<Reply>, gen: &mut schemars::SchemaGenerator) -> (Stri
 /// access, the error shape, and the request and response bodies' JSON
 /// Schemas (derived from the types the handlers parse into and answer,
 /// doc comments included).
+///
+/// Requests are described as the server reads them (a field with a
+/// default may be left out) and answers as it writes them (every field is
+/// there): a type whose two descriptions differ appears twice, its request
+/// form named `<Name>Input`.
 fn openapi<'a>(ops: impl Iterator<Item = &'a Operation>) -> Value {
-    let mut gen = schemars::generate::SchemaSettings::draft2020_12()
-        .with(|s| s.definitions_path = "/components/schemas".into())
-        .into_generator();
+    let settings = schemars::generate::SchemaSettings::draft2020_12()
+        .with(|s| s.definitions_path = "/components/schemas".into());
+    let mut reads = settings.clone().for_deserialize().into_generator();
+    let mut writes = settings.for_serialize().into_generator();
     let mut paths = serde_json::Map::new();
     for r in ops {
         let params: Vec<Value> = r
@@ -257,7 +263,7 @@ fn openapi<'a>(ops: impl Iterator<Item = &'a Operation>) -> Value {
             .filter_map(|c| c.strip_prefix('{')?.strip_suffix('}'))
             .map(|n| json!({"name": n, "in": "path", "required": true, "schema": {"type": "string"}}))
             .collect();
-        let (status, reply) = reply_doc(r.reply, &mut gen);
+        let (status, reply) = reply_doc(r.reply, &mut writes);
         let mut op = json!({
             "summary": r.summary,
             "parameters": params,
@@ -270,7 +276,7 @@ fn openapi<'a>(ops: impl Iterator<Item = &'a Operation>) -> Value {
         match r.body {
             Some(Body::Json(schema)) => {
                 op["requestBody"] = json!({"required": true, "content": {
-                    "application/json": {"schema": schema(&mut gen)}}});
+                    "application/json": {"schema": schema(&mut reads)}}});
             }
             Some(Body::Text(types)) => {
                 let content: serde_json::Map<String, Value> = types
@@ -288,7 +294,32 @@ fn openapi<'a>(ops: impl Iterator<Item = &'a Operation>) -> Value {
         let entry = paths.entry(r.path.to_string()).or_insert_with(|| json!({}));
         entry[r.method] = op;
     }
-    let mut schemas = gen.take_definitions(true);
+    let mut schemas = writes.take_definitions(true);
+    let mut read_defs = reads.take_definitions(true);
+    // The request forms that differ from the answers' are renamed, and the
+    // request side's references with them.
+    let renamed: Vec<String> = read_defs
+        .iter()
+        .filter(|(name, schema)| schemas.get(*name).is_some_and(|w| w != *schema))
+        .map(|(name, _)| name.clone())
+        .collect();
+    let rename = |v: &mut Value| rename_refs(v, &renamed);
+    for (name, mut schema) in std::mem::take(&mut read_defs) {
+        rename(&mut schema);
+        let name = if renamed.contains(&name) {
+            format!("{name}Input")
+        } else {
+            name
+        };
+        schemas.insert(name, schema);
+    }
+    for op in paths.values_mut().filter_map(Value::as_object_mut) {
+        for o in op.values_mut() {
+            if let Some(b) = o.get_mut("requestBody") {
+                rename(b);
+            }
+        }
+    }
     schemas.insert(
         "Error".into(),
         json!({"type": "object", "required": ["error"], "properties": {
@@ -307,6 +338,24 @@ fn openapi<'a>(ops: impl Iterator<Item = &'a Operation>) -> Value {
         },
         "security": [{"cookie": []}, {"bearer": []}],
     })
+}
+
+/// Points every `$ref` to one of `names` in `v` at its `<Name>Input`.
+fn rename_refs(v: &mut Value, names: &[String]) {
+    match v {
+        Value::Object(m) => {
+            if let Some(Value::String(r)) = m.get_mut("$ref") {
+                if let Some(n) = r.strip_prefix("#/components/schemas/") {
+                    if names.iter().any(|x| x == n) {
+                        *r = format!("{r}Input");
+                    }
+                }
+            }
+            m.values_mut().for_each(|x| rename_refs(x, names));
+        }
+        Value::Array(a) => a.iter_mut().for_each(|x| rename_refs(x, names)),
+        _ => {}
+    }
 }
 
 /// The OpenAPI document of the whole API, the imagery routes included:
