@@ -1,7 +1,7 @@
 //! RowPilot onboard agent: it flies PV rows on vision-corrected set-points.
 //!
 //! [`vision`] is the row detector; [`guidance`] the maths from the detected
-//! line to the corrected set-point (seed, chapter 3); [`link`] the MAVLink
+//! line to the corrected set-point (thesis, chapter 3); [`link`] the MAVLink
 //! link to PX4 or ArduPilot; [`source`] the camera sources; [`runner`] the
 //! mission state machine; [`run`] wires them with the Zenoh bus into the
 //! running agent, publishing through [`outbox`] so that the ground link

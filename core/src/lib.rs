@@ -7,9 +7,12 @@
 //! station can all depend on it without pulling in each other. The WGS84 <->
 //! local NED conversion about the plant's reference point is [`geodesy`].
 //! The PV-row mission is [`mission`]; every Zenoh key and payload is
-//! [`protocol`].
+//! [`protocol`]; the plant-level map correction is [`correction`]; how
+//! angles wrap is [`angle`].
 
+pub mod angle;
 pub mod camera;
+pub mod correction;
 pub mod geodesy;
 pub mod midline;
 pub mod mission;
@@ -17,8 +20,9 @@ pub mod plant;
 pub mod protocol;
 
 pub use camera::{CameraConfig, CameraError, CameraModel, Distortion};
+pub use correction::MapCorrection;
 pub use geodesy::{GeoPoint, GeodesyError, LocalFrame};
 pub use midline::MidLine;
-pub use mission::{EndAction, Mission, MissionError, MissionRow};
+pub use mission::{EndAction, Mission, MissionError, MissionRef, MissionRow};
 pub use plant::{Plant, PlantError, Row};
 pub use protocol::{Topic, VehicleId};

@@ -124,6 +124,58 @@ pub struct Mission {
 /// nearest few of each row, and a mission message stays small.
 pub const MAX_OTHER_ROWS: usize = 1024;
 
+/// Which stored mission, and which of its sorties, a [`Mission`] is: the
+/// ground station's mission id and the 1-based sortie, written in
+/// [`Mission::id`] as `m<mission>` for a mission of one sortie and
+/// `m<mission>-s<sortie>` otherwise. The vehicle reports it back in its
+/// progress and proposals; this is the one place it is written and read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MissionRef {
+    pub mission: i64,
+    /// `None` for a mission of one sortie.
+    pub sortie: Option<u32>,
+}
+
+impl MissionRef {
+    /// The `k`-th (0-based) of `n` sorties of stored mission `mission`.
+    pub fn sortie_of(mission: i64, k: usize, n: usize) -> Self {
+        Self {
+            mission,
+            sortie: (n > 1).then(|| u32::try_from(k + 1).unwrap_or(u32::MAX)),
+        }
+    }
+}
+
+impl std::fmt::Display for MissionRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.sortie {
+            None => write!(f, "m{}", self.mission),
+            Some(k) => write!(f, "m{}-s{k}", self.mission),
+        }
+    }
+}
+
+impl std::str::FromStr for MissionRef {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("mission id {s:?} is not m<id> or m<id>-s<sortie>");
+        let rest = s.strip_prefix('m').ok_or_else(bad)?;
+        let (mission, sortie) = match rest.split_once("-s") {
+            Some((m, k)) => (m, Some(k.parse::<u32>().map_err(|_| bad())?)),
+            None => (rest, None),
+        };
+        let digits = |t: &str| !t.is_empty() && t.bytes().all(|b| b.is_ascii_digit());
+        if !digits(mission) || sortie == Some(0) {
+            return Err(bad());
+        }
+        Ok(Self {
+            mission: mission.parse().map_err(|_| bad())?,
+            sortie,
+        })
+    }
+}
+
 impl Mission {
     /// Check every field; the first fault is named.
     pub fn validate(&self) -> Result<(), MissionError> {
@@ -261,5 +313,45 @@ mod tests {
         v.as_object_mut().unwrap().remove("other_rows");
         let back: Mission = serde_json::from_value(v).unwrap();
         assert!(back.other_rows.is_empty());
+    }
+
+    #[test]
+    fn mission_refs_read_what_they_write_and_refuse_the_rest() {
+        for (text, r) in [
+            (
+                "m12",
+                MissionRef {
+                    mission: 12,
+                    sortie: None,
+                },
+            ),
+            (
+                "m3-s2",
+                MissionRef {
+                    mission: 3,
+                    sortie: Some(2),
+                },
+            ),
+        ] {
+            assert_eq!(text.parse::<MissionRef>(), Ok(r));
+            assert_eq!(r.to_string(), text);
+        }
+        assert_eq!(MissionRef::sortie_of(7, 0, 1).to_string(), "m7");
+        assert_eq!(MissionRef::sortie_of(7, 1, 3).to_string(), "m7-s2");
+        for bad in [
+            "",
+            "m",
+            "12",
+            "m-1",
+            "m1-s",
+            "m1-s0",
+            "m1-sx",
+            "mx",
+            "m1-s2-s3",
+            "m99999999999999999999",
+        ] {
+            let e = bad.parse::<MissionRef>().unwrap_err();
+            assert!(e.contains("is not m<id>"), "{bad}: {e}");
+        }
     }
 }

@@ -371,7 +371,7 @@ pub struct LinkHealth {
     pub camera: bool,
 }
 
-/// State of the in-row PI compensator (seed, chapter 3).
+/// State of the in-row PI compensator (thesis, chapter 3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct CompensatorState {
     /// Proportional and integral parts of the lateral correction, metres.

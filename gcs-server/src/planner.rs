@@ -676,12 +676,13 @@ fn sortie_id(mission_id: &str, k: usize, n: usize) -> String {
 }
 
 impl Plan {
-    /// Names the plan's missions after `mission_id` (the store's id is
-    /// known only once the plan is stored; nothing else depends on it).
-    pub fn name_missions(&mut self, mission_id: &str) {
+    /// Names the plan's missions after stored mission `id` ([`MissionRef`]:
+    /// the store's id is known only once the plan is stored; nothing else
+    /// depends on it).
+    pub fn name_missions(&mut self, id: i64) {
         let n = self.sorties.len();
         for (k, s) in self.sorties.iter_mut().enumerate() {
-            s.mission.id = sortie_id(mission_id, k, n);
+            s.mission.id = rowpilot_core::MissionRef::sortie_of(id, k, n).to_string();
         }
     }
 }

@@ -555,6 +555,30 @@ async fn decisions_are_stored_once_correct_the_plant_and_survive_a_restart() {
         .unwrap();
     let (_, list) = s.get("/api/proposals?status=pending", &vic).await;
     assert_eq!(list.as_array().unwrap().len(), 1);
+    // What approving it would store, for the map preview: the same rows,
+    // moved by the correction.
+    let (st, rows) = s.get(&format!("/api/proposals/{pid}/rows"), &vic).await;
+    assert_eq!(st, StatusCode::OK, "{rows}");
+    assert_eq!(rows["plant_version_id"], 1);
+    let (a, b) = (&rows["rows"][2]["start"], &rows["corrected"][2]["start"]);
+    assert!((b[0].as_f64().unwrap() - a[0].as_f64().unwrap() - 1.5).abs() < 1e-9);
+    assert!((b[1].as_f64().unwrap() - a[1].as_f64().unwrap() + 0.5).abs() < 1e-9);
+    // A proposal of a mission not planned here has no rows to move.
+    let stray = rowpilot_core::protocol::Proposal {
+        id: "p-2".into(),
+        mission_id: "m99-s2".into(),
+        ..p.clone()
+    };
+    let other = Store::open(&s.db)
+        .unwrap()
+        .insert_proposal("uav-1", &stray, None)
+        .unwrap();
+    let (st, e) = s.get(&format!("/api/proposals/{other}/rows"), &vic).await;
+    assert_eq!(st, StatusCode::NOT_FOUND, "{e}");
+    assert!(
+        e["error"].as_str().unwrap().contains("m99-s2 of proposal"),
+        "{e}"
+    );
     let path = format!("/api/proposals/{pid}/decision");
     let (st, _) = s.json("POST", &path, &vic, json!({"approved": true})).await;
     assert_eq!(st, StatusCode::FORBIDDEN);

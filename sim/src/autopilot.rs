@@ -46,6 +46,7 @@ use mavlink::dialects::ardupilotmega::{
     MISSION_ITEM_REACHED_DATA,
 };
 use nalgebra::{Vector2, Vector3};
+use rowpilot_core::angle::wrap_pi;
 
 use crate::control::Setpoint;
 use crate::mission::{MissionProtocol, NavCommand, NavItem, Outgoing, Peer};
@@ -1416,16 +1417,6 @@ impl Autopilot {
 fn fix_fresh(sitl: &Sitl) -> bool {
     sitl.last_fix()
         .is_some_and(|f| sitl.time_s() - f.time_s <= GNSS_FIX_TIMEOUT_S)
-}
-
-fn wrap_pi(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let w = a.rem_euclid(t);
-    if w > std::f64::consts::PI {
-        w - t
-    } else {
-        w
-    }
 }
 
 #[cfg(test)]

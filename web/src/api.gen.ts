@@ -1497,6 +1497,53 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/proposals/{id}/rows": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** the rows a proposal moves, as mapped and as corrected */
+        get: {
+            parameters: {
+                query?: never;
+                header?: never;
+                path: {
+                    id: string;
+                };
+                cookie?: never;
+            };
+            requestBody?: never;
+            responses: {
+                /** @description OK */
+                200: {
+                    headers: {
+                        [name: string]: unknown;
+                    };
+                    content: {
+                        "application/json": components["schemas"]["ProposalRows"];
+                    };
+                };
+                /** @description error */
+                default: {
+                    headers: {
+                        [name: string]: unknown;
+                    };
+                    content: {
+                        "application/json": components["schemas"]["Error"];
+                    };
+                };
+            };
+        };
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/vehicles": {
         parameters: {
             query?: never;
@@ -2504,6 +2551,18 @@ export interface components {
             received_at: number;
             status: components["schemas"]["ProposalStatus"];
             vehicle_id: string;
+        };
+        /**
+         * @description The rows a proposal moves: those of the plant version its mission was
+         *     planned on, as mapped and as the correction would lay them (what the
+         *     plant's new version holds if it is approved).
+         */
+        ProposalRows: {
+            corrected: components["schemas"]["Row"][];
+            origin: components["schemas"]["GeoPoint"];
+            /** Format: int64 */
+            plant_version_id: number;
+            rows: components["schemas"]["Row"][];
         };
         /**
          * @description Where a proposal stands, as the `status` column holds it.

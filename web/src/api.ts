@@ -5,7 +5,7 @@
 import type {
   FlightReport, FlightRow, ItemList, Me, MissionSummary, Plan, PlanParams, PlantSummary,
   PlantVersion, PlantVersionSummary, ProposalRow, RegularPlant, RowEdit, StoredMission,
-  TrackPoint, VehicleRow, DecisionRow,
+  TrackPoint, VehicleRow, Decided, ProposalRows,
 } from "./types";
 
 export class ApiError extends Error {
@@ -113,8 +113,9 @@ export const api = {
   proposals: (status?: "pending" | "approved" | "rejected") =>
     get<ProposalRow[]>(`/api/proposals${status ? "?status=" + status : ""}`),
   proposal: (id: number) => get<ProposalRow>(`/api/proposals/${id}`),
+  proposalRows: (id: number) => get<ProposalRows>(`/api/proposals/${id}/rows`),
   decide: (id: number, approved: boolean, comment: string) =>
-    post<DecisionRow & { published: boolean; warning?: string }>(`/api/proposals/${id}/decision`, { approved, comment }),
+    post<Decided>(`/api/proposals/${id}/decision`, { approved, comment }),
 };
 
 /** The rows and reference point a stored mission was planned on: the plant

@@ -1,9 +1,8 @@
 // WGS84 geodesy for the map: the plant's local NED frame (origin at the
 // reference point) to latitude/longitude and back, the same ECEF maths as
-// core/src/geodesy.rs; and a Proposal's map correction applied to Rows
-// exactly as the server does when it is approved (api.rs apply_correction).
+// core/src/geodesy.rs; and the row shapes the map draws.
 
-import type { GeoPoint, Proposal, Row } from "./types";
+import type { GeoPoint, Row } from "./types";
 
 const A = 6378137.0;
 const F = 1 / 298.257223563;
@@ -83,13 +82,4 @@ export function rowLength(row: Row): number {
 export function rowHeading(row: Row): number {
   const h = (Math.atan2(row.end[1] - row.start[1], row.end[0] - row.start[0]) * 180) / Math.PI;
   return (h + 360) % 360;
-}
-
-/** The Rows moved by a Proposal: rotated by rotation_deg (clockwise seen
- * from above) about the reference point, then moved by (north_m, east_m). */
-export function applyCorrection(rows: Row[], p: Pick<Proposal, "north_m" | "east_m" | "rotation_deg">): Row[] {
-  const a = (p.rotation_deg * Math.PI) / 180;
-  const [s, c] = [Math.sin(a), Math.cos(a)];
-  const f = (q: [number, number]): [number, number] => [q[0] * c - q[1] * s + p.north_m, q[0] * s + q[1] * c + p.east_m];
-  return rows.map((r) => ({ ...r, start: f(r.start), end: f(r.end) }));
 }

@@ -41,6 +41,7 @@ export type Proposal = Schemas["Proposal"];
 export type DecisionRow = Schemas["DecisionRow"];
 export type Decided = Schemas["Decided"];
 export type ProposalRow = Schemas["ProposalRow"];
+export type ProposalRows = Schemas["ProposalRows"];
 export type MissionSent = Schemas["MissionSent"];
 export type CommandSent = Schemas["CommandSent"];
 export type LoggedIn = Schemas["LoggedIn"];

@@ -29,45 +29,8 @@ pub struct MapObservation {
     pub sigma_m: f64,
 }
 
-/// A proposed correction of the map: `corrected = R(rotation) * p + (north,
-/// east)`, the rotation clockwise seen from above (a heading h becomes
-/// h + rotation) about the plant origin.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MapCorrection {
-    pub north_m: f64,
-    pub east_m: f64,
-    pub rotation_deg: f64,
-    pub sigma_north_m: f64,
-    pub sigma_east_m: f64,
-    pub sigma_rotation_deg: f64,
-    /// Distinct rows that contributed observations.
-    pub rows_used: usize,
-}
-
-fn rotate(theta: f64, p: [f64; 2]) -> [f64; 2] {
-    let (s, c) = theta.sin_cos();
-    [c * p[0] - s * p[1], s * p[0] + c * p[1]]
-}
-
-impl MapCorrection {
-    /// The corrected position of the plant-frame point `p_ne`.
-    pub fn apply(&self, p_ne: [f64; 2]) -> [f64; 2] {
-        let r = rotate(self.rotation_deg.to_radians(), p_ne);
-        [r[0] + self.north_m, r[1] + self.east_m]
-    }
-
-    /// Largest displacement the correction makes at the given points,
-    /// metres (0 for none).
-    pub fn magnitude_m(&self, points: &[[f64; 2]]) -> f64 {
-        points
-            .iter()
-            .map(|&p| {
-                let q = self.apply(p);
-                (q[0] - p[0]).hypot(q[1] - p[1])
-            })
-            .fold(0.0, f64::max)
-    }
-}
+use rowpilot_core::correction::rotate;
+pub use rowpilot_core::MapCorrection;
 
 /// Accumulates observations and fits a [`MapCorrection`].
 #[derive(Debug, Clone)]

@@ -29,6 +29,7 @@
 //! by a gust, is for a while nearer a neighbouring row than the planned one,
 //! and the row nearest the image centre would then be the wrong one.
 
+use rowpilot_core::angle::{wrap_half_pi, wrap_pi};
 use rowpilot_core::protocol::CompensatorState;
 use serde::{Deserialize, Serialize};
 
@@ -826,23 +827,6 @@ pub struct RowGuidance {
     seen_s: Option<f64>,
     pattern: Option<RowPattern>,
     entry: Entry,
-}
-
-fn wrap_pi(a: f64) -> f64 {
-    let (s, c) = a.sin_cos();
-    s.atan2(c)
-}
-
-/// Wrap a line's direction difference into (-pi/2, pi/2]: a line has no
-/// sense.
-fn wrap_half_pi(a: f64) -> f64 {
-    let mut a = wrap_pi(a);
-    if a > std::f64::consts::FRAC_PI_2 {
-        a -= std::f64::consts::PI;
-    } else if a <= -std::f64::consts::FRAC_PI_2 {
-        a += std::f64::consts::PI;
-    }
-    a
 }
 
 impl RowGuidance {

@@ -10,10 +10,10 @@
 //! matter.
 
 use std::collections::VecDeque;
-use std::f64::consts::PI;
 use std::time::Instant;
 
 use mavlink::dialects::ardupilotmega::{MavLandedState, MavState, MavType};
+use rowpilot_core::angle::wrap_pi;
 
 use super::mode::{AutopilotKind, FlightMode};
 use super::streams::Streams;
@@ -199,16 +199,6 @@ pub struct AttitudeHistory {
     samples: VecDeque<Attitude>,
 }
 
-/// `a` wrapped into (-pi, pi].
-fn wrap_pi(a: f64) -> f64 {
-    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
-    if w <= -PI {
-        w + 2.0 * PI
-    } else {
-        w
-    }
-}
-
 impl AttitudeHistory {
     pub fn new() -> Self {
         Self::default()
@@ -346,12 +336,5 @@ mod tests {
         assert!(h.at(9.98).is_some());
         h.push(att(0.5, 0.0)); // the vehicle rebooted
         assert_eq!(h.len(), 1);
-    }
-
-    #[test]
-    fn wrap_pi_is_half_open() {
-        assert!((wrap_pi(PI) - PI).abs() < 1e-12);
-        assert!((wrap_pi(-PI) - PI).abs() < 1e-12);
-        assert!((wrap_pi(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
     }
 }

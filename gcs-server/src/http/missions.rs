@@ -263,7 +263,7 @@ impl Planned {
     /// /api/missions/{id}` answers it, for mission `id`.
     fn serialise(&self, id: i64, created_at: i64) -> ApiResult<(String, String)> {
         let mut plan = self.plan.lock().unwrap_or_else(|p| p.into_inner());
-        plan.name_missions(&format!("m{id}"));
+        plan.name_missions(id);
         let plan_json = serde_json::to_string(&StoredPlan::Planned { plan: &*plan })
             .map_err(ApiError::internal)?;
         // A `MissionReply` written around the plan's JSON, which is
@@ -299,7 +299,7 @@ pub fn store_planned_mission(
         Some(&json_params),
         author,
         |id| {
-            plan.name_missions(&format!("m{id}"));
+            plan.name_missions(id);
             // Plain data (no map with non-string keys): it always
             // serialises.
             serde_json::to_value(StoredPlan::Planned { plan: &plan })

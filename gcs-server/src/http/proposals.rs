@@ -4,16 +4,18 @@
 
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Path, Query, State};
+use axum::http::StatusCode;
 use axum::routing::{get, post};
 use axum::Json;
-use rowpilot_core::Row;
+use rowpilot_core::protocol::Proposal;
+use rowpilot_core::{GeoPoint, MapCorrection, MissionRef, Row};
 use serde::{Deserialize, Serialize};
 
 use super::extract::parse;
 use super::Access::At;
 use super::{ApiError, ApiResult, AppState, Caller, JsonBody, RouteDoc};
 use crate::auth::Role::{Operator, Viewer};
-use crate::store::{DecisionRow, PlantContent, ProposalRow, Store};
+use crate::store::{DecisionRow, PlantContent, PlantVersion, ProposalRow, Store};
 
 pub(super) fn routes() -> Vec<RouteDoc> {
     vec![
@@ -33,6 +35,14 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             get(proposal),
         )
         .returns::<ProposalRow>(),
+        RouteDoc::new(
+            "get",
+            "/api/proposals/{id}/rows",
+            At(Viewer),
+            "the rows a proposal moves, as mapped and as corrected",
+            get(proposal_rows),
+        )
+        .returns::<ProposalRows>(),
         RouteDoc::new(
             "post",
             "/api/proposals/{id}/decision",
@@ -91,46 +101,65 @@ struct DecisionBody {
     comment: String,
 }
 
-/// The plant the proposal's mission was planned on, corrected by it.
-fn corrected_plant(
-    db: &Store,
-    proposal: &rowpilot_core::protocol::Proposal,
-) -> Option<(i64, PlantContent)> {
-    // Mission ids are "m<id>" or "m<id>-s<sortie>".
-    let id: i64 = proposal
-        .mission_id
-        .strip_prefix('m')?
-        .split('-')
-        .next()?
-        .parse()
-        .ok()?;
+/// The plant version the proposal's mission was planned on, when it was
+/// planned here.
+fn planned_on(db: &Store, proposal: &Proposal) -> Option<PlantVersion> {
+    let r: MissionRef = proposal.mission_id.parse().ok()?;
     // Only its plant version: the plan itself is not parsed under the lock.
-    let m = db.mission_raw(id).ok()?;
-    let v = db.plant_version(m.plant_version_id?).ok()?;
+    let m = db.mission_raw(r.mission).ok()?;
+    db.plant_version(m.plant_version_id?).ok()
+}
+
+/// The plant the proposal's mission was planned on, corrected by it.
+fn corrected_plant(db: &Store, proposal: &Proposal) -> Option<(i64, PlantContent)> {
+    let v = planned_on(db, proposal)?;
     Some((v.plant_id, apply_correction(&v.content, proposal)))
 }
 
-/// Rotates the rows by `rotation_deg` (clockwise seen from above) about the
-/// plant's reference point, then moves them by (north, east).
-pub fn apply_correction(c: &PlantContent, p: &rowpilot_core::protocol::Proposal) -> PlantContent {
-    let (s, co) = p.rotation_deg.to_radians().sin_cos();
-    let f = |q: [f64; 2]| {
-        [
-            q[0] * co - q[1] * s + p.north_m,
-            q[0] * s + q[1] * co + p.east_m,
-        ]
-    };
+/// The rows a proposal moves: those of the plant version its mission was
+/// planned on, as mapped and as the correction would lay them (what the
+/// plant's new version holds if it is approved).
+#[derive(Serialize, schemars::JsonSchema)]
+pub struct ProposalRows {
+    pub plant_version_id: i64,
+    pub origin: GeoPoint,
+    pub rows: Vec<Row>,
+    pub corrected: Vec<Row>,
+}
+
+async fn proposal_rows(
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<ProposalRows>> {
+    let db = st.db()?;
+    let p = db.proposal(id)?;
+    let proposal: Proposal = serde_json::from_value(p.proposal)
+        .map_err(|e| ApiError::internal(format!("stored proposal: {e}")))?;
+    let v = planned_on(&db, &proposal).ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!(
+                "mission {} of proposal {id} was not planned here: no rows to correct",
+                proposal.mission_id
+            ),
+        )
+    })?;
+    let corrected = apply_correction(&v.content, &proposal).rows;
+    Ok(Json(ProposalRows {
+        plant_version_id: v.id,
+        origin: v.content.origin,
+        rows: v.content.rows,
+        corrected,
+    }))
+}
+
+/// The plant content moved by the proposal's correction (core's
+/// [`MapCorrection`], as the agent applies it to the rows it flies).
+pub fn apply_correction(c: &PlantContent, p: &Proposal) -> PlantContent {
+    let k = MapCorrection::from(p);
     PlantContent {
         origin: c.origin,
-        rows: c
-            .rows
-            .iter()
-            .map(|r| Row {
-                start: f(r.start),
-                end: f(r.end),
-                ..r.clone()
-            })
-            .collect(),
+        rows: c.rows.iter().map(|r| k.apply_row(r)).collect(),
     }
 }
 
@@ -147,9 +176,8 @@ async fn decide(
     let (p, decision) = {
         let mut db = st.db()?;
         let p = db.proposal(id)?;
-        let proposal: rowpilot_core::protocol::Proposal =
-            serde_json::from_value(p.proposal.clone())
-                .map_err(|e| ApiError::internal(format!("stored proposal: {e}")))?;
+        let proposal: Proposal = serde_json::from_value(p.proposal.clone())
+            .map_err(|e| ApiError::internal(format!("stored proposal: {e}")))?;
         let corrected = if d.approved {
             corrected_plant(&db, &proposal)
         } else {

@@ -1,19 +1,18 @@
 // The Corrections page: pending Proposals (map corrections estimated by an
 // agent) with their numbers, a map preview of the Rows as the map has them
-// and as the Proposal would correct them (rotated about the plant's
-// reference point, then moved north/east, as the server does on approval),
+// and as the Proposal would correct them (the server's own correction, the
+// one it applies on approval),
 // approve or reject with a comment (operators only), and the history of
 // decisions (stored, published, acknowledged by the agent).
 
 import type L from "leaflet";
-import { api, rowsOfMission } from "../api";
+import { api } from "../api";
 import { confirmDialog } from "../dialog";
 import { el, field, fill, num, showStatus, statusLine, when } from "../dom";
-import { applyCorrection } from "../geodesy";
 import { live } from "../live";
 import { COLORS, createMap, fit, rowsLayer } from "../map";
 import { canOperate } from "../session";
-import type { GeoPoint, ProposalRow, Row } from "../types";
+import type { ProposalRow, ProposalRows } from "../types";
 
 export function mount(root: HTMLElement): () => void {
   const op = canOperate();
@@ -21,7 +20,7 @@ export function mount(root: HTMLElement): () => void {
   let pending: ProposalRow[] = [];
   let previewId: number | null = null;
   let preview: L.FeatureGroup | null = null;
-  const rowsCache = new Map<string, { origin: GeoPoint; rows: Row[] } | null>();
+  const rowsCache = new Map<number, ProposalRows | null>();
 
   const pendingEl = el("div", { class: "proposals", id: "pending" });
   const historyBody = el("tbody");
@@ -41,25 +40,22 @@ export function mount(root: HTMLElement): () => void {
     el("div", { class: "mapcol" }, legend, mapEl)));
   const m = createMap(mapEl);
 
-  async function rowsFor(missionId: string): Promise<{ origin: GeoPoint; rows: Row[] } | null> {
-    if (rowsCache.has(missionId)) return rowsCache.get(missionId) ?? null;
-    const id = Number(/^m(\d+)/.exec(missionId)?.[1]);
-    let r: { origin: GeoPoint; rows: Row[] } | null = null;
-    if (Number.isFinite(id)) {
-      try {
-        r = await rowsOfMission(await api.mission(id));
-      } catch {
-        r = null;
-      }
+  async function rowsFor(id: number): Promise<ProposalRows | null> {
+    if (rowsCache.has(id)) return rowsCache.get(id) ?? null;
+    let r: ProposalRows | null = null;
+    try {
+      r = await api.proposalRows(id);
+    } catch {
+      r = null;
     }
-    rowsCache.set(missionId, r);
+    rowsCache.set(id, r);
     return r;
   }
 
   async function showPreview(p: ProposalRow): Promise<void> {
     previewId = p.id;
     pendingEl.querySelectorAll<HTMLElement>(".proposal").forEach((c) => c.classList.toggle("selected", c.dataset.proposal === String(p.id)));
-    const r = await rowsFor(p.mission_id);
+    const r = await rowsFor(p.id);
     if (!alive || previewId !== p.id) return;
     preview?.remove();
     preview = null;
@@ -69,7 +65,7 @@ export function mount(root: HTMLElement): () => void {
     }
     m.setReference(r.origin);
     const g = rowsLayer(r.origin, r.rows, { dashed: true, labels: false });
-    rowsLayer(r.origin, applyCorrection(r.rows, p.proposal), { color: COLORS.corrected }).addTo(g);
+    rowsLayer(r.origin, r.corrected, { color: COLORS.corrected }).addTo(g);
     preview = g.addTo(m.map);
     fit(m.map, g);
   }
