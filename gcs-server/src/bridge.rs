@@ -113,7 +113,7 @@ impl Bridge {
         };
         let alive = s.kind() == SampleKind::Put;
         if let Err(e) = lock(&self.store).vehicle_seen(vehicle.as_str(), alive) {
-            eprintln!("rowpilot-gcs: storing vehicle {vehicle}: {e}");
+            tracing::error!(%vehicle, "storing the vehicle: {e}");
         }
         if alive {
             // A decision put while the agent was away reached nobody (a
@@ -140,7 +140,7 @@ impl Bridge {
         }
         if let Err(e) = self.handle(&vehicle, topic, s, arrived) {
             // A bad payload from one agent must not stop the bridge.
-            eprintln!("rowpilot-gcs: {} from {vehicle}: {e}", topic.chunk());
+            tracing::warn!(%vehicle, topic = topic.chunk(), "refused: {e}");
         }
     }
 
@@ -316,7 +316,7 @@ impl Bridge {
         let pending = match lock(&self.store).unacknowledged_decisions(vehicle) {
             Ok(p) => p,
             Err(e) => {
-                eprintln!("rowpilot-gcs: decisions for {vehicle}: {e}");
+                tracing::error!(%vehicle, "reading its decisions: {e}");
                 return;
             }
         };
@@ -326,10 +326,7 @@ impl Bridge {
                 .publish_decision(vehicle, p.id, &decision_message(&p, d))
                 .await
             {
-                eprintln!(
-                    "rowpilot-gcs: re-sending the decision on {}: {e}",
-                    p.proposal_id
-                );
+                tracing::warn!(%vehicle, proposal = %p.proposal_id, "re-sending the decision: {e}");
             }
         }
     }

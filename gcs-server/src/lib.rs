@@ -102,7 +102,11 @@ pub fn open_store(path: &std::path::Path) -> anyhow::Result<store::Store> {
 /// that exists (so a newer build can be served), else the copy embedded in
 /// a release binary, else none.
 pub fn app(config: &Config, state: http::AppState, imagery: Arc<imagery::Imagery>) -> Router {
-    let api = http::router(state.clone()).merge(imagery::router(state, imagery));
+    // Each request a span (method, path), its answer an event: seen with
+    // RUST_LOG=tower_http=debug.
+    let api = http::router(state.clone())
+        .merge(imagery::router(state, imagery))
+        .layer(tower_http::trace::TraceLayer::new_for_http());
     match config.web.as_ref().filter(|d| d.is_dir()) {
         Some(dir) => api.fallback_service(
             tower_http::services::ServeDir::new(dir)
@@ -113,6 +117,23 @@ pub fn app(config: &Config, state: http::AppState, imagery: Arc<imagery::Imagery
         #[cfg(not(embedded_web))]
         None => api,
     }
+}
+
+/// Logs to standard error through `tracing`: the station's warnings and
+/// errors, and what `RUST_LOG` asks for (`RUST_LOG=debug`,
+/// `RUST_LOG=tower_http=debug` for each request); by default warnings,
+/// and the station's own information. The start-up lines ("listening on
+/// ...") stay plain lines that scripts wait for.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,rowpilot_gcs=info"));
+    // A second call (tests start several stations in one process) keeps the
+    // first subscriber.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
 }
 
 /// Whether this binary carries the web UI (a release build made with

@@ -90,6 +90,7 @@ enum UserCmd {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    rowpilot_gcs::init_logging();
     match cli.cmd {
         Cmd::Openapi => {
             let doc = rowpilot_gcs::http::openapi_document();

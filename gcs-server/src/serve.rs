@@ -125,7 +125,7 @@ pub async fn serve(
                 Err(e) => {
                     // Out of file descriptors, or a connection reset before
                     // it was accepted: not the server's end.
-                    eprintln!("rowpilot-gcs: accepting a connection: {e}");
+                    tracing::warn!("accepting a connection: {e}");
                     tokio::time::sleep(Duration::from_millis(50)).await;
                     continue;
                 }

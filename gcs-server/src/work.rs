@@ -78,7 +78,7 @@ impl Pool {
         })
         .await
         .map_err(|e| {
-            eprintln!("rowpilot-gcs: a {} job failed: {e}", self.what);
+            tracing::error!(job = self.what, "failed: {e}");
             ApiError::internal(format!("{} failed", self.what))
         })
     }

@@ -33,7 +33,7 @@ impl ApiError {
     /// A 500 whose detail stays in the server's log: clients learn that it
     /// failed, not the database's or the parser's inner words.
     pub fn internal(detail: impl std::fmt::Display) -> Self {
-        eprintln!("rowpilot-gcs: internal error: {detail}");
+        tracing::error!("internal error: {detail}");
         Self::new(
             StatusCode::INTERNAL_SERVER_ERROR,
             "internal error: the server could not complete the request (see its log)",
