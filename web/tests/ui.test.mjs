@@ -163,14 +163,18 @@ describe("operator", () => {
   });
 
   test("the map preview's geodesy and correction are the server's", async () => {
-    const { LocalFrame, applyCorrection } = await geodesyModule();
+    const { LocalFrame } = await geodesyModule();
     const v2 = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/versions/2")).json;
     const v3 = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/versions/3")).json;
     const p = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/1")).json;
     assert.equal(p.decision.corrected_plant_version, v3.id);
-    const mine = applyCorrection(v2.rows, p.proposal);
+    // The preview draws what the server answers: the rows as mapped and as
+    // corrected, the latter what approving stored.
+    const preview = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/1/rows")).json;
+    assert.equal(preview.plant_version_id, v2.id);
+    assert.deepEqual(preview.rows, v2.rows);
     v3.rows.forEach((r, i) => {
-      for (const k of ["start", "end"]) for (const j of [0, 1]) assert.ok(Math.abs(r[k][j] - mine[i][k][j]) < 1e-9, `${r.id}.${k}[${j}]: server ${r[k][j]}, UI ${mine[i][k][j]}`);
+      for (const k of ["start", "end"]) for (const j of [0, 1]) assert.ok(Math.abs(r[k][j] - preview.corrected[i][k][j]) < 1e-9, `${r.id}.${k}[${j}]: stored ${r[k][j]}, preview ${preview.corrected[i][k][j]}`);
     });
     // NED -> WGS84 as the server's GeoJSON of the same rows.
     const geo = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/geojson")).json;
