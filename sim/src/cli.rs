@@ -645,6 +645,17 @@ mod tests {
             panic!("not run");
         };
         assert!(!a.feed_config(&scenario).camera);
+        assert_eq!(
+            RunArgs::new("s").feed_config(&scenario).pacing,
+            FramePacing::Drop
+        );
+        let Command::Run(a) = parse(&["run", "--scenario", "s", "--frame-pacing", "lockstep"])
+            .unwrap()
+            .command
+        else {
+            panic!("not run");
+        };
+        assert_eq!(a.feed_config(&scenario).pacing, FramePacing::Lockstep);
         // The scenario's format unless the flag says otherwise.
         let mut gray = Scenario::default();
         gray.camera.format = CameraFormat::Gray8;
@@ -675,6 +686,12 @@ mod tests {
             (
                 &["--no-camera", "--camera-format", "gray8"],
                 "--camera-format",
+            ),
+            (&["--frame-pacing", "wait"], "--frame-pacing"),
+            (&["--frame-pacing", ""], "--frame-pacing"),
+            (
+                &["--no-camera", "--frame-pacing", "lockstep"],
+                "--frame-pacing",
             ),
         ] {
             let mut all = vec!["run", "--scenario", "s.toml"];
