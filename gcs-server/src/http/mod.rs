@@ -37,8 +37,6 @@ use crate::store::Store;
 
 pub use error::{ApiError, ApiResult};
 pub use extract::{require_json, Caller, JsonBody};
-pub use proposals::apply_correction;
-pub use socket::{WS_MAX_MESSAGE, WS_TOKEN_CHECK};
 
 /// Largest accepted request body (uploads included), bytes.
 pub const BODY_LIMIT: usize = 10 * 1024 * 1024;
