@@ -2,8 +2,9 @@
 //! types over it, shared by the agent, the SITL and the ground station.
 //!
 //! It owns the session configuration ([`BusConfig`]: peer on loopback with
-//! multicast scouting off by default, or client of a zenohd router; open, or
-//! authenticated with Zenoh's user/password and access control, [`BusAuth`]) and the
+//! multicast scouting off by default, client of a router, or a router
+//! itself; open, or authenticated with Zenoh's user/password and access
+//! control, [`BusAuth`]) and the
 //! small typed layer over Zenoh: JSON payloads of [`rowpilot_core::protocol`]
 //! in and out ([`put`], [`decode_sample`]), and raw frames with their
 //! metadata in the attachment ([`put_frame`], [`frame_of`]). It exists as its
@@ -53,8 +54,14 @@ pub enum BusMode {
     /// `listen`): one machine, or a few on one network.
     #[default]
     Peer,
-    /// Talk through the zenohd routers at `connect`: a fleet across networks.
+    /// Talk through the routers at `connect`: a vehicle of a fleet across
+    /// networks (a client never listens, and never routes for others).
     Client,
+    /// Route for the clients and peers that connect on `listen`, and link
+    /// to the routers at `connect`: the station of a fleet, or a site
+    /// router that forwards a site's vehicles to the office's station.
+    /// Zenoh's own router, the same as zenohd's.
+    Router,
 }
 
 /// The Zenoh session of one process (the `[zenoh]` table of the agent's and
@@ -326,6 +333,13 @@ impl BusConfig {
                 what: "a client does not listen; use mode = \"peer\"".into(),
             });
         }
+        if self.mode == BusMode::Router && self.listen.is_empty() {
+            return Err(BusError::Config {
+                field: "listen",
+                what: "a router must listen where its clients connect, e.g. \"tcp/0.0.0.0:7447\""
+                    .into(),
+            });
+        }
         if self.listen.is_empty() && self.connect.is_empty() && !self.multicast_scouting {
             return Err(BusError::Config {
                 field: "connect",
@@ -352,6 +366,7 @@ impl BusConfig {
         let mode = match self.mode {
             BusMode::Peer => "peer",
             BusMode::Client => "client",
+            BusMode::Router => "router",
         };
         let list = |l: &[String]| {
             let quoted: Vec<String> = l.iter().map(|e| format!("{e:?}")).collect();
@@ -499,8 +514,15 @@ mod tests {
         };
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("could never meet anyone"), "{e}");
-        let e = toml::from_str::<BusConfig>("mode = \"router\"").unwrap_err();
+        let e = toml::from_str::<BusConfig>("mode = \"hub\"").unwrap_err();
         assert!(e.to_string().contains("router"), "{e}");
+        let c = BusConfig {
+            mode: BusMode::Router,
+            listen: vec![],
+            ..BusConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.starts_with("zenoh.listen") && e.contains("router"), "{e}");
     }
 
     #[test]
