@@ -11,21 +11,45 @@
 //! sends on a channel. Telemetry is a state, superseded by the next one: of
 //! the telemetry waiting on one key only the newest is put, and it is put
 //! dropping under congestion.
+//!
+//! Numbered payloads (telemetry, events) get their sequence number here, in
+//! the order they are put, one count per key: a gap the station sees is
+//! then a message lost on the way, not one superseded before it left.
 
+use std::collections::HashMap;
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::thread::JoinHandle;
 
 use rowpilot_bus::zenoh::qos::CongestionControl;
 use rowpilot_bus::zenoh::{Session, Wait};
-use rowpilot_core::protocol::{self, Payload};
+use rowpilot_core::protocol::{self, Numbered, Payload};
+
+/// A payload's bytes, or how to make them once its number is known.
+enum Body {
+    Encoded(Vec<u8>),
+    Numbered(Box<dyn FnOnce(u64) -> Vec<u8> + Send>),
+}
+
+impl Body {
+    fn of<P: Payload>(p: &P) -> Self {
+        Body::Encoded(protocol::encode(p))
+    }
+
+    fn numbered<P: Numbered + Send + 'static>(mut p: P) -> Self {
+        Body::Numbered(Box::new(move |seq| {
+            p.set_seq(seq);
+            protocol::encode(&p)
+        }))
+    }
+}
 
 /// A publication waiting for the publisher thread.
 enum Outgoing {
     /// Put reliably, in order, blocking under congestion.
-    MustArrive { key: String, payload: Vec<u8> },
+    MustArrive { key: String, body: Body },
     /// Put dropping under congestion; skipped when a newer one for the same
     /// key is already waiting.
-    Latest { key: String, payload: Vec<u8> },
+    Latest { key: String, body: Body },
 }
 
 /// What the publisher thread did, for the run's summary.
@@ -59,31 +83,49 @@ impl Outbox {
     pub fn must_arrive<P: Payload>(&self, key: &str, payload: &P) {
         let _ = self.tx.send(Outgoing::MustArrive {
             key: key.to_string(),
-            payload: protocol::encode(payload),
+            body: Body::of(payload),
         });
     }
 
-    /// `payload` on `key`, a state that the next one supersedes. Never
+    /// As [`Outbox::must_arrive`], numbered in the order put on `key`.
+    pub fn must_arrive_numbered<P: Numbered + Send + 'static>(&self, key: &str, payload: P) {
+        let _ = self.tx.send(Outgoing::MustArrive {
+            key: key.to_string(),
+            body: Body::numbered(payload),
+        });
+    }
+
+    /// `payload` on `key`, a state that the next one supersedes, numbered
+    /// in the order put on `key` (a superseded one takes no number). Never
     /// waits.
-    pub fn latest<P: Payload>(&self, key: &str, payload: &P) {
+    pub fn latest<P: Numbered + Send + 'static>(&self, key: &str, payload: P) {
         let _ = self.tx.send(Outgoing::Latest {
             key: key.to_string(),
-            payload: protocol::encode(payload),
+            body: Body::numbered(payload),
         });
     }
 }
 
 fn publish_all(session: &Session, rx: Receiver<Outgoing>) -> OutboxStats {
     let mut stats = OutboxStats::default();
+    let mut numbers: HashMap<String, u64> = HashMap::new();
     while let Ok(first) = rx.recv() {
         let batch: Vec<Outgoing> = std::iter::once(first).chain(rx.try_iter()).collect();
         let keep = to_put(&batch);
         stats.superseded += (batch.len() - keep.len()) as u64;
         let mut batch: Vec<Option<Outgoing>> = batch.into_iter().map(Some).collect();
         for o in keep.into_iter().filter_map(|i| batch[i].take()) {
-            let (key, payload, congestion) = match o {
-                Outgoing::MustArrive { key, payload } => (key, payload, CongestionControl::Block),
-                Outgoing::Latest { key, payload } => (key, payload, CongestionControl::Drop),
+            let (key, body, congestion) = match o {
+                Outgoing::MustArrive { key, body } => (key, body, CongestionControl::Block),
+                Outgoing::Latest { key, body } => (key, body, CongestionControl::Drop),
+            };
+            let payload = match body {
+                Body::Encoded(bytes) => bytes,
+                Body::Numbered(encode) => {
+                    let n = numbers.entry(key.clone()).or_insert(0);
+                    *n += 1;
+                    encode(*n)
+                }
             };
             match session
                 .put(key, payload)
@@ -125,6 +167,7 @@ mod tests {
             kind: EventKind::Info,
             message: format!("event {i}"),
             ref_id: None,
+            seq: 0,
         }
     }
 
@@ -132,11 +175,11 @@ mod tests {
     fn of_the_states_waiting_only_the_newest_per_key_is_put_and_nothing_else_is_skipped() {
         let latest = |k: &str, n: u8| Outgoing::Latest {
             key: k.into(),
-            payload: vec![n],
+            body: Body::Encoded(vec![n]),
         };
         let must = |n: u8| Outgoing::MustArrive {
             key: "e".into(),
-            payload: vec![n],
+            body: Body::Encoded(vec![n]),
         };
         let batch = [
             latest("a", 1),
@@ -179,41 +222,54 @@ mod tests {
             .unwrap()
             .is_none()
         {
-            outbox.must_arrive("test/outbox/event", &event(0));
+            outbox.must_arrive_numbered("test/outbox/event", event(0));
             warm += 1;
             assert!(warm < 50, "the listener never heard the outbox");
         }
 
         for i in 1..=200 {
-            outbox.latest("test/outbox/state", &event(i));
+            outbox.latest("test/outbox/state", event(i));
             if i % 50 == 0 {
-                outbox.must_arrive("test/outbox/event", &event(i));
+                outbox.must_arrive_numbered("test/outbox/event", event(i));
             }
         }
         drop(outbox);
         let stats = publisher.join().expect("publisher thread");
 
         let mut got = Vec::new();
+        let mut numbers = Vec::new();
         while let Ok(Some(s)) = events.recv_timeout(Duration::from_secs(5)) {
             let e: Event = rowpilot_bus::decode_sample(&s).unwrap();
             // A warm-up event may still have been on its way.
             if e.time_s > 0.0 {
                 got.push(e.time_s as usize);
+                numbers.push(e.seq);
             }
             if got.len() == 4 {
                 break;
             }
         }
         assert_eq!(got, [50, 100, 150, 200], "every event, in order");
+        // Numbered after the `warm` warm-up events, one by one.
+        let first = warm as u64 + 1;
+        assert_eq!(numbers, [first, first + 1, first + 2, first + 3]);
         // States are dropped under congestion by design, so only their
         // order is asserted here; which are put is `to_put`'s test.
         let mut seen = Vec::new();
+        let mut state_numbers = Vec::new();
         while let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(500)) {
             let e: Event = rowpilot_bus::decode_sample(&s).unwrap();
             seen.push(e.time_s as usize);
+            state_numbers.push(e.seq);
         }
         assert!(!seen.is_empty(), "no state crossed");
         assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
+        // A superseded state takes no number: those put count 1, 2, 3, ...
+        assert!(
+            state_numbers.windows(2).all(|w| w[0] < w[1]) && state_numbers[0] >= 1,
+            "{state_numbers:?}"
+        );
+        assert!(*state_numbers.last().unwrap() <= 200 - stats.superseded);
         assert_eq!(stats.failed, 0);
         assert_eq!(
             stats.put + stats.superseded,

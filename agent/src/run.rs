@@ -357,15 +357,17 @@ impl Control<'_> {
             kind,
             message: message.to_string(),
             ref_id: None,
+            seq: 0,
         };
-        self.outbox.must_arrive(&self.id.key(Topic::Event), &e);
+        self.outbox
+            .must_arrive_numbered(&self.id.key(Topic::Event), e);
     }
 
     /// Hands what is due to the outbox; never waits on the ground link.
     fn publish(&mut self, view: &VehicleView, now: &VehicleNow) {
         let key = |t| self.id.key(t);
         for e in self.runner.take_events() {
-            self.outbox.must_arrive(&key(Topic::Event), &e);
+            self.outbox.must_arrive_numbered(&key(Topic::Event), e);
         }
         if let Some(p) = self.runner.take_proposal() {
             self.outbox.must_arrive(&key(Topic::Proposal), &p);
@@ -394,7 +396,7 @@ impl Control<'_> {
         if telemetry_due && view.time_boot_s.is_some() {
             self.last_telemetry = Some(t);
             let tm = telemetry(view, now, &self.runner);
-            self.outbox.latest(&key(Topic::Telemetry), &tm);
+            self.outbox.latest(&key(Topic::Telemetry), tm);
         }
     }
 }
@@ -458,6 +460,7 @@ fn telemetry(view: &VehicleView, now: &VehicleNow, r: &Runner) -> Telemetry {
         correction_m: g.map_or(0.0, |g| g.correction_m()),
         compensator: r.compensator(),
         line_lost: r.line_lost(),
+        seq: 0,
     }
 }
 
@@ -549,8 +552,9 @@ fn spawn_vision(
                             kind: EventKind::Info,
                             message: format!("camera: {e} ({bad_frames} bad frames so far)"),
                             ref_id: None,
+                            seq: 0,
                         };
-                        outbox.must_arrive(&event_key, &ev);
+                        outbox.must_arrive_numbered(&event_key, ev);
                     }
                     continue;
                 }

@@ -433,6 +433,7 @@ impl Runner {
             kind,
             message: message.into(),
             ref_id,
+            seq: 0,
         });
     }
 

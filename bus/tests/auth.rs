@@ -33,6 +33,7 @@ fn event(message: &str) -> Event {
         kind: EventKind::Info,
         message: message.into(),
         ref_id: None,
+        seq: 0,
     }
 }
 

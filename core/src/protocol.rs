@@ -19,8 +19,8 @@ use crate::mission::Mission;
 
 /// First chunk of every key.
 pub const ROOT: &str = "rowpilot";
-/// The SITL's ground truth (not a vehicle's topic: no vehicle can see it).
-pub const SIM_TRUTH_KEY: &str = "rowpilot/sim/truth";
+/// Every simulated vehicle's ground truth ([`VehicleId::truth_key`]).
+pub const SIM_TRUTH_ALL: &str = "rowpilot/sim/truth/*";
 /// Every vehicle's liveliness token, for discovery.
 pub const ALIVE_ALL: &str = "rowpilot/*/alive";
 
@@ -81,6 +81,14 @@ impl VehicleId {
     /// The key of `topic` for this vehicle.
     pub fn key(&self, topic: Topic) -> String {
         format!("{ROOT}/{}/{}", self.0, topic.chunk())
+    }
+
+    /// The key of the SITL's ground truth for this vehicle: not one of the
+    /// vehicle's topics (no vehicle can see its truth), but one per
+    /// vehicle, so that a fleet of SITLs on one bus is scored vehicle by
+    /// vehicle.
+    pub fn truth_key(&self) -> String {
+        format!("{ROOT}/sim/truth/{}", self.0)
     }
 }
 
@@ -422,6 +430,10 @@ pub struct Telemetry {
     pub compensator: CompensatorState,
     /// Whether the line is lost now.
     pub line_lost: bool,
+    /// 1, 2, 3, ... in the order the agent put them (0: not numbered): the
+    /// station counts the gaps as telemetry lost on the way.
+    #[serde(default)]
+    pub seq: u64,
 }
 payload!(Telemetry, "telemetry", 1);
 
@@ -547,10 +559,40 @@ pub struct Event {
     /// The command, proposal or row the event is about.
     #[serde(default)]
     pub ref_id: Option<String>,
+    /// 1, 2, 3, ... in the order the agent put them (0: not numbered): a
+    /// gap at the station is an event lost.
+    #[serde(default)]
+    pub seq: u64,
 }
 payload!(Event, "event", 1);
 
-/// The SITL's ground truth on [`SIM_TRUTH_KEY`].
+/// A payload numbered by its publisher, in the order it is put, so that a
+/// receiver can count what it missed (as MAVLink's sequence byte lets a
+/// ground station count lost packets).
+pub trait Numbered: Payload {
+    fn set_seq(&mut self, seq: u64);
+    fn seq(&self) -> u64;
+}
+
+impl Numbered for Telemetry {
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+}
+
+impl Numbered for Event {
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// The SITL's ground truth on [`VehicleId::truth_key`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Truth {
     pub v: u32,

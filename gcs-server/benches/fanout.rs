@@ -109,6 +109,7 @@ fn telemetry(time_s: f64) -> Telemetry {
         correction_m: 3.9,
         compensator: CompensatorState::default(),
         line_lost: false,
+        seq: 0,
     }
 }
 

@@ -12,6 +12,8 @@
 //!
 //! Telemetry is stored downsampled to one point per second per vehicle
 //! while a flight (a mission sent to it) is open; all of it goes live.
+//! Every message passes [`Links`] first: a vehicle over its budget has the
+//! excess dropped unread, so one vehicle cannot slow the others.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -28,6 +30,7 @@ use rowpilot_core::protocol::{
 use rowpilot_core::{GeoPoint, Mission};
 use serde_json::json;
 
+use crate::links::{Admit, Budget, LinkStats, Links};
 use crate::live::{self, Hub};
 use crate::store::{DecisionRow, ProposalRow, Store};
 
@@ -47,6 +50,7 @@ pub struct Bridge {
     store: Arc<Mutex<Store>>,
     hub: Hub,
     vehicles: Arc<Mutex<HashMap<String, VehicleState>>>,
+    links: Arc<Links>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -59,6 +63,7 @@ impl Bridge {
         config: BusConfig,
         store: Arc<Mutex<Store>>,
         hub: Hub,
+        budget: Budget,
     ) -> Result<Self, BusError> {
         // Opening waits on zenoh's own runtime: keep it off the async
         // worker threads.
@@ -70,6 +75,7 @@ impl Bridge {
             store,
             hub,
             vehicles: Arc::default(),
+            links: Arc::new(Links::new(budget)),
         };
         let live = bridge
             .session
@@ -138,10 +144,25 @@ impl Bridge {
         if t != topic {
             return;
         }
-        if let Err(e) = self.handle(&vehicle, topic, s, arrived) {
-            // A bad payload from one agent must not stop the bridge.
-            tracing::warn!(%vehicle, topic = topic.chunk(), "refused: {e}");
+        if let Admit::Drop { tell } = self.links.admit(vehicle.as_str(), topic, arrived) {
+            if let Some(n) = tell {
+                tracing::warn!(%vehicle, topic = topic.chunk(), dropped = n,
+                    "over its rate budget: dropping what exceeds it unread");
+            }
+            return;
         }
+        if let Err(e) = self.handle(&vehicle, topic, s, arrived) {
+            // A bad payload from one agent must not stop the bridge, nor
+            // a flood of them its log.
+            if let Some(n) = self.links.refused(vehicle.as_str(), arrived) {
+                tracing::warn!(%vehicle, topic = topic.chunk(), since_last_told = n, "refused: {e}");
+            }
+        }
+    }
+
+    /// Every vehicle's link as the station hears it.
+    pub fn links(&self) -> Vec<LinkStats> {
+        self.links.stats(Instant::now())
     }
 
     fn live<P: serde::Serialize>(
@@ -170,6 +191,7 @@ impl Bridge {
         match topic {
             Topic::Telemetry => {
                 let t: Telemetry = protocol::decode(&decode(s)).map_err(e)?;
+                self.links.telemetry(v, t.seq, arrived);
                 self.track(v, &t).map_err(|e| e.to_string())?;
                 self.live("telemetry", vehicle, &t, arrived);
             }
@@ -204,6 +226,7 @@ impl Bridge {
             }
             Topic::Event => {
                 let ev: Event = protocol::decode(&decode(s)).map_err(e)?;
+                self.links.event(v, ev.seq);
                 let flight = lock(&self.vehicles).get(v).and_then(|st| st.flight);
                 {
                     let mut db = lock(&self.store);

@@ -7,7 +7,10 @@
 //! KML/GeoJSON paths), [`auth`] (roles, passwords, tokens), [`api`] (the
 //! HTTP routes and the WebSocket), [`imagery`] (map tiles: the configured
 //! source and its cache, orthophotos), [`bridge`] (the Zenoh session to the
-//! agents) and [`live`] (fan-out to browsers).
+//! agents), [`links`] (what each vehicle's link delivers, and its budget)
+//! and [`live`] (fan-out to browsers). [`run_router`] is the
+//! station's Zenoh router alone, for a site server between the vehicles
+//! and the office.
 
 pub mod auth;
 pub mod bridge;
@@ -15,6 +18,7 @@ pub mod guard;
 pub mod http;
 pub mod imagery;
 pub mod interchange;
+pub mod links;
 pub mod live;
 pub mod planner;
 pub mod plants;
@@ -58,6 +62,8 @@ pub struct Limits {
     /// Origins besides the server's own that may send changes (a UI
     /// served from another address), as browsers write them.
     pub allowed_origins: Vec<String>,
+    /// What one vehicle may send a second before the rest is dropped.
+    pub vehicle_budget: links::Budget,
 }
 
 impl Default for Limits {
@@ -68,6 +74,7 @@ impl Default for Limits {
             connections: serve::ConnLimits::default(),
             request_timeout: std::time::Duration::from_secs(60),
             allowed_origins: Vec::new(),
+            vehicle_budget: links::Budget::default(),
         }
     }
 }
@@ -211,9 +218,14 @@ pub async fn start_station(
     let hub = live::Hub::default();
     let bridge = match &config.zenoh {
         Some(z) => Some(
-            bridge::Bridge::start(z.clone(), store.clone(), hub.clone())
-                .await
-                .context("starting the Zenoh bridge")?,
+            bridge::Bridge::start(
+                z.clone(),
+                store.clone(),
+                hub.clone(),
+                limits.vehicle_budget.clone(),
+            )
+            .await
+            .context("starting the Zenoh bridge")?,
         ),
         None => None,
     };
@@ -265,5 +277,25 @@ pub async fn run_station(
     let r = start_station(config, limits, station).await?;
     eprintln!("rowpilot-gcs: listening on http://{}", r.addr);
     r.task.await.context("server task")?.context("serving")?;
+    Ok(())
+}
+
+/// Runs a Zenoh router with `config` (its mode set to router) until
+/// Ctrl-C: no HTTP and no database, only routing between the vehicles,
+/// stations and other routers that connect to it (docs/architecture.md,
+/// "A fleet through routers").
+pub async fn run_router(mut config: rowpilot_bus::BusConfig) -> anyhow::Result<()> {
+    config.mode = rowpilot_bus::BusMode::Router;
+    config.validate()?;
+    eprintln!("rowpilot-gcs router: {}", config.security_line());
+    let listen = config.listen.clone();
+    let session = tokio::task::spawn_blocking(move || rowpilot_bus::open(&config))
+        .await
+        .context("opening the router")??;
+    eprintln!("rowpilot-gcs router: routing on {listen:?}");
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
+    drop(session);
     Ok(())
 }

@@ -36,10 +36,14 @@ enum Cmd {
         zenoh_listen: Vec<String>,
         /// Join the Zenoh network as a client of the routers at
         /// --zenoh-connect instead of as a peer.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "zenoh_router")]
         zenoh_client: bool,
+        /// Be the fleet's Zenoh router: vehicles connect to --zenoh-listen
+        /// as clients (or peers), other routers to it or it to them.
+        #[arg(long)]
+        zenoh_router: bool,
         /// No Zenoh session: plan, store and decide only.
-        #[arg(long, conflicts_with_all = ["zenoh_connect", "zenoh_listen", "zenoh_client"])]
+        #[arg(long, conflicts_with_all = ["zenoh_connect", "zenoh_listen", "zenoh_client", "zenoh_router"])]
         no_zenoh: bool,
         /// An origin besides the server's own allowed to send changes (a UI
         /// served elsewhere), as browsers write it: https://ui.example.org.
@@ -56,6 +60,20 @@ enum Cmd {
         /// view ([map]) and the Zenoh session ([zenoh], as the agent's, with
         /// [zenoh.auth]; the --zenoh-* flags override its lists); see
         /// docs/gcs.md. None: no tile source, an open Zenoh peer.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Run only a Zenoh router (a site server between the vehicles and the
+    /// office's station): no HTTP, no database.
+    Router {
+        /// Endpoint to route on, tcp/<host>:<port>; repeatable.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Another router to link to (the office's); repeatable.
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Station file whose [zenoh] table (with [zenoh.auth]) to use; the
+        /// flags override its lists.
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -104,6 +122,7 @@ fn main() -> anyhow::Result<()> {
             zenoh_connect,
             zenoh_listen,
             zenoh_client,
+            zenoh_router,
             no_zenoh,
             allow_origin,
             max_connections,
@@ -131,6 +150,7 @@ fn main() -> anyhow::Result<()> {
             let zenoh = if no_zenoh {
                 None
             } else {
+                let default_connect = zenoh_connect.is_empty() && station.zenoh.is_none();
                 let mut z = station.zenoh.clone().unwrap_or_default();
                 if !zenoh_connect.is_empty() {
                     z.connect = zenoh_connect;
@@ -138,6 +158,13 @@ fn main() -> anyhow::Result<()> {
                 if zenoh_client {
                     z.mode = rowpilot_bus::BusMode::Client;
                     z.listen.clear();
+                }
+                if zenoh_router {
+                    z.mode = rowpilot_bus::BusMode::Router;
+                    if default_connect {
+                        // A router does not look for a peer on 7447.
+                        z.connect.clear();
+                    }
                 }
                 if !zenoh_listen.is_empty() {
                     z.listen = zenoh_listen;
@@ -158,6 +185,30 @@ fn main() -> anyhow::Result<()> {
                 .build()
                 .context("starting the async runtime")?
                 .block_on(rowpilot_gcs::run_station(config, limits, station))
+        }
+        Cmd::Router {
+            listen,
+            connect,
+            config,
+        } => {
+            let mut z = match config {
+                Some(p) => rowpilot_gcs::read_zenoh_config(&p)?,
+                None => rowpilot_bus::BusConfig {
+                    connect: vec![],
+                    ..Default::default()
+                },
+            };
+            if !listen.is_empty() {
+                z.listen = listen;
+            }
+            if !connect.is_empty() {
+                z.connect = connect;
+            }
+            tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+                .context("starting the async runtime")?
+                .block_on(rowpilot_gcs::run_router(z))
         }
         Cmd::User {
             cmd:

@@ -77,6 +77,7 @@ fn telemetry(t: f64) -> Telemetry {
         correction_m: 0.1,
         compensator: CompensatorState::default(),
         line_lost: false,
+        seq: 0,
     }
 }
 
@@ -265,6 +266,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
         kind: EventKind::DecisionReceived,
         message: "decision on p-7 received".into(),
         ref_id: Some("p-7".into()),
+        seq: 0,
     };
     rowpilot_bus::put(&agent, &vid.key(Topic::Event), &ack).unwrap();
     let d = until("the acknowledgement", async || {

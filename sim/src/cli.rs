@@ -526,7 +526,7 @@ pub fn run_sim_with(
         } else {
             "no camera".into()
         },
-        rowpilot_core::protocol::SIM_TRUTH_KEY,
+        feed_config.vehicle.truth_key(),
         crate::feed::TRUTH_RATE_HZ,
     );
 

@@ -9,7 +9,7 @@
 //! for the autopilot's boot time, and the [`SimFeed`] that renders and
 //! publishes: frames on `rowpilot/<vehicle>/camera` stamped with the
 //! autopilot's boot time, exactly as `rowpilot-sim run` publishes them,
-//! and the truth on `rowpilot/sim/truth` (cross-track to the TRUE rows,
+//! and the truth on `rowpilot/sim/truth/<vehicle>` (cross-track to the TRUE rows,
 //! with GLOBAL_POSITION_INT as the autopilot's estimate). The plant is the
 //! scenario's TRUE plant; where it lies is the scenario's plant origin, so
 //! the external SITL's home must be the scenario's start ([`home_of`]).

@@ -1,5 +1,5 @@
 //! What the SITL publishes on the Zenoh bus: the downward camera's frames on
-//! `rowpilot/<vehicle>/camera` and the ground truth on `rowpilot/sim/truth`.
+//! `rowpilot/<vehicle>/camera` and the ground truth on `rowpilot/sim/truth/<vehicle>`.
 //!
 //! It owns the SITL's session, the sim-time schedules of both streams, the
 //! camera's world (the TRUE plant, as the test set draws it) and the render
@@ -33,7 +33,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rowpilot_bus::zenoh::qos::CongestionControl;
 use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_bus::{self as bus, BusConfig, BusError};
-use rowpilot_core::protocol::{self, FrameMeta, Payload, Topic, VehicleId, SIM_TRUTH_KEY};
+use rowpilot_core::protocol::{self, FrameMeta, Payload, Topic, VehicleId};
 use rowpilot_core::{CameraModel, PlantError};
 use thiserror::Error;
 
@@ -42,7 +42,7 @@ use crate::scenario::{CameraFormat, Scenario};
 use crate::sitl::Sitl;
 use crate::world::{Look, Sun, World};
 
-/// Rate of the truth messages on `rowpilot/sim/truth`, in sim time [Hz].
+/// Rate of the truth messages on `rowpilot/sim/truth/<vehicle>`, in sim time [Hz].
 pub const TRUTH_RATE_HZ: f64 = 20.0;
 
 /// Frames waiting for the worker at most. One: a frame that would wait
@@ -437,7 +437,7 @@ impl CameraFeed {
 /// The SITL's side of the bus.
 pub struct SimFeed {
     session: Session,
-    truth_key: &'static str,
+    truth_key: String,
     next_truth: u64,
     truth_published: u64,
     errors: u64,
@@ -463,7 +463,7 @@ impl SimFeed {
         };
         Ok(Self {
             session,
-            truth_key: SIM_TRUTH_KEY,
+            truth_key: config.vehicle.truth_key(),
             next_truth: 0,
             truth_published: 0,
             errors: 0,
@@ -524,7 +524,7 @@ impl SimFeed {
             // wait for a slow subscriber.
             let r = self
                 .session
-                .put(self.truth_key, payload)
+                .put(&self.truth_key, payload)
                 .congestion_control(CongestionControl::Drop)
                 .wait();
             match r {

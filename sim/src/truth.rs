@@ -1,6 +1,6 @@
 //! Ground truth of a SITL flight: where the vehicle really is relative to the
 //! true rows, for tests, for the flight log and for the
-//! `rowpilot/sim/truth` topic.
+//! `rowpilot/sim/truth/<vehicle>` topic.
 //!
 //! It computes core's [`Truth`] record (true and estimated position, attitude, and
 //! the signed cross-track and heading errors to the centre line of the
@@ -23,7 +23,7 @@ use crate::dynamics::VehicleState;
 
 /// The truth of `state` (with the estimate `est_ned`) at `time_s` against
 /// `plant`, which should be the true plant. The record is core's wire type
-/// [`Truth`], published as is on `rowpilot/sim/truth`.
+/// [`Truth`], published as is on `rowpilot/sim/truth/<vehicle>`.
 pub fn truth_of(time_s: f64, state: &VehicleState, est_ned: [f64; 3], plant: &Plant) -> Truth {
     truth_at(
         time_s,

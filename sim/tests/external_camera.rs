@@ -20,7 +20,7 @@ use mavlink::MavHeader;
 use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::{self as bus, BusConfig};
 use rowpilot_core::geodesy::LocalFrame;
-use rowpilot_core::protocol::{FrameMeta, Topic, Truth, VehicleId, SIM_TRUTH_KEY};
+use rowpilot_core::protocol::{FrameMeta, Topic, Truth, VehicleId};
 use rowpilot_sim::external::{run_camera, AutopilotUrl};
 use rowpilot_sim::feed::{FeedConfig, FramePacing};
 use rowpilot_sim::scenario::{CameraFormat, Scenario};
@@ -84,7 +84,7 @@ fn frames_follow_the_external_autopilots_true_pose_and_clock() {
         .declare_subscriber(vehicle.key(Topic::Camera))
         .wait()
         .unwrap();
-    let truths = sub.declare_subscriber(SIM_TRUTH_KEY).wait().unwrap();
+    let truths = sub.declare_subscriber(vehicle.truth_key()).wait().unwrap();
 
     // The stand-in autopilot: 50 Hz of its time, at 5x; boots again at
     // t = 8 s.

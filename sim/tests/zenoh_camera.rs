@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::ardupilotmega::MavCmd;
 use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::{self as bus, BusConfig};
-use rowpilot_core::protocol::{FrameMeta, PixelFormat, Topic, VehicleId, SIM_TRUTH_KEY};
+use rowpilot_core::protocol::{FrameMeta, PixelFormat, Topic, VehicleId};
 use rowpilot_sim::autopilot::FORCE_MAGIC;
 use rowpilot_sim::camera::{row_truth, Pose};
 use rowpilot_sim::cli::{run_sim_with, RunArgs, RunReport};
@@ -116,7 +116,10 @@ fn hover_frames_and_truth_arrive_over_zenoh() {
     let sub = bus::open(&BusConfig::peer(&[], &[&run.endpoint])).unwrap();
     let key = VehicleId::new("hover1").unwrap().key(Topic::Camera);
     let frames = sub.declare_subscriber(key).wait().unwrap();
-    let truths = sub.declare_subscriber(SIM_TRUTH_KEY).wait().unwrap();
+    let truths = sub
+        .declare_subscriber(VehicleId::new("hover1").unwrap().truth_key())
+        .wait()
+        .unwrap();
 
     // Polled against a deadline: the subscription reaches the sim's
     // session asynchronously, and early frames may go to nobody.

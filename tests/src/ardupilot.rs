@@ -31,7 +31,7 @@ use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
     Command as AgentCommand, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState,
-    Payload, Progress, Proposal, Telemetry, Topic, Truth, VehicleId, SIM_TRUTH_KEY,
+    Payload, Progress, Proposal, Telemetry, Topic, Truth, VehicleId,
 };
 use rowpilot_core::Mission;
 use rowpilot_sim::external::{self, AutopilotUrl};
@@ -628,7 +628,7 @@ impl Station {
                 .map_err(|e| anyhow::anyhow!("{e}"))
         };
         let subs = Subs {
-            truth: sub(SIM_TRUTH_KEY.to_string())?,
+            truth: sub(vehicle.truth_key())?,
             progress: sub(vehicle.key(Topic::Progress))?,
             events: sub(vehicle.key(Topic::Event))?,
             proposals: sub(vehicle.key(Topic::Proposal))?,

@@ -31,7 +31,7 @@ use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
     Command, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState, Payload, Progress,
-    Proposal, Telemetry, Topic, Truth, VehicleId, SIM_TRUTH_KEY,
+    Proposal, Telemetry, Topic, Truth, VehicleId,
 };
 use rowpilot_core::{EndAction, Mission, MissionRow, Row};
 use rowpilot_sim::cli::{RunArgs, RunReport};
@@ -355,7 +355,7 @@ fn ground_station(
             .wait()
             .map_err(|e| anyhow::anyhow!("{e}"))
     };
-    let truth = sub(SIM_TRUTH_KEY.to_string())?;
+    let truth = sub(vehicle.truth_key())?;
     let progress = sub(vehicle.key(Topic::Progress))?;
     let events = sub(vehicle.key(Topic::Event))?;
     let proposals = sub(vehicle.key(Topic::Proposal))?;

@@ -1589,6 +1589,51 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/vehicles/links": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** each vehicle's link: telemetry and events received and lost, rate, worst gap, messages refused or over budget */
+        get: {
+            parameters: {
+                query?: never;
+                header?: never;
+                path?: never;
+                cookie?: never;
+            };
+            requestBody?: never;
+            responses: {
+                /** @description OK */
+                200: {
+                    headers: {
+                        [name: string]: unknown;
+                    };
+                    content: {
+                        "application/json": components["schemas"]["LinkStats"][];
+                    };
+                };
+                /** @description error */
+                default: {
+                    headers: {
+                        [name: string]: unknown;
+                    };
+                    content: {
+                        "application/json": components["schemas"]["Error"];
+                    };
+                };
+            };
+        };
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/vehicles/{id}/command": {
         parameters: {
             query?: never;
@@ -2015,6 +2060,37 @@ export interface components {
         };
         /** @description Where a cache job is. */
         JobState: "running" | "done" | "failed" | "partial";
+        /** @description One vehicle's link as the station hears it. */
+        LinkStats: {
+            events: components["schemas"]["Sequence"];
+            /**
+             * Format: double
+             * @description Seconds since anything was heard from it.
+             */
+            heard_s_ago: number | null;
+            /**
+             * Format: uint64
+             * @description Messages dropped over its rate budget, unread.
+             */
+            over_budget: number;
+            /**
+             * Format: uint64
+             * @description Messages refused as malformed (not this protocol's payload).
+             */
+            refused: number;
+            telemetry: components["schemas"]["Sequence"];
+            /**
+             * Format: double
+             * @description Telemetry messages a second over the last 5 s.
+             */
+            telemetry_hz: number;
+            vehicle: string;
+            /**
+             * Format: double
+             * @description The longest time between two telemetry messages, seconds.
+             */
+            worst_gap_s: number;
+        };
         /** @description What `GET /api/live/stats` answers. */
         LiveStats: {
             /** Format: uint */
@@ -2702,6 +2778,24 @@ export interface components {
              * @default null
              */
             sortie?: number | null;
+        };
+        /** @description Arrivals and losses of a numbered topic. */
+        Sequence: {
+            /**
+             * Format: uint64
+             * @description Messages missing between those received (gaps in their numbers).
+             */
+            lost: number;
+            /**
+             * Format: uint64
+             * @description Messages received (numbered or not).
+             */
+            received: number;
+            /**
+             * Format: uint64
+             * @description Times the numbers started again (the agent restarted).
+             */
+            restarts: number;
         };
         Sortie: {
             items: components["schemas"]["ItemList"];

@@ -1,5 +1,6 @@
-//! Vehicles: the ones seen on Zenoh, and what an operator sends them (a
-//! planned mission's sortie, and start, pause, resume or abort).
+//! Vehicles: the ones seen on Zenoh, their links as the station hears
+//! them, and what an operator sends them (a planned mission's sortie, and
+//! start, pause, resume or abort).
 
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
@@ -12,6 +13,7 @@ use super::missions::{load_mission, no_sortie, StoredPlan};
 use super::Access::At;
 use super::{ApiError, ApiResult, AppState, JsonBody, RouteDoc};
 use crate::auth::Role::{Operator, Viewer};
+use crate::links::LinkStats;
 use crate::store::VehicleRow;
 
 pub(super) fn routes() -> Vec<RouteDoc> {
@@ -24,6 +26,15 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             get(vehicles),
         )
         .returns::<Vec<VehicleRow>>(),
+        RouteDoc::new(
+            "get",
+            "/api/vehicles/links",
+            At(Viewer),
+            "each vehicle's link: telemetry and events received and lost, rate, worst gap, \
+             messages refused or over budget",
+            get(links),
+        )
+        .returns::<Vec<LinkStats>>(),
         RouteDoc::new(
             "post",
             "/api/vehicles/{id}/mission",
@@ -62,6 +73,10 @@ pub struct CommandSent {
 
 async fn vehicles(State(st): State<AppState>) -> ApiResult<Json<Vec<VehicleRow>>> {
     Ok(Json(st.db()?.vehicles()?))
+}
+
+async fn links(State(st): State<AppState>) -> ApiResult<Json<Vec<LinkStats>>> {
+    Ok(Json(bridge_of(&st)?.links()))
 }
 
 fn bridge_of(st: &AppState) -> ApiResult<&crate::bridge::Bridge> {
