@@ -173,7 +173,16 @@ pub struct PlanParams {
     pub home: Option<GeoPoint>,
     #[serde(default)]
     pub battery: Option<Battery>,
+    /// Vehicles that fly the plant at once (default 1, at most
+    /// [`MAX_VEHICLES`]): the rows, in flight order, are cut into that
+    /// many runs of neighbouring rows of about equal length, one run per
+    /// vehicle, each run split into sorties by the battery.
+    #[serde(default)]
+    pub vehicles: Option<usize>,
 }
+
+/// Most vehicles one plan splits a plant between.
+pub const MAX_VEHICLES: usize = 64;
 
 fn default_margin() -> f64 {
     1.0
@@ -215,6 +224,10 @@ pub struct SortieStats {
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
 pub struct Sortie {
+    /// Which of the plan's vehicles flies it, 1-based (1 when one vehicle
+    /// flies the whole plan).
+    #[serde(default = "first_vehicle")]
+    pub vehicle: usize,
     pub mission: Mission,
     pub items: ItemList,
     pub stats: SortieStats,
@@ -237,6 +250,13 @@ pub struct PlanStats {
     pub flight_time_s: f64,
     pub sorties: usize,
     pub rows_per_sortie: Vec<usize>,
+    /// Vehicles the rows are split between.
+    #[serde(default = "first_vehicle")]
+    pub vehicles: usize,
+}
+
+fn first_vehicle() -> usize {
+    1
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq, schemars::JsonSchema)]
@@ -497,35 +517,61 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
             budget.unwrap_or(0.0)
         ))
     };
-    let mut groups: Vec<Vec<MissionRow>> = Vec::new();
-    let mut current: Vec<MissionRow> = Vec::new();
-    let mut cost: Option<Partial> = None;
-    for r in rows {
-        let next = match &cost {
-            Some(c) => ctx.extend(c, &r),
-            None => ctx.begin(&r),
-        };
-        let fits = |c: &Partial| budget.is_none_or(|b| ctx.close(c, EndAction::Rtl).1 <= b);
-        if fits(&next) {
-            current.push(r);
-            cost = Some(next);
-            continue;
-        }
-        let alone = ctx.begin(&r);
-        if current.is_empty() || !fits(&alone) {
-            return Err(too_long(&r, ctx.close(&alone, EndAction::Rtl).1));
-        }
-        groups.push(std::mem::replace(&mut current, vec![r]));
-        cost = Some(alone);
+    let vehicles = p.vehicles.unwrap_or(1);
+    if !(1..=MAX_VEHICLES).contains(&vehicles) {
+        return Err(param(
+            "vehicles",
+            format!("must be 1 to {MAX_VEHICLES}, got {vehicles}"),
+        ));
     }
-    groups.push(current);
+    if vehicles > rows.len() {
+        return Err(param(
+            "vehicles",
+            format!(
+                "{vehicles} vehicles for {} rows: each vehicle needs at least one row",
+                rows.len()
+            ),
+        ));
+    }
+    // (vehicle, rows) of each sortie, in flight order.
+    let mut groups: Vec<(usize, Vec<MissionRow>)> = Vec::new();
+    for (v, run) in split_between(rows, vehicles, p).into_iter().enumerate() {
+        let mut current: Vec<MissionRow> = Vec::new();
+        let mut cost: Option<Partial> = None;
+        for r in run {
+            let next = match &cost {
+                Some(c) => ctx.extend(c, &r),
+                None => ctx.begin(&r),
+            };
+            let fits = |c: &Partial| budget.is_none_or(|b| ctx.close(c, EndAction::Rtl).1 <= b);
+            if fits(&next) {
+                current.push(r);
+                cost = Some(next);
+                continue;
+            }
+            let alone = ctx.begin(&r);
+            if current.is_empty() || !fits(&alone) {
+                return Err(too_long(&r, ctx.close(&alone, EndAction::Rtl).1));
+            }
+            groups.push((v + 1, std::mem::replace(&mut current, vec![r])));
+            cost = Some(alone);
+        }
+        groups.push((v + 1, current));
+    }
+    if vehicles > 1 {
+        notes.push(format!(
+            "{vehicles} vehicles share the home point and the transit height {transit:.1} m: \
+             stagger their take-offs, or give each its own home or transit height"
+        ));
+    }
 
     let n = groups.len();
     let beside = RowGrid::new(&plant.rows);
     let mut sorties = Vec::with_capacity(n);
-    for (k, group) in groups.into_iter().enumerate() {
-        let last = k + 1 == n;
-        // Only the last sortie may end elsewhere than home.
+    let vehicle_of: Vec<usize> = groups.iter().map(|(v, _)| *v).collect();
+    for (k, (vehicle, group)) in groups.into_iter().enumerate() {
+        // Only each vehicle's last sortie may end elsewhere than home.
+        let last = vehicle_of.get(k + 1) != Some(&vehicle);
         let end = if last { p.end_action } else { EndAction::Rtl };
         let (length_m, flight_time_s) = ctx.stats(&group, end);
         let items = ctx.items(&frame, home, &group, end);
@@ -543,6 +589,7 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
             ..template.clone()
         };
         sorties.push(Sortie {
+            vehicle,
             stats: SortieStats {
                 rows: mission.rows.len(),
                 row_ids,
@@ -566,12 +613,38 @@ pub fn plan(plant: &PlantContent, p: &PlanParams, mission_id: &str) -> Result<Pl
         flight_time_s: sorties.iter().map(|s| s.stats.flight_time_s).sum(),
         sorties: sorties.len(),
         rows_per_sortie: sorties.iter().map(|s| s.stats.rows).collect(),
+        vehicles,
     };
     Ok(Plan {
         stats,
         sorties,
         notes,
     })
+}
+
+/// `rows` (in flight order) cut into `k` runs of neighbouring rows whose
+/// lengths (run-in and run-out included) are about equal: a run ends once
+/// it has its share of the total. Each run has at least one row (`k` is at
+/// most the rows' count).
+fn split_between(rows: Vec<MissionRow>, k: usize, p: &PlanParams) -> Vec<Vec<MissionRow>> {
+    let cost = |r: &MissionRow| r.row.length_m() + p.run_in_m + p.run_out_m;
+    let total: f64 = rows.iter().map(cost).sum();
+    let n = rows.len();
+    let mut runs: Vec<Vec<MissionRow>> = vec![Vec::new()];
+    let mut done = 0.0;
+    for (i, r) in rows.into_iter().enumerate() {
+        let (left_rows, left_runs) = (n - i, k - runs.len());
+        // The next run starts when this one has its share, or when the
+        // rows left are only enough for one each of the runs left.
+        let has_share = done >= total * runs.len() as f64 / k as f64 - 1e-9;
+        let started = !runs.last().expect("at least one run").is_empty();
+        if started && left_runs > 0 && (has_share || left_rows == left_runs) {
+            runs.push(Vec::new());
+        }
+        done += cost(&r);
+        runs.last_mut().expect("at least one run").push(r);
+    }
+    runs
 }
 
 /// The id of sortie `k` (0-based) of `n`: the mission's own id when it is
@@ -1172,6 +1245,93 @@ mod tests {
         });
         let e = plan(&plant(), &p, "m").unwrap_err().to_string();
         assert!(e.contains("alone needs"), "{e}");
+    }
+
+    #[test]
+    fn rows_are_split_between_vehicles_in_runs_of_neighbours() {
+        // Ten rows of 60 m and two of 150 m: three vehicles get runs of
+        // neighbouring rows of about equal length, each with its sorties.
+        let mut rows = Plant::regular([0.0, 0.0], 0.0, 12, 60.0, 6.0, 2.0, 1.0).rows;
+        for r in rows.iter_mut().skip(10) {
+            r.end = [150.0, r.end[1]];
+        }
+        let plant = PlantContent {
+            origin: GeoPoint::new(45.0, 9.0, 100.0).unwrap(),
+            rows,
+        };
+        let mut p = params();
+        p.vehicles = Some(3);
+        p.end_action = EndAction::Land;
+        let split = plan(&plant, &p, "m").unwrap();
+        assert_eq!(split.stats.vehicles, 3);
+        let mut per_vehicle = [Vec::new(), Vec::new(), Vec::new()];
+        for s in &split.sorties {
+            per_vehicle[s.vehicle - 1].extend(s.stats.row_ids.iter().cloned());
+        }
+        let lengths: Vec<f64> = per_vehicle
+            .iter()
+            .map(|ids| {
+                ids.iter()
+                    .map(|id| plant.rows.iter().find(|r| &r.id == id).unwrap().length_m() + 15.0)
+                    .sum()
+            })
+            .collect();
+        let total: f64 = lengths.iter().sum();
+        for (v, l) in lengths.iter().enumerate() {
+            // Within one long row of a third each.
+            assert!(
+                (l - total / 3.0).abs() <= 165.0,
+                "vehicle {}: {l} of {total}",
+                v + 1
+            );
+        }
+        // Every row flown once, by one vehicle, in runs of neighbours in
+        // the flight order.
+        let order: Vec<String> = split
+            .sorties
+            .iter()
+            .flat_map(|s| s.stats.row_ids.clone())
+            .collect();
+        assert_eq!(order.len(), 12);
+        let vehicles: Vec<usize> = split.sorties.iter().map(|s| s.vehicle).collect();
+        assert!(vehicles.windows(2).all(|w| w[0] <= w[1]), "{vehicles:?}");
+        // Each vehicle's last sortie ends as asked, none in between.
+        for (k, s) in split.sorties.iter().enumerate() {
+            s.mission.validate().unwrap();
+            let last = split
+                .sorties
+                .get(k + 1)
+                .is_none_or(|n| n.vehicle != s.vehicle);
+            let want = if last {
+                EndAction::Land
+            } else {
+                EndAction::Rtl
+            };
+            assert_eq!(s.mission.end_action, want, "sortie {k}");
+        }
+        assert!(split.notes.iter().any(|n| n.contains("3 vehicles share")));
+        // One vehicle, the default: the plan as before.
+        assert_eq!(plan(&plant, &params(), "m").unwrap().stats.vehicles, 1);
+    }
+
+    #[test]
+    fn a_bad_vehicle_count_is_refused_by_name() {
+        for (n, want) in [
+            (0, "must be 1 to 64"),
+            (65, "must be 1 to 64"),
+            (5, "each vehicle needs"),
+        ] {
+            let mut p = params();
+            p.vehicles = Some(n);
+            let e = plan(&plant(), &p, "m").unwrap_err().to_string();
+            assert!(e.contains("vehicles") && e.contains(want), "{n}: {e}");
+        }
+        // A stored plan from before vehicles existed still reads.
+        let mut old = serde_json::to_value(plan(&plant(), &params(), "m").unwrap()).unwrap();
+        old["stats"].as_object_mut().unwrap().remove("vehicles");
+        old["sorties"][0].as_object_mut().unwrap().remove("vehicle");
+        let back: Plan = serde_json::from_value(old).unwrap();
+        assert_eq!((back.stats.vehicles, back.sorties[0].vehicle), (1, 1));
     }
 
     #[test]

@@ -2384,6 +2384,15 @@ export interface components {
              * @default 4
              */
             turn_time_s: number;
+            /**
+             * Format: uint
+             * @description Vehicles that fly the plant at once (default 1, at most
+             *     [`MAX_VEHICLES`]): the rows, in flight order, are cut into that
+             *     many runs of neighbouring rows of about equal length, one run per
+             *     vehicle, each run split into sorties by the battery.
+             * @default null
+             */
+            vehicles: number | null;
         };
         /** @description The operator's planning parameters (`POST /api/missions` and `/api/plan`). */
         PlanParamsInput: {
@@ -2480,6 +2489,15 @@ export interface components {
              * @default 4
              */
             turn_time_s?: number;
+            /**
+             * Format: uint
+             * @description Vehicles that fly the plant at once (default 1, at most
+             *     [`MAX_VEHICLES`]): the rows, in flight order, are cut into that
+             *     many runs of neighbouring rows of about equal length, one run per
+             *     vehicle, each run split into sorties by the battery.
+             * @default null
+             */
+            vehicles?: number | null;
         };
         /** @description A plan, not stored: the version it was made on and the plan. */
         PlanPreview: {
@@ -2537,6 +2555,12 @@ export interface components {
             speed_m_s: number;
             /** Format: double */
             transit_height_m: number;
+            /**
+             * Format: uint
+             * @description Vehicles the rows are split between.
+             * @default 1
+             */
+            vehicles: number;
         };
         PlantSummary: {
             /** Format: int64 */
@@ -2801,6 +2825,13 @@ export interface components {
             items: components["schemas"]["ItemList"];
             mission: components["schemas"]["Mission"];
             stats: components["schemas"]["SortieStats"];
+            /**
+             * Format: uint
+             * @description Which of the plan's vehicles flies it, 1-based (1 when one vehicle
+             *     flies the whole plan).
+             * @default 1
+             */
+            vehicle: number;
         };
         SortieStats: {
             /**

@@ -291,6 +291,12 @@ export const COLORS = {
   vehicle: "#d32f2f",
 };
 
+/** The colour of vehicle `v` (1-based) of a fleet: distinct for the first ten. */
+export function vehicleColor(v: number): string {
+  const palette = ["#c2185b", "#1565c0", "#2e7d32", "#ef6c00", "#6a1b9a", "#00838f", "#5d4037", "#283593", "#9e9d24", "#ad1457"];
+  return palette[(((v - 1) % palette.length) + palette.length) % palette.length];
+}
+
 /** Draws Rows as footprints with their ids; returns the layer group. */
 export function rowsLayer(
   origin: GeoPoint,

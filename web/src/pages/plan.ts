@@ -5,13 +5,13 @@
 // export it (.plan, KML, GeoJSON, WPL) and send it to a vehicle; the
 // Imagery panel (cache the plant's tiles, import an orthophoto).
 
-import type L from "leaflet";
+import L from "leaflet";
 import { api, ApiError, itemPath, type PlanRequest } from "../api";
 import { append, duration, el, field, fill, num, showStatus, statusLine, when } from "../dom";
 import { rowHeading, rowLength } from "../geodesy";
 import { live } from "../live";
 import { imageryPanel } from "../imageryPanel";
-import { COLORS, createMap, fit, pathLayer, rowsLayer } from "../map";
+import { COLORS, createMap, fit, pathLayer, rowsLayer, vehicleColor } from "../map";
 import { applyRole, canOperate } from "../session";
 import type { MissionSummary, Plan, PlanParams, PlantSummary, PlantVersion, StoredMission } from "../types";
 
@@ -113,6 +113,7 @@ export function mount(root: HTMLElement): () => void {
         .map(([v, l]) => el("option", { value: v }, l))),
     end: el("select", { "data-param": "end_action" }, el("option", { value: "rtl" }, "return to launch"), el("option", { value: "land" }, "land after the last row")),
     battery: numInput("", { min: 0, placeholder: "none", "data-param": "battery" }),
+    vehicles: numInput(1, { min: 1, max: 64, step: 1, "data-param": "vehicles" }),
   };
   const gsdField = field("GSD, cm/px", p.gsd);
   const heightField = field("Height above panels, m", p.height);
@@ -128,7 +129,8 @@ export function mount(root: HTMLElement): () => void {
       field("Speed along rows, m/s", p.speed), field("Side margin, m", p.margin),
       field("Run-in, m", p.runIn), field("Run-out, m", p.runOut),
       field("Transit height, m", p.transit), field("Battery flight time, s", p.battery),
-      field("Start corner", p.corner), field("End action", p.end)),
+      field("Start corner", p.corner), field("End action", p.end),
+      field("Vehicles (rows split between them)", p.vehicles)),
     planStatus);
   paramsForm.addEventListener("input", () => schedulePreview());
   paramsForm.addEventListener("change", () => schedulePreview());
@@ -349,6 +351,8 @@ export function mount(root: HTMLElement): () => void {
     else out.height_m = Number(p.height.value);
     const b = opt(p.battery);
     if (b !== undefined) out.battery = { flight_time_s: b };
+    const v = opt(p.vehicles);
+    if (v !== undefined && v !== 1) out.vehicles = v;
     return out;
   }
 
@@ -399,6 +403,7 @@ export function mount(root: HTMLElement): () => void {
       ["length", "Path length", num(s.length_m, 0, "m")],
       ["flight_time", "Flight time", duration(s.flight_time_s)],
       ["sorties", "Sorties", `${s.sorties}${s.sorties > 1 ? ` (${s.rows_per_sortie.join(" + ")} rows)` : ""}`],
+      ["vehicles", "Vehicles", s.vehicles > 1 ? `${s.vehicles} (${vehicleRows(plan).join(" + ")} rows)` : "1"],
       ["height", "Height above panels", num(s.height_m, 1, "m")],
       ["gsd", "GSD", num(s.gsd_cm, 2, "cm/px")],
       ["footprint", "Footprint across × along", `${num(s.footprint_across_m, 1)} × ${num(s.footprint_along_m, 1)} m`],
@@ -408,7 +413,13 @@ export function mount(root: HTMLElement): () => void {
     fill(statsEl, ...items.flatMap(([k, label, v]) => [el("dt", {}, label), el("dd", { "data-stat": k }, v)]));
     statsEl.dataset.ready = "true";
     fill(notesEl, ...plan.notes.map((n) => el("li", {}, n)));
-    planLayer = pathLayer(plan.sorties.flatMap((x) => itemPath(x.items)), COLORS.path).addTo(m.map);
+    // One path per vehicle, each in its own colour when several share the plant.
+    const g = L.featureGroup();
+    for (let v = 1; v <= s.vehicles; v++) {
+      const path = plan.sorties.filter((x) => x.vehicle === v).flatMap((x) => itemPath(x.items));
+      pathLayer(path, s.vehicles > 1 ? vehicleColor(v) : COLORS.path).addTo(g);
+    }
+    planLayer = g.addTo(m.map);
   }
 
   async function saveMission(): Promise<void> {
@@ -468,7 +479,8 @@ export function mount(root: HTMLElement): () => void {
     const sm = selectedMission;
     if (!sm || sm.plan.kind !== "planned") return;
     const sorties = sm.plan.plan.sorties.length;
-    const sortie = el("select", {}, ...Array.from({ length: sorties }, (_, i) => el("option", { value: i + 1 }, `sortie ${i + 1}`)));
+    const many = sm.plan.plan.stats.vehicles > 1;
+    const sortie = el("select", {}, ...sm.plan.plan.sorties.map((x, i) => el("option", { value: i + 1 }, many ? `sortie ${i + 1} (vehicle ${x.vehicle})` : `sortie ${i + 1}`)));
     const exports = el("p", { class: "exports" });
     const renderExports = () => {
       const k = Number(sortie.value);
@@ -511,3 +523,9 @@ export function mount(root: HTMLElement): () => void {
   };
 }
 
+/** Rows of each of the plan's vehicles, in vehicle order. */
+function vehicleRows(plan: Plan): number[] {
+  const rows = Array.from({ length: plan.stats.vehicles }, () => 0);
+  for (const s of plan.sorties) rows[s.vehicle - 1] += s.stats.rows;
+  return rows;
+}
