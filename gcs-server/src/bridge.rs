@@ -144,7 +144,10 @@ impl Bridge {
         if t != topic {
             return;
         }
-        if let Admit::Drop { tell } = self.links.admit(vehicle.as_str(), topic, arrived) {
+        if let Admit::Drop { tell } =
+            self.links
+                .admit(vehicle.as_str(), topic, s.payload().len(), arrived)
+        {
             if let Some(n) = tell {
                 tracing::warn!(%vehicle, topic = topic.chunk(), dropped = n,
                     "over its rate budget: dropping what exceeds it unread");

@@ -98,6 +98,8 @@ pub struct LinkStats {
     pub refused: u64,
     /// Messages dropped over its rate budget, unread.
     pub over_budget: u64,
+    /// Payload bytes received from it (read or dropped).
+    pub bytes: u64,
 }
 
 /// A token bucket: `rate` a second, at most `burst` at once.
@@ -131,6 +133,7 @@ struct Link {
     heard: Option<Instant>,
     refused: u64,
     over_budget: u64,
+    bytes: u64,
     buckets: HashMap<Topic, Bucket>,
     /// Drops and refusals not told yet, and when they last were.
     untold: u64,
@@ -148,6 +151,7 @@ impl Link {
             heard: None,
             refused: 0,
             over_budget: 0,
+            bytes: 0,
             buckets: HashMap::new(),
             untold: 0,
             told: None,
@@ -198,9 +202,9 @@ impl Links {
         self.links.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// A message from `vehicle` on `topic` arrived at `now`: within its
-    /// budget, or dropped unread.
-    pub fn admit(&self, vehicle: &str, topic: Topic, now: Instant) -> Admit {
+    /// A message of `bytes` from `vehicle` on `topic` arrived at `now`:
+    /// within its budget, or dropped unread.
+    pub fn admit(&self, vehicle: &str, topic: Topic, bytes: usize, now: Instant) -> Admit {
         let mut links = self.lock();
         if !links.contains_key(vehicle) {
             if links.len() >= self.budget.vehicles {
@@ -210,6 +214,7 @@ impl Links {
         }
         let link = links.get_mut(vehicle).expect("inserted above");
         link.heard = Some(now);
+        link.bytes += bytes as u64;
         let rate = match topic {
             Topic::Telemetry => self.budget.telemetry_hz,
             Topic::Event => self.budget.events_hz,
@@ -288,6 +293,7 @@ impl Links {
                         .map(|h| now.saturating_duration_since(h).as_secs_f64()),
                     refused: l.refused,
                     over_budget: l.over_budget,
+                    bytes: l.bytes,
                 }
             })
             .collect();
@@ -321,12 +327,12 @@ mod tests {
         // 10 s: the flood at 10 kHz, the calm one at 50 Hz.
         for i in 0..100_000u64 {
             let now = t0 + Duration::from_micros(100 * i);
-            match links.admit("flood", Topic::Telemetry, now) {
+            match links.admit("flood", Topic::Telemetry, 100, now) {
                 Admit::Read => flood_read += 1,
                 Admit::Drop { tell: Some(n) } => told.push(n),
                 Admit::Drop { tell: None } => {}
             }
-            if i % 200 == 0 && links.admit("calm", Topic::Telemetry, now) == Admit::Read {
+            if i % 200 == 0 && links.admit("calm", Topic::Telemetry, 100, now) == Admit::Read {
                 calm_read += 1;
                 links.telemetry("calm", calm_read, now);
             }
@@ -344,6 +350,7 @@ mod tests {
         assert!((calm.worst_gap_s - 0.02).abs() < 1e-6, "{calm:?}");
         let flood = stats.iter().find(|s| s.vehicle == "flood").unwrap();
         assert_eq!(flood.over_budget, 100_000 - flood_read);
+        assert_eq!(flood.bytes, 100 * 100_000);
     }
 
     #[test]
@@ -354,7 +361,7 @@ mod tests {
         });
         let now = Instant::now();
         for i in 0..10 {
-            let a = links.admit(&format!("v{i}"), Topic::Event, now);
+            let a = links.admit(&format!("v{i}"), Topic::Event, 10, now);
             assert_eq!(a == Admit::Read, i < 3, "vehicle {i}: {a:?}");
         }
         assert_eq!(links.stats(now).len(), 3);

@@ -135,7 +135,7 @@ pub fn build_web(web: &Path) -> anyhow::Result<PathBuf> {
 
 /// The camera of the scenario as the planner describes cameras (square
 /// pixels; the pitch is a nominal 3 um, only the ratios matter).
-fn plan_camera(s: &Scenario) -> serde_json::Value {
+pub fn plan_camera(s: &Scenario) -> serde_json::Value {
     let cam = s.camera();
     let pitch_mm = 0.003;
     json!({
@@ -150,12 +150,7 @@ fn plan_camera(s: &Scenario) -> serde_json::Value {
 /// mission over it at 12 m and 3 m/s (what the closed-loop tests fly).
 /// Returns the mission's id.
 pub fn seed(store: &mut Store, scenario: &Scenario) -> anyhow::Result<i64> {
-    for (name, pw, role) in [
-        (OPERATOR.0, OPERATOR.1, "operator"),
-        (VIEWER.0, VIEWER.1, "viewer"),
-    ] {
-        store.add_user(name, role, &rowpilot_gcs::auth::hash_password(pw))?;
-    }
+    seed_users(store)?;
     let plant = scenario.map_plant();
     let content = PlantContent {
         origin: scenario.plant.origin.geo_point(),
@@ -184,6 +179,17 @@ pub fn seed(store: &mut Store, scenario: &Scenario) -> anyhow::Result<i64> {
         "rowpilot-demo",
     )
     .map_err(|e| anyhow::anyhow!("planning the demo mission: {}", e.error))
+}
+
+/// Adds the two seeded logins, [`OPERATOR`] and [`VIEWER`].
+pub fn seed_users(store: &mut Store) -> anyhow::Result<()> {
+    for (name, pw, role) in [
+        (OPERATOR.0, OPERATOR.1, "operator"),
+        (VIEWER.0, VIEWER.1, "viewer"),
+    ] {
+        store.add_user(name, role, &rowpilot_gcs::auth::hash_password(pw))?;
+    }
+    Ok(())
 }
 
 /// Runs the demo until `stop` is set (Ctrl-C in `rowpilot-demo`), or until

@@ -8,11 +8,13 @@
 //! meet. [`ardupilot`] flies the agent against ArduPilot's own firmware (its
 //! SITL, a program of its own) with the sim's camera rendering under it.
 //! [`demo`] composes them with the ground station into the one-command
-//! demo.
+//! demo; [`fleet`] flies many vehicles at once through a Zenoh router to
+//! one station.
 
 pub mod accuracy;
 pub mod ardupilot;
 pub mod demo;
+pub mod fleet;
 pub mod sitl;
 pub mod sweep;
 pub mod sweep_plot;

@@ -184,6 +184,16 @@ pub fn mission_of(scenario: &Scenario, o: &FlightOptions) -> Mission {
     }
 }
 
+/// How a vehicle's SITL and agent join the Zenoh network.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum VehicleBus {
+    /// The agent a peer of its SITL, which listens for the station.
+    Direct,
+    /// Both through the router at this endpoint: the agent its client (a
+    /// vehicle on LTE), the SITL a peer linked to it.
+    Router(String),
+}
+
 /// The SITL and the agent, each on its own thread, talking over real
 /// MAVLink/UDP and Zenoh on loopback: a vehicle, as the ground station
 /// sees it, at the Zenoh endpoint the SITL listens on.
@@ -213,6 +223,27 @@ impl Vehicle {
         guidance: Option<GuidanceConfig>,
         pacing: FramePacing,
     ) -> Self {
+        Self::start_on(
+            scenario,
+            speed,
+            vision,
+            id,
+            guidance,
+            pacing,
+            &VehicleBus::Direct,
+        )
+    }
+
+    /// As [`Vehicle::start_with`], joining the Zenoh network as `bus` says.
+    pub fn start_on(
+        scenario: &Path,
+        speed: f64,
+        vision: bool,
+        id: VehicleId,
+        guidance: Option<GuidanceConfig>,
+        pacing: FramePacing,
+        bus: &VehicleBus,
+    ) -> Self {
         let (agent_port, zport) = (free_udp(), free_tcp());
         let endpoint = format!("tcp/127.0.0.1:{zport}");
         let stop = Arc::new(AtomicBool::new(false));
@@ -227,7 +258,10 @@ impl Vehicle {
             duration_s: None,
             vehicle: id.clone(),
             zenoh_listen: vec![endpoint.clone()],
-            zenoh_connect: vec![],
+            zenoh_connect: match bus {
+                VehicleBus::Direct => vec![],
+                VehicleBus::Router(r) => vec![r.clone()],
+            },
             no_camera: !vision,
             camera_format: None,
             frame_pacing: pacing,
@@ -241,7 +275,13 @@ impl Vehicle {
             ..AgentConfig::default()
         };
         cfg.mavlink.url = format!("udpin:127.0.0.1:{agent_port}");
-        cfg.zenoh = BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]);
+        cfg.zenoh = match bus {
+            VehicleBus::Direct => BusConfig::peer(&["tcp/127.0.0.1:0"], &[&endpoint]),
+            VehicleBus::Router(r) => BusConfig {
+                mode: rowpilot_bus::BusMode::Client,
+                ..BusConfig::peer(&[], &[r])
+            },
+        };
         cfg.camera.enabled = vision;
         if let Some(g) = guidance {
             cfg.guidance = g;
@@ -316,9 +356,10 @@ pub fn fly_traced(o: &FlightOptions) -> anyhow::Result<Flight> {
     Ok(flight)
 }
 
-/// Per-row scoring state.
+/// Per-row scoring of one flight from the agent's progress and telemetry
+/// and the SITL's truth.
 #[derive(Default)]
-struct Scorer {
+pub(crate) struct Scorer {
     xtrack: Vec<f64>,
     heading: Vec<f64>,
     trace: Vec<(f64, f64)>,
@@ -331,12 +372,102 @@ struct Scorer {
     last_tm: Option<(f64, bool)>,
 }
 
+/// What a [`Scorer`] found over a flight.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scores {
+    pub xtrack_rms_m: f64,
+    pub xtrack_p95_m: f64,
+    pub xtrack_mean_m: f64,
+    pub xtrack_max_m: f64,
+    pub heading_rms_deg: f64,
+    pub line_lost_s: f64,
+    pub samples: usize,
+    pub neighbour_rows: usize,
+    /// The cross-track scored over time (sim s, m).
+    pub trace: Vec<(f64, f64)>,
+}
+
 impl Scorer {
     /// Closes the row flown: was it mostly nearer another row?
     fn end_row(&mut self) {
         let (n, other) = std::mem::take(&mut self.row_nearer);
         if n > 0 && other * 2 > n {
             self.neighbour_rows += 1;
+        }
+    }
+
+    /// The agent's progress: which mission row is flown since when.
+    pub(crate) fn progress(&mut self, p: &Progress) {
+        let on_row = (p.state == MissionState::OnRow)
+            .then_some(p.row_index)
+            .flatten();
+        match (on_row, self.row_since) {
+            (Some(i), Some((j, _))) if i == j => {}
+            (Some(i), _) => {
+                self.end_row();
+                self.row_since = Some((i, p.time_s))
+            }
+            (None, _) => {
+                self.end_row();
+                self.row_since = None
+            }
+        }
+    }
+
+    /// The agent's telemetry: the time its line was lost on a row.
+    pub(crate) fn telemetry(&mut self, t: &Telemetry) {
+        if let Some((t0, lost)) = self.last_tm {
+            if lost && t.state == MissionState::OnRow && t.time_s > t0 {
+                self.lost_s += t.time_s - t0;
+            }
+        }
+        self.last_tm = Some((t.time_s, t.line_lost));
+    }
+
+    /// A truth sample; `planned(i)` is the TRUE row mission row `i` meant.
+    pub(crate) fn truth<'r>(&mut self, t: &Truth, planned: impl Fn(usize) -> Option<&'r Row>) {
+        let Some((i, since)) = self.row_since else {
+            return;
+        };
+        if t.time_s - since < SETTLE_S {
+            return;
+        }
+        let over = |r: &&Row| {
+            let a = r.along_m(t.true_ned[0], t.true_ned[1]);
+            (0.0..=r.length_m()).contains(&a)
+        };
+        if let (Some(row), Some(h)) = (planned(i).filter(over), t.heading_error_deg) {
+            let x = row.cross_track_m(t.true_ned[0], t.true_ned[1]);
+            self.xtrack.push(x);
+            self.heading.push(h);
+            self.trace.push((t.time_s, x));
+            self.row_nearer.0 += 1;
+            if t.nearest_row.as_deref() != Some(row.id.as_str()) {
+                self.row_nearer.1 += 1;
+            }
+        }
+    }
+
+    /// The scores of what was seen.
+    pub(crate) fn finish(mut self) -> Scores {
+        self.end_row();
+        let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+        let mut abs: Vec<f64> = self.xtrack.iter().map(|x| x.abs()).collect();
+        abs.sort_by(f64::total_cmp);
+        let p95 = abs
+            .get(((abs.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
+            .copied()
+            .unwrap_or(f64::NAN);
+        Scores {
+            xtrack_rms_m: rms(&self.xtrack),
+            xtrack_p95_m: p95,
+            xtrack_mean_m: self.xtrack.iter().sum::<f64>() / self.xtrack.len().max(1) as f64,
+            xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
+            heading_rms_deg: rms(&self.heading),
+            line_lost_s: self.lost_s,
+            samples: self.xtrack.len(),
+            neighbour_rows: self.neighbour_rows,
+            trace: self.trace,
         }
     }
 }
@@ -460,52 +591,17 @@ fn ground_station(
                 );
             }
             state = p.state;
-            let on_row = (p.state == MissionState::OnRow)
-                .then_some(p.row_index)
-                .flatten();
-            match (on_row, sc.row_since) {
-                (Some(i), Some((j, _))) if i == j => {}
-                (Some(i), _) => {
-                    sc.end_row();
-                    sc.row_since = Some((i, p.time_s))
-                }
-                (None, _) => {
-                    sc.end_row();
-                    sc.row_since = None
-                }
-            }
+            sc.progress(&p);
             row_index = p.row_index;
         }
         while let Ok(Some(s)) = telemetry.try_recv() {
             let t: Telemetry = rowpilot_bus::decode_sample(&s)?;
-            if let Some((t0, lost)) = sc.last_tm {
-                if lost && t.state == MissionState::OnRow && t.time_s > t0 {
-                    sc.lost_s += t.time_s - t0;
-                }
-            }
-            sc.last_tm = Some((t.time_s, t.line_lost));
+            sc.telemetry(&t);
         }
         while let Ok(Some(s)) = truth.try_recv() {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             sim_s = t.time_s;
-            if let Some((i, since)) = sc.row_since {
-                if t.time_s - since >= SETTLE_S {
-                    let over = |r: &&Row| {
-                        let a = r.along_m(t.true_ned[0], t.true_ned[1]);
-                        (0.0..=r.length_m()).contains(&a)
-                    };
-                    if let (Some(row), Some(h)) = (planned(i).filter(over), t.heading_error_deg) {
-                        let x = row.cross_track_m(t.true_ned[0], t.true_ned[1]);
-                        sc.xtrack.push(x);
-                        sc.heading.push(h);
-                        sc.trace.push((t.time_s, x));
-                        sc.row_nearer.0 += 1;
-                        if t.nearest_row.as_deref() != Some(row.id.as_str()) {
-                            sc.row_nearer.1 += 1;
-                        }
-                    }
-                }
-            }
+            sc.truth(&t, &planned);
         }
         if failsafe {
             break;
@@ -520,26 +616,19 @@ fn ground_station(
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    sc.end_row();
-    let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
-    let mut abs: Vec<f64> = sc.xtrack.iter().map(|x| x.abs()).collect();
-    abs.sort_by(f64::total_cmp);
-    let p95 = abs
-        .get(((abs.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
-        .copied()
-        .unwrap_or(f64::NAN);
+    let sc = sc.finish();
     let score = FlightScore {
         vision: o.vision,
         rows: mission.rows.len(),
-        xtrack_rms_m: rms(&sc.xtrack),
-        xtrack_p95_m: p95,
-        xtrack_mean_m: sc.xtrack.iter().sum::<f64>() / sc.xtrack.len().max(1) as f64,
-        xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
-        heading_rms_deg: rms(&sc.heading),
-        line_lost_s: sc.lost_s,
+        xtrack_rms_m: sc.xtrack_rms_m,
+        xtrack_p95_m: sc.xtrack_p95_m,
+        xtrack_mean_m: sc.xtrack_mean_m,
+        xtrack_max_m: sc.xtrack_max_m,
+        heading_rms_deg: sc.heading_rms_deg,
+        line_lost_s: sc.line_lost_s,
         sim_s,
         wall_s: start.elapsed().as_secs_f64(),
-        samples: sc.xtrack.len(),
+        samples: sc.samples,
         proposals: n_prop,
         corrections_applied: n_applied,
         neighbour_rows: sc.neighbour_rows,

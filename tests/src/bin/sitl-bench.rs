@@ -8,6 +8,10 @@
 //! (`rowpilot_sim::sampler`), flies each with vision on and off, prints
 //! one JSON line per draw and a summary line, and writes the drawn
 //! scenario files and a PNG into `--sweep-dir` (issue 13; docs/perf.md).
+//!
+//! `--fleet N` flies N vehicles at once through a Zenoh router to one
+//! ground station, the plant's rows split between them, and prints one
+//! JSON line per vehicle and a summary (docs/perf.md, "Fleet").
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -15,6 +19,7 @@ use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use rowpilot_agent::guidance::{GuidanceConfig, Law};
+use rowpilot_e2e::fleet::{self, FleetOptions};
 use rowpilot_e2e::sitl::{example_scenario, fly, FlightOptions};
 use rowpilot_e2e::sweep::{self, SweepOptions};
 use rowpilot_sim::feed::FramePacing;
@@ -89,6 +94,28 @@ struct Args {
     /// rendering cannot keep up).
     #[arg(long, value_enum, default_value = "drop")]
     frame_pacing: FramePacing,
+    /// Fly this many vehicles at once through a Zenoh router to one
+    /// station (camera off unless --fleet-camera).
+    #[arg(long, conflicts_with_all = ["sweep", "scenario", "vision", "rows"])]
+    fleet: Option<usize>,
+    /// Of the fleet, the first this many fly with their camera on.
+    #[arg(long, default_value_t = 0, requires = "fleet")]
+    fleet_camera: usize,
+    /// Rows each vehicle of the fleet flies.
+    #[arg(long, default_value_t = 2, requires = "fleet")]
+    fleet_rows: usize,
+    /// Stop this vehicle of the fleet (1-based) after its first row.
+    #[arg(long, requires = "fleet")]
+    fleet_kill: Option<usize>,
+    /// Add a stand-in vehicle flooding at 100 times a vehicle's telemetry
+    /// rate, malformed payloads mixed in.
+    #[arg(long, requires = "fleet")]
+    fleet_flood: bool,
+    /// rowpilot-gcs to run the router and the station as processes of
+    /// their own (their CPU measured); default: the one beside this
+    /// program when it is there, else both in this process.
+    #[arg(long, requires = "fleet")]
+    gcs_bin: Option<PathBuf>,
 }
 
 /// The agent's guidance for `--guidance-law`.
@@ -118,6 +145,9 @@ fn main() -> ExitCode {
     }
     if let Some(n) = a.sweep {
         return run_sweep(&a, n);
+    }
+    if let Some(n) = a.fleet {
+        return run_fleet(&a, n);
     }
     if !(a.height_m.is_finite() && a.height_m > 0.5 && a.height_m <= 120.0) {
         eprintln!(
@@ -176,6 +206,64 @@ fn run_sweep(a: &Args, n: u32) -> ExitCode {
     };
     match sweep::run(&o, |line| println!("{line}")) {
         Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("sitl-bench: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run_fleet(a: &Args, n: usize) -> ExitCode {
+    if !(1..=rowpilot_gcs::planner::MAX_VEHICLES).contains(&n) {
+        eprintln!(
+            "sitl-bench: --fleet must be 1 to {} vehicles, got {n}",
+            rowpilot_gcs::planner::MAX_VEHICLES
+        );
+        return ExitCode::from(2);
+    }
+    if a.fleet_kill.is_some_and(|k| k == 0 || k > n) {
+        eprintln!("sitl-bench: --fleet-kill must name one of the {n} vehicles (1 to {n})");
+        return ExitCode::from(2);
+    }
+    if !(1..=50).contains(&a.fleet_rows) {
+        eprintln!(
+            "sitl-bench: --fleet-rows must be 1 to 50, got {}",
+            a.fleet_rows
+        );
+        return ExitCode::from(2);
+    }
+    let beside = std::env::current_exe()
+        .ok()
+        .and_then(|p| Some(p.parent()?.join("rowpilot-gcs")))
+        .filter(|p| p.is_file());
+    let o = FleetOptions {
+        vehicles: n,
+        with_camera: a.fleet_camera,
+        speed: a.speed,
+        rows_per_vehicle: a.fleet_rows,
+        timeout: Duration::from_secs(a.timeout_s),
+        gcs_bin: a.gcs_bin.clone().or(beside),
+        kill: a.fleet_kill,
+        flood: a.fleet_flood,
+        ..FleetOptions::default()
+    };
+    if let Some(b) = &o.gcs_bin {
+        if !b.is_file() {
+            eprintln!("sitl-bench: --gcs-bin {}: no such file", b.display());
+            return ExitCode::from(2);
+        }
+    }
+    match fleet::fly_fleet(&o) {
+        Ok((lines, summary)) => {
+            for l in &lines {
+                println!("{}", serde_json::to_string(l).expect("line serialises"));
+            }
+            println!(
+                "{}",
+                serde_json::to_string(&summary).expect("summary serialises")
+            );
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("sitl-bench: {e:#}");
             ExitCode::from(1)
