@@ -56,6 +56,9 @@ pub enum BusMode {
     Peer,
     /// Talk through the routers at `connect`: a vehicle of a fleet across
     /// networks (a client never listens, and never routes for others).
+    /// Zenoh opens a client only once one of its routers answers: opening
+    /// fails, naming them, when none does (a process supervisor starts
+    /// the agent again), and once open it reconnects by itself.
     Client,
     /// Route for the clients and peers that connect on `listen`, and link
     /// to the routers at `connect`: the station of a fleet, or a site

@@ -81,6 +81,18 @@ fn clients_talk_through_two_linked_routers() {
 }
 
 #[test]
+fn a_client_without_its_router_is_refused_naming_it() {
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let e = bus::open(&BusConfig {
+        mode: BusMode::Client,
+        ..BusConfig::peer(&[], &[&ep])
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains(&ep[4..]), "{e}");
+}
+
+#[test]
 fn a_router_without_listen_is_refused_by_name() {
     let e = bus::open(&BusConfig {
         mode: BusMode::Router,

@@ -23,7 +23,8 @@ use rowpilot_gcs::store::{PlantContent, Store};
 use rowpilot_sim::scenario::Scenario;
 use serde_json::json;
 
-use crate::sitl::{example_scenario, Vehicle};
+use crate::sitl::{example_scenario, Vehicle, VehicleBus};
+use rowpilot_sim::feed::FramePacing;
 
 /// The seeded logins: shown by the demo, fixed so that a newcomer can
 /// type them (the server binds to loopback only).
@@ -46,7 +47,13 @@ pub struct DemoOptions {
     /// ...unless built files to serve as they are are given.
     pub web_dist: Option<PathBuf>,
     pub vehicle: String,
+    /// Vehicles beside it (camera off), `<vehicle>-2`, `-3`, ...; with any,
+    /// the station's Zenoh session is the fleet's router.
+    pub extra_vehicles: usize,
 }
+
+/// Most vehicles the demo flies beside the first.
+pub const MAX_EXTRA_VEHICLES: usize = 15;
 
 impl DemoOptions {
     pub fn new() -> Self {
@@ -58,6 +65,7 @@ impl DemoOptions {
             web: repo_dir().join("web"),
             web_dist: None,
             vehicle: "sitl".into(),
+            extra_vehicles: 0,
         }
     }
 }
@@ -204,6 +212,16 @@ pub fn run_demo(
         bail!("--speed must be in (0, 100], got {}", o.speed);
     }
     let id = VehicleId::new(&o.vehicle).map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
+    if o.extra_vehicles > MAX_EXTRA_VEHICLES {
+        bail!(
+            "--extra-vehicles must be at most {MAX_EXTRA_VEHICLES}, got {}",
+            o.extra_vehicles
+        );
+    }
+    let extra_ids = (2..=o.extra_vehicles + 1)
+        .map(|k| VehicleId::new(format!("{}-{k}", o.vehicle)))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("--vehicle with --extra-vehicles: {e}"))?;
     let scenario = Scenario::from_file(&o.scenario)
         .with_context(|| format!("scenario {}", o.scenario.display()))?;
     let tmp;
@@ -235,7 +253,43 @@ pub fn run_demo(
         seed(&mut store, &scenario)?;
     }
 
-    let vehicle = Vehicle::start(&o.scenario, o.speed, true, id);
+    // One vehicle: the station a peer of its SITL. A fleet: the station
+    // the router every vehicle connects to, as on a site.
+    let router = (!extra_ids.is_empty()).then(|| {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port());
+        port.map(|p| format!("tcp/127.0.0.1:{p}"))
+    });
+    let router = router.transpose().context("a port for the router")?;
+    let bus = match &router {
+        Some(r) => VehicleBus::Router(r.clone()),
+        None => VehicleBus::Direct,
+    };
+    let start = |id: VehicleId, camera: bool| {
+        Vehicle::start_on(
+            &o.scenario,
+            o.speed,
+            camera,
+            id,
+            None,
+            FramePacing::Drop,
+            &bus,
+        )
+    };
+    // A client opens only once its router answers: with the station as
+    // the router, the vehicles start after it.
+    let mut vehicles: Vec<Vehicle> = Vec::new();
+    let zenoh = match &router {
+        Some(r) => rowpilot_bus::BusConfig {
+            mode: rowpilot_bus::BusMode::Router,
+            ..rowpilot_bus::BusConfig::peer(&[r], &[])
+        },
+        None => {
+            vehicles.push(start(id.clone(), true));
+            rowpilot_bus::BusConfig::peer(&["tcp/127.0.0.1:0"], &[&vehicles[0].endpoint])
+        }
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -246,14 +300,16 @@ pub fn run_demo(
             db: db.clone(),
             listen: o.listen,
             web: Some(web),
-            zenoh: Some(rowpilot_bus::BusConfig::peer(
-                &["tcp/127.0.0.1:0"],
-                &[&vehicle.endpoint],
-            )),
+            zenoh: Some(zenoh),
         };
         let running = rowpilot_gcs::start(config).await?;
+        if router.is_some() {
+            vehicles.push(start(id, true));
+            vehicles.extend(extra_ids.into_iter().map(|id| start(id, false)));
+        }
         ready(running.addr);
-        while !stop.load(Ordering::Relaxed) && !vehicle.finished() && !running.task.is_finished() {
+        let any_stopped = || vehicles.iter().any(|v| v.finished());
+        while !stop.load(Ordering::Relaxed) && !any_stopped() && !running.task.is_finished() {
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
         if running.task.is_finished() && !stop.load(Ordering::Relaxed) {
@@ -264,7 +320,7 @@ pub fn run_demo(
         anyhow::Ok(())
     });
     rt.shutdown_timeout(Duration::from_secs(2));
-    let stopped = vehicle.stop();
+    let stopped: Vec<anyhow::Result<()>> = vehicles.into_iter().map(|v| v.stop()).collect();
     served?;
-    stopped
+    stopped.into_iter().collect()
 }

@@ -37,6 +37,10 @@ struct Args {
     /// The vehicle's id on Zenoh.
     #[arg(long, default_value = "sitl")]
     vehicle: String,
+    /// More vehicles beside it, camera off, named <vehicle>-2, -3, ...:
+    /// the station is then their Zenoh router (a fleet).
+    #[arg(long, default_value_t = 0)]
+    extra_vehicles: usize,
 }
 
 fn main() -> ExitCode {
@@ -60,6 +64,7 @@ fn main() -> ExitCode {
         Err(_) => a.listen,
     };
     o.vehicle = a.vehicle;
+    o.extra_vehicles = a.extra_vehicles;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();

@@ -1,10 +1,14 @@
-// The Fly page: the vehicle list (online/offline); for the selected vehicle
-// the map (vehicle, its track, the planned path, the Rows), the camera
+// The Fly page: the vehicle list (online/offline, mission state); every
+// vehicle on the map with its live track and state, each in its colour, the
+// selected one larger with its stored track; for the selected vehicle the
+// planned path and the Rows, the camera
 // panel (latest overlay frame with the detected edges and MidLine), live
 // plots of the CrossTrack estimate, heading error and correction, the
 // status (mode, armed, battery, GNSS, link, current row, line lost), recent
 // events, sending a stored mission and the start/pause/resume/abort
-// commands (each confirmed).
+// commands (each confirmed). A command or mission goes to the vehicle that
+// was selected when its button was pressed, named in the confirmation,
+// whatever is selected by the time it is confirmed.
 
 import L from "leaflet";
 import { api, itemPath, rowsOfMission } from "../api";
@@ -13,7 +17,7 @@ import { confirmDialog } from "../dialog";
 import { el, field, fill, num, showStatus, statusLine } from "../dom";
 import { heardAge } from "../header";
 import { live, type VehicleLive } from "../live";
-import { COLORS, createMap, fit, markPlaced, pathLayer, rowsLayer } from "../map";
+import { COLORS, createMap, fit, markPlaced, pathLayer, rowsLayer, vehicleColor } from "../map";
 import { TimePlot } from "../plot";
 import { applyRole, canOperate } from "../session";
 import { loadSettings } from "../settings";
@@ -35,8 +39,9 @@ export function mount(root: HTMLElement, arg?: string): () => void {
   let mission: StoredMission | null = null;
   let planned: L.FeatureGroup | null = null;
   let trackLine: L.Polyline | null = null;
-  let vehicleMarker: L.CircleMarker | null = null;
   let headingLine: L.Polyline | null = null;
+  // Every vehicle's marker and live track, by id.
+  const drawn = new Map<string, { marker: L.CircleMarker; track: L.Polyline }>();
   let fitted = false;
   let storedTrack: [number, number][] = [];
   let frameDrawn = -1;
@@ -98,12 +103,14 @@ export function mount(root: HTMLElement, arg?: string): () => void {
   const m = createMap(mapEl);
 
   sendBtn.addEventListener("click", async () => {
-    if (!selected || !missionSelect.value) return;
+    const target = selected;
+    if (!target || !missionSelect.value) return;
     const mid = Number(missionSelect.value);
-    const ok = await confirmDialog("Send mission", `Send mission #${mid} (sortie ${sortieSelect.value}) to ${selected}? It replaces the mission it has.`, "Send mission");
+    const sortie = Number(sortieSelect.value);
+    const ok = await confirmDialog("Send mission", `Send mission #${mid} (sortie ${sortie}) to ${target}? It replaces the mission it has.`, "Send mission");
     if (!ok) return;
     try {
-      const r = await api.sendMission(selected, mid, Number(sortieSelect.value));
+      const r = await api.sendMission(target, mid, sortie);
       showStatus(cmdStatus, `Sent ${r.mission}: flight #${r.flight_id}.`, "ok");
       await loadPlanned();
     } catch (e) {
@@ -113,12 +120,14 @@ export function mount(root: HTMLElement, arg?: string): () => void {
   missionSelect.addEventListener("change", () => void loadSorties());
 
   async function command(cmd: (typeof COMMANDS)[number][0], label: string, what: string): Promise<void> {
-    if (!selected) return;
-    const ok = await confirmDialog(`${label} — ${selected}`, `${what} ${selected}?`, label, cmd === "abort");
+    // The vehicle selected now, not whichever is by the time it is confirmed.
+    const target = selected;
+    if (!target) return;
+    const ok = await confirmDialog(`${label} — ${target}`, `${what} ${target}?`, label, cmd === "abort");
     if (!ok) return;
     try {
-      const r = await api.command(selected, cmd);
-      showStatus(cmdStatus, `${label} sent (${r.command_id}); waiting for the agent's answer in the events.`, "ok");
+      const r = await api.command(target, cmd);
+      showStatus(cmdStatus, `${label} sent to ${target} (${r.command_id}); waiting for its answer in the events.`, "ok");
     } catch (e) {
       showStatus(cmdStatus, `${label} not sent: ${(e as Error).message}`, "error");
     }
@@ -200,10 +209,12 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     }
     fill(list, ...vs.map((v) => {
       const age = heardAge(v);
+      const state = stateOf(v);
       return el("li", {},
-        el("button", { type: "button", class: `vehicle ${v.id === selected ? "selected" : ""}`, "aria-pressed": String(v.id === selected), "data-vehicle": v.id, onclick: () => select(v.id) },
+        el("button", { type: "button", class: `vehicle ${v.id === selected ? "selected" : ""}`, "aria-pressed": String(v.id === selected), "data-vehicle": v.id, "data-state": state, onclick: () => select(v.id) },
+          el("span", { class: "swatch", style: `background:${colorOf(v.id)}`, "aria-hidden": "true" }),
           el("span", { class: `dot ${v.alive ? "ok" : "bad"}`, "aria-hidden": "true" }),
-          `${v.id} — ${v.alive ? "online" : "offline"}`,
+          `${v.id} — ${v.alive ? state : "offline"}`,
           age !== null ? el("small", {}, ` heard ${age.toFixed(1)} s ago`) : null));
     }));
   }
@@ -237,18 +248,61 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     sendBtn.disabled = !can || !op || !missionSelect.value;
   }
 
+  /** The vehicle's colour: by its place among the ids, stable as others come. */
+  function colorOf(id: string): string {
+    const ids = [...live.vehicles.keys()].sort();
+    return vehicleColor(ids.indexOf(id) + 1);
+  }
+
+  function stateOf(v: VehicleLive): string {
+    const vs = vehicleState(v.telemetry ?? null, v.progress ?? null);
+    return (vs.state ?? v.telemetry?.state ?? "no telemetry").replace("_", " ");
+  }
+
+  /** Every vehicle's marker, state label and live track; a click selects it. */
+  function renderFleet(): void {
+    for (const v of live.vehicles.values()) {
+      const t = v.telemetry;
+      if (!t || t.lat_deg === null || t.lon_deg === null) continue;
+      const p: [number, number] = [t.lat_deg, t.lon_deg];
+      const mine = v.id === selected;
+      const color = colorOf(v.id);
+      let d = drawn.get(v.id);
+      if (!d) {
+        const marker = L.circleMarker(p, { radius: 6, color: "#fff", weight: 2, fillColor: color, fillOpacity: 1 })
+          .bindTooltip("", { permanent: true, direction: "right", className: "vehicle-label" })
+          .on("click", () => select(v.id))
+          .addTo(m.map);
+        const track = L.polyline([], { color, weight: 1.5, opacity: 0.8 }).addTo(m.map);
+        d = { marker, track };
+        drawn.set(v.id, d);
+      }
+      d.marker.setLatLng(p);
+      d.marker.setStyle({ radius: mine ? 8 : 5, fillColor: color, fillOpacity: v.alive ? 1 : 0.4 });
+      d.marker.setTooltipContent(`${v.id}: ${v.alive ? stateOf(v) : "offline"}`);
+      d.marker.getElement()?.setAttribute("data-vehicle", v.id);
+      d.marker.getElement()?.setAttribute("data-selected", String(mine));
+      // The selected vehicle's track is drawn whole below, stored part included.
+      d.track.setLatLngs(mine ? [] : v.track);
+      if (!fitted && !planned && !selected) {
+        markPlaced(m.map, "vehicle");
+        m.map.setView(p, 18);
+        fitted = true;
+      }
+    }
+  }
+
   function renderMap(v: VehicleLive | undefined): void {
+    renderFleet();
     const path = storedTrack.concat(v?.track ?? []);
     if (path.length > 1) {
       if (!trackLine) trackLine = L.polyline(path, { color: COLORS.track, weight: 2 }).addTo(m.map);
       else trackLine.setLatLngs(path);
     }
     const t = v?.telemetry;
-    if (t && t.lat_deg !== null && t.lon_deg !== null) {
+    if (v && t && t.lat_deg !== null && t.lon_deg !== null) {
       const p: [number, number] = [t.lat_deg, t.lon_deg];
-      if (!vehicleMarker) {
-        vehicleMarker = L.circleMarker(p, { radius: 7, color: "#fff", weight: 2, fillColor: COLORS.vehicle, fillOpacity: 1 }).bindTooltip(v.id).addTo(m.map);
-      } else vehicleMarker.setLatLng(p);
+      drawn.get(v.id)?.marker.bringToFront();
       // Heading tick, 3 m long.
       const yaw = (t.attitude_deg[2] * Math.PI) / 180;
       const dLat = (3 * Math.cos(yaw)) / 111_132;
