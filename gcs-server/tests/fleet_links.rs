@@ -117,7 +117,7 @@ fn calm(endpoint: String, id: &str, duration: Duration) -> std::thread::JoinHand
             .congestion_control(CongestionControl::Drop)
             .wait()
             .unwrap();
-            if sent.telemetry % 10 == 0 {
+            if sent.telemetry.is_multiple_of(10) {
                 sent.events += 1;
                 rowpilot_bus::put(&s, &id.key(Topic::Event), &event(t, sent.events)).unwrap();
             }
@@ -148,7 +148,7 @@ fn flood(endpoint: String, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Sen
         while !stop.load(Ordering::Relaxed) {
             let t = t0.elapsed().as_secs_f64();
             n += 1;
-            let (key, body) = if n % 10 == 0 {
+            let (key, body) = if n.is_multiple_of(10) {
                 sent.malformed += 1;
                 (
                     id.key(Topic::Telemetry),
@@ -171,7 +171,7 @@ fn flood(endpoint: String, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Sen
                 .congestion_control(CongestionControl::Drop)
                 .wait()
                 .unwrap();
-            if n % 64 == 0 {
+            if n.is_multiple_of(64) {
                 std::thread::sleep(Duration::from_micros(500));
             }
         }

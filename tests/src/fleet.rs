@@ -402,7 +402,7 @@ fn flood(router_ep: String, hz: f64, stop: Arc<AtomicBool>) -> std::thread::Join
         while !stop.load(Ordering::Relaxed) {
             // Malformed: a telemetry without its fields; one in ten is not
             // even JSON.
-            let body = if sent % 10 == 0 {
+            let body = if sent.is_multiple_of(10) {
                 b"\xff{{".to_vec()
             } else {
                 good.clone()

@@ -601,7 +601,7 @@ fn ground_station(
         while let Ok(Some(s)) = truth.try_recv() {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             sim_s = t.time_s;
-            sc.truth(&t, &planned);
+            sc.truth(&t, planned);
         }
         if failsafe {
             break;
