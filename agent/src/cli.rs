@@ -128,6 +128,7 @@ pub struct DetectLine {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    rowpilot_bus::init_logging("warn,rowpilot_agent=info");
     match cli.command {
         Command::Detect(args) => {
             let stdout = std::io::stdout();
@@ -161,7 +162,12 @@ pub fn main() -> ExitCode {
 /// `run` with Ctrl-C (and SIGTERM) stopping it cleanly.
 pub fn run_agent(args: &RunArgs) -> anyhow::Result<crate::run::RunSummary> {
     let cfg = args.config()?;
-    eprintln!("rowpilot-agent: {}", cfg.zenoh.security_line());
+    let security = cfg.zenoh.security_line();
+    if cfg.zenoh.auth.is_some() {
+        tracing::info!("{security}");
+    } else {
+        tracing::warn!("{security}");
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))

@@ -145,7 +145,6 @@ pub fn run(cfg: &AgentConfig, stop: &AtomicBool) -> anyhow::Result<RunSummary> {
         streams_told: None,
         missing_told: Vec::new(),
         status_texts_seen: 0,
-        debug: std::env::var_os("ROWPILOT_DEBUG").is_some(),
     };
     let result = control.run(
         stop, &missions, &commands, &decisions, &seen_rx, &act_tx, &res_rx, &to_vision,
@@ -180,8 +179,6 @@ struct Control<'a> {
     /// The required messages last said to be missing.
     missing_told: Vec<&'static str>,
     status_texts_seen: u64,
-    /// `ROWPILOT_DEBUG` set: every sighting and its use on stderr.
-    debug: bool,
 }
 
 impl Control<'_> {
@@ -234,15 +231,13 @@ impl Control<'_> {
                 let used =
                     self.runner
                         .on_sighting(s.time_s, s.vehicle_ne, &s.sighting, s.confidence);
-                if self.debug {
-                    eprintln!(
-                        "agent: sighting t={:.2} right={:.2} dir={:.1} conf={:.2} -> {used:?}",
-                        s.time_s,
-                        s.sighting.right_m,
-                        s.sighting.direction_rad.to_degrees(),
-                        s.confidence
-                    );
-                }
+                tracing::debug!(
+                    time_s = s.time_s,
+                    right_m = s.sighting.right_m,
+                    direction_deg = s.sighting.direction_rad.to_degrees(),
+                    confidence = s.confidence,
+                    "sighting -> {used:?}"
+                );
             }
             while let Ok((a, r)) = results.try_recv() {
                 self.runner.on_action_result(a, r);

@@ -14,6 +14,10 @@
 //! The API is synchronous (`zenoh::Wait`): the agent and the SITL run on
 //! plain threads; the ground station may use the same session from async
 //! code with `.await`.
+//!
+//! [`init_logging`] is here too: Zenoh reports its links (connected,
+//! refused, closed) through `tracing`, so every process that opens a
+//! session installs the same subscriber, or those reports are lost.
 
 use std::path::{Path, PathBuf};
 
@@ -401,6 +405,20 @@ impl BusConfig {
         }
         Ok(c)
     }
+}
+
+/// Sends `tracing` events (ours and Zenoh's) to standard error, filtered
+/// by `RUST_LOG` when it is set (`RUST_LOG=debug`, `RUST_LOG=zenoh=info`),
+/// else by `default` (e.g. `"warn,rowpilot_agent=info"`). A second call (tests
+/// start several processes' parts in one) keeps the first.
+pub fn init_logging(default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
 }
 
 /// Opens a session as `config` says.

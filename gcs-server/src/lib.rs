@@ -132,15 +132,7 @@ pub fn app(config: &Config, state: http::AppState, imagery: Arc<imagery::Imagery
 /// and the station's own information. The start-up lines ("listening on
 /// ...") stay plain lines that scripts wait for.
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,rowpilot_gcs=info"));
-    // A second call (tests start several stations in one process) keeps the
-    // first subscriber.
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .try_init();
+    rowpilot_bus::init_logging("warn,rowpilot_gcs=info");
 }
 
 /// Whether this binary carries the web UI (a release build made with

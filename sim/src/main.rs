@@ -5,6 +5,7 @@
 use clap::Parser;
 
 fn main() {
+    rowpilot_bus::init_logging("warn,rowpilot_sim=info");
     if let Err(e) = rowpilot_sim::cli::run(rowpilot_sim::cli::Cli::parse()) {
         // The chain of contexts, without a backtrace: the message is for
         // the operator, who needs to know which argument or file is wrong.

@@ -75,8 +75,11 @@ async fn vehicles(State(st): State<AppState>) -> ApiResult<Json<Vec<VehicleRow>>
     Ok(Json(st.db()?.vehicles()?))
 }
 
+/// Without a Zenoh session the station hears no vehicle: no links.
 async fn links(State(st): State<AppState>) -> ApiResult<Json<Vec<LinkStats>>> {
-    Ok(Json(bridge_of(&st)?.links()))
+    Ok(Json(
+        st.bridge.as_ref().map(|b| b.links()).unwrap_or_default(),
+    ))
 }
 
 fn bridge_of(st: &AppState) -> ApiResult<&crate::bridge::Bridge> {
