@@ -2062,6 +2062,11 @@ export interface components {
         JobState: "running" | "done" | "failed" | "partial";
         /** @description One vehicle's link as the station hears it. */
         LinkStats: {
+            /**
+             * Format: uint64
+             * @description Payload bytes received from it (read or dropped).
+             */
+            bytes: number;
             events: components["schemas"]["Sequence"];
             /**
              * Format: double
