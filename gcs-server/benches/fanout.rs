@@ -24,10 +24,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
-use rowpilot_core::protocol::{
-    CompensatorState, DetectionMsg, LinkHealth, MissionState, OverlayMeta, Payload, Telemetry,
-    Topic, VehicleId,
-};
+use rowpilot_core::protocol::{DetectionMsg, OverlayMeta, Payload, Topic, VehicleId};
 use serde_json::Value;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
@@ -78,39 +75,6 @@ fn cpu_ticks(pid: u32) -> f64 {
     let rest = &stat[stat.rfind(')').unwrap() + 2..];
     let f: Vec<&str> = rest.split(' ').collect();
     f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()
-}
-
-fn telemetry(time_s: f64) -> Telemetry {
-    Telemetry {
-        v: Telemetry::VERSION,
-        time_s,
-        position_ned: [10.0, 2.0, -12.0],
-        velocity_ned: [3.0, 0.0, 0.0],
-        lat_deg: Some(45.0),
-        lon_deg: Some(9.0),
-        alt_m: Some(132.0),
-        attitude_deg: [1.0, -2.0, 90.0],
-        mode: "OFFBOARD".into(),
-        armed: true,
-        battery_pct: Some(80.0),
-        battery_v: Some(15.8),
-        gnss_fix: Some(3),
-        satellites: Some(14),
-        link: LinkHealth {
-            autopilot: true,
-            heartbeat_age_s: 0.2,
-            camera: true,
-        },
-        state: MissionState::OnRow,
-        row_index: Some(1),
-        row_id: Some("R2".into()),
-        cross_track_m: Some(0.12),
-        heading_error_deg: Some(0.3),
-        correction_m: 3.9,
-        compensator: CompensatorState::default(),
-        line_lost: false,
-        seq: 0,
-    }
 }
 
 fn overlay(time_s: f64, seq: u64) -> OverlayMeta {
@@ -313,7 +277,7 @@ async fn run(n: usize, a: &Args) -> Run {
         if on && cpu0.is_none() {
             cpu0 = Some((cpu_ticks(srv.child.id()), Instant::now()));
         }
-        rowpilot_bus::put(&session, &telemetry_key, &telemetry(t)).unwrap();
+        rowpilot_bus::put(&session, &telemetry_key, &common::telemetry(t, 0)).unwrap();
         sent_t += on as u64;
         if seq % 2 == 0 {
             let meta = overlay(t, seq);

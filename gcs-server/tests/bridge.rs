@@ -13,8 +13,7 @@ use reqwest::{Client, StatusCode};
 use rowpilot_bus::zenoh::Wait;
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
-    CompensatorState, Decision, Event, EventKind, LinkHealth, MissionMsg, MissionState, Progress,
-    Proposal, Telemetry, Topic, VehicleId,
+    Decision, Event, EventKind, MissionMsg, MissionState, Progress, Proposal, Topic, VehicleId,
 };
 use rowpilot_gcs::store::Store;
 use serde_json::{json, Value};
@@ -45,39 +44,6 @@ async fn until<T>(what: &str, mut f: impl AsyncFnMut() -> Option<T>) -> T {
             "timed out waiting for {what}"
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
-fn telemetry(t: f64) -> Telemetry {
-    Telemetry {
-        v: 1,
-        time_s: t,
-        position_ned: [1.0, 2.0, -13.0],
-        velocity_ned: [3.0, 0.0, 0.0],
-        lat_deg: Some(45.0),
-        lon_deg: Some(9.0),
-        alt_m: Some(133.0),
-        attitude_deg: [0.0, 0.0, 0.0],
-        mode: "OFFBOARD".into(),
-        armed: true,
-        battery_pct: Some(80.0),
-        battery_v: None,
-        gnss_fix: Some(3),
-        satellites: Some(14),
-        link: LinkHealth {
-            autopilot: true,
-            heartbeat_age_s: 0.1,
-            camera: true,
-        },
-        state: MissionState::OnRow,
-        row_index: Some(0),
-        row_id: Some("R1".into()),
-        cross_track_m: Some(0.2),
-        heading_error_deg: Some(1.0),
-        correction_m: 0.1,
-        compensator: CompensatorState::default(),
-        line_lost: false,
-        seq: 0,
     }
 }
 
@@ -201,7 +167,7 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
     let mut t = 0.0;
     let live: Value = until("telemetry on the WebSocket", async || {
         t += 1.5;
-        rowpilot_bus::put(&agent, &vid.key(Topic::Telemetry), &telemetry(t)).unwrap();
+        rowpilot_bus::put(&agent, &vid.key(Topic::Telemetry), &common::telemetry(t, 0)).unwrap();
         match tokio::time::timeout(Duration::from_millis(100), ws.next()).await {
             Ok(Some(Ok(Message::Text(m)))) => {
                 let v: Value = serde_json::from_str(&m).unwrap();

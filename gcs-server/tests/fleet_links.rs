@@ -19,10 +19,7 @@ use reqwest::Client;
 use rowpilot_bus::zenoh::qos::CongestionControl;
 use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_bus::{BusConfig, BusMode};
-use rowpilot_core::protocol::{
-    self, CompensatorState, Event, EventKind, LinkHealth, MissionState, Payload, Telemetry, Topic,
-    VehicleId,
-};
+use rowpilot_core::protocol::{self, Event, EventKind, Payload, Topic, VehicleId};
 use rowpilot_gcs::store::Store;
 use serde_json::Value;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -32,39 +29,6 @@ use tokio_tungstenite::tungstenite::Message;
 const RATE_HZ: f64 = 50.0;
 /// How long the calm vehicles send.
 const SEND: Duration = Duration::from_secs(8);
-
-fn telemetry(t: f64, seq: u64) -> Telemetry {
-    Telemetry {
-        v: Telemetry::VERSION,
-        time_s: t,
-        position_ned: [1.0, 2.0, -13.0],
-        velocity_ned: [3.0, 0.0, 0.0],
-        lat_deg: Some(45.0),
-        lon_deg: Some(9.0),
-        alt_m: Some(133.0),
-        attitude_deg: [0.0, 0.0, 0.0],
-        mode: "OFFBOARD".into(),
-        armed: true,
-        battery_pct: Some(80.0),
-        battery_v: None,
-        gnss_fix: Some(3),
-        satellites: Some(14),
-        link: LinkHealth {
-            autopilot: true,
-            heartbeat_age_s: 0.1,
-            camera: true,
-        },
-        state: MissionState::OnRow,
-        row_index: Some(0),
-        row_id: Some("R1".into()),
-        cross_track_m: Some(0.2),
-        heading_error_deg: Some(1.0),
-        correction_m: 0.1,
-        compensator: CompensatorState::default(),
-        line_lost: false,
-        seq,
-    }
-}
 
 fn event(t: f64, seq: u64) -> Event {
     Event {
@@ -112,7 +76,7 @@ fn calm(endpoint: String, id: &str, duration: Duration) -> std::thread::JoinHand
             sent.telemetry += 1;
             s.put(
                 id.key(Topic::Telemetry),
-                protocol::encode(&telemetry(t, sent.telemetry)),
+                protocol::encode(&common::telemetry(t, sent.telemetry)),
             )
             .congestion_control(CongestionControl::Drop)
             .wait()
@@ -164,7 +128,7 @@ fn flood(endpoint: String, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Sen
                 sent.telemetry += 1;
                 (
                     id.key(Topic::Telemetry),
-                    protocol::encode(&telemetry(t, sent.telemetry)),
+                    protocol::encode(&common::telemetry(t, sent.telemetry)),
                 )
             };
             s.put(key, body)

@@ -8,44 +8,20 @@
 // a message) without the binary.
 
 import assert from "node:assert/strict";
-import { spawn } from "node:child_process";
 import fs from "node:fs";
-import path from "node:path";
 import { after, before, test } from "node:test";
-import { DEMO, DIST, browser, login, screenshot, stop, tempDir } from "./harness.mjs";
+import { DEMO, startDemo, browser, login, screenshot, stop, tempDir } from "./harness.mjs";
 
 const present = fs.existsSync(DEMO);
 if (!present) console.log(`fleet test skipped: ${DEMO} does not exist (build it with \`cargo build -p rowpilot-e2e --bin rowpilot-demo\`).`);
 const IDS = ["uav", "uav-2", "uav-3"];
 
-let dir, demo, creds, b, log = "";
+let dir, demo, creds, b;
 
 before(async () => {
   if (!present) return;
   dir = tempDir("rowpilot-fleet-");
-  demo = spawn(DEMO, ["--db", path.join(dir, "demo.db"), "--listen", "127.0.0.1:0", "--web", DIST, "--speed", "2", "--vehicle", "uav", "--extra-vehicles", "2"], { stdio: ["ignore", "pipe", "pipe"] });
-  demo.stderr.on("data", (d) => (log += d.toString()));
-  creds = await new Promise((resolve, reject) => {
-    let out = "";
-    const timer = setTimeout(() => reject(new Error(`rowpilot-demo printed no {"url",...} line within 120 s; stderr:\n${log}`)), 120_000);
-    demo.stdout.on("data", (d) => {
-      out += d.toString();
-      for (const line of out.split("\n")) {
-        const t = line.trim();
-        if (!t.startsWith("{")) continue;
-        try {
-          const j = JSON.parse(t);
-          if (j.url && j.user && j.password) {
-            clearTimeout(timer);
-            resolve(j);
-          }
-        } catch {
-          /* not the machine line yet */
-        }
-      }
-    });
-    demo.once("exit", (c) => reject(new Error(`rowpilot-demo exited (${c}) before printing its address; stderr:\n${log}`)));
-  });
+  ({ demo, creds } = await startDemo(dir, ["--speed", "2", "--vehicle", "uav", "--extra-vehicles", "2"]));
   b = await browser();
 });
 

@@ -153,3 +153,36 @@ export function sql(db, statements) {
 export function screenshot(page, name) {
   return page.screenshot({ path: path.join(RESULTS, `${name}.png`) });
 }
+
+/**
+ * Starts the demo binary with `args` (its database in `dir`) and waits for
+ * its machine line {"url","user","password",...}: { demo, creds, log() }.
+ */
+export async function startDemo(dir, args) {
+  const demo = spawn(DEMO, ["--db", path.join(dir, "demo.db"), "--listen", "127.0.0.1:0", "--web", DIST, ...args], { stdio: ["ignore", "pipe", "pipe"] });
+  let log = "";
+  demo.stderr.on("data", (d) => (log += d.toString()));
+  const creds = await new Promise((resolve, reject) => {
+    let out = "";
+    const timer = setTimeout(() => reject(new Error(`rowpilot-demo printed no {"url",...} line within 120 s; stdout:\n${out}\nstderr:\n${log}`)), 120_000);
+    demo.stdout.on("data", (d) => {
+      out += d.toString();
+      for (const line of out.split("\n")) {
+        const t = line.trim();
+        if (!t.startsWith("{")) continue;
+        try {
+          const j = JSON.parse(t);
+          if (j.url && j.user && j.password) {
+            clearTimeout(timer);
+            resolve(j);
+          }
+        } catch {
+          /* not the machine line yet */
+        }
+      }
+    });
+    demo.once("exit", (c) => reject(new Error(`rowpilot-demo exited (${c}) before printing its address; stderr:\n${log}`)));
+  });
+  return { demo, creds, log: () => log };
+}
+

@@ -9,45 +9,21 @@
 // acknowledged by the agent. Skipped (with a message) without the binary.
 
 import assert from "node:assert/strict";
-import { spawn } from "node:child_process";
 import fs from "node:fs";
-import path from "node:path";
 import { after, before, test } from "node:test";
-import { DEMO, DIST, apiCall, browser, login, screenshot, stop, tempDir, token } from "./harness.mjs";
+import { DEMO, startDemo, apiCall, browser, login, screenshot, stop, tempDir, token } from "./harness.mjs";
 
 const SPEED = process.env.ROWPILOT_DEMO_SPEED ?? "2";
 const VEHICLE = process.env.ROWPILOT_DEMO_VEHICLE ?? "sitl";
 const present = fs.existsSync(DEMO);
 if (!present) console.log(`live test skipped: ${DEMO} does not exist (build it with \`cargo build -p rowpilot-e2e --bin rowpilot-demo\`).`);
 
-let dir, demo, creds, b, log = "";
+let dir, demo, creds, b;
 
 before(async () => {
   if (!present) return;
   dir = tempDir("rowpilot-live-");
-  demo = spawn(DEMO, ["--db", path.join(dir, "demo.db"), "--listen", "127.0.0.1:0", "--web", DIST, "--speed", SPEED], { stdio: ["ignore", "pipe", "pipe"] });
-  demo.stderr.on("data", (d) => (log += d.toString()));
-  creds = await new Promise((resolve, reject) => {
-    let out = "";
-    const timer = setTimeout(() => reject(new Error(`rowpilot-demo printed no {"url",...} line within 120 s; stdout:\n${out}\nstderr:\n${log}`)), 120_000);
-    demo.stdout.on("data", (d) => {
-      out += d.toString();
-      for (const line of out.split("\n")) {
-        const t = line.trim();
-        if (!t.startsWith("{")) continue;
-        try {
-          const j = JSON.parse(t);
-          if (j.url && j.user && j.password) {
-            clearTimeout(timer);
-            resolve(j);
-          }
-        } catch {
-          /* not the machine line yet */
-        }
-      }
-    });
-    demo.once("exit", (c) => reject(new Error(`rowpilot-demo exited (${c}) before printing its address; stderr:\n${log}`)));
-  });
+  ({ demo, creds } = await startDemo(dir, ["--speed", SPEED]));
   b = await browser();
 });
 
