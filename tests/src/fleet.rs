@@ -45,7 +45,7 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::demo::OPERATOR;
-use crate::sitl::{example_scenario, Scorer, Vehicle, VehicleBus};
+use crate::sitl::{example_scenario, free_tcp, Scorer, Vehicle, VehicleBus};
 
 /// The agents' telemetry rate, of vehicle time (their default).
 const TELEMETRY_HZ: f64 = 10.0;
@@ -167,14 +167,6 @@ fn fleet_scenario(dir: &Path, rows: usize, length: f64) -> anyhow::Result<PathBu
     std::fs::write(&path, toml::to_string(&s).context("the fleet scenario")?)?;
     Scenario::from_file(&path).context("the fleet scenario as written")?;
     Ok(path)
-}
-
-fn free_tcp() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// CPU seconds (user + system) of process `pid`.

@@ -146,7 +146,8 @@ fn free_udp() -> u16 {
         .port()
 }
 
-fn free_tcp() -> u16 {
+/// A TCP port free on 127.0.0.1 now (the OS picks it).
+pub(crate) fn free_tcp() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
