@@ -5,7 +5,7 @@
 import type {
   FlightReport, FlightRow, ItemList, Me, MissionSummary, Plan, PlanParams, PlantSummary,
   PlantVersion, PlantVersionSummary, ProposalRow, RegularPlant, RowEdit, StoredMission,
-  TrackPoint, VehicleRow, Decided, ProposalRows,
+  TrackPoint, VehicleRow, LinkStats, Decided, ProposalRows,
 } from "./types";
 
 export class ApiError extends Error {
@@ -100,6 +100,7 @@ export const api = {
     `/api/missions/${id}/${format}?sortie=${sortie}`,
 
   vehicles: () => get<VehicleRow[]>("/api/vehicles"),
+  links: () => get<LinkStats[]>("/api/vehicles/links"),
   sendMission: (vehicle: string, mission_id: number, sortie: number) =>
     post<{ flight_id: number; mission: string; vehicle: string }>(
       `/api/vehicles/${encodeURIComponent(vehicle)}/mission`, { mission_id, sortie }),

@@ -34,6 +34,7 @@ export type PlanPreview = Schemas["PlanPreview"];
 export type MissionSummary = Schemas["MissionSummary"];
 export type StoredMission = Schemas["StoredMission"];
 export type VehicleRow = Schemas["VehicleRow"];
+export type LinkStats = Schemas["LinkStats"];
 export type FlightRow = Schemas["FlightRow"];
 export type TrackPoint = Schemas["TrackPoint"];
 export type FlightReport = Schemas["FlightReport"];

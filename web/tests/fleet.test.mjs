@@ -52,7 +52,8 @@ test("fleet: every vehicle on the map, commands only to the one selected", { ski
   await page.locator('path[data-vehicle="uav-2"]').dispatchEvent("click");
   await page.locator('button.vehicle[data-vehicle="uav-2"][aria-pressed="true"]').waitFor();
   await page.locator('path[data-vehicle="uav-2"][data-selected="true"]').waitFor();
-  assert.equal(await page.locator("#vehicle-status").isVisible(), true);
+  // The station's own counts of the selected vehicle's link.
+  await page.waitForFunction(() => /telemetry \d+\.\d Hz, 0 lost \(0\.0 %\), 0 events lost/.test(document.querySelector('[data-status="station_link"]')?.textContent ?? ""), null, { timeout: 30_000 });
   await screenshot(page, "fleet-fly-1280x800");
 
   // Pause pressed for uav-2; the selection moves to uav-3 while the

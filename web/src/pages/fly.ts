@@ -4,7 +4,8 @@
 // planned path and the Rows, the camera
 // panel (latest overlay frame with the detected edges and MidLine), live
 // plots of the CrossTrack estimate, heading error and correction, the
-// status (mode, armed, battery, GNSS, link, current row, line lost), recent
+// status (mode, armed, battery, GNSS, link, the station's link to it:
+// telemetry rate and messages lost, current row, line lost), recent
 // events, sending a stored mission and the start/pause/resume/abort
 // commands (each confirmed). A command or mission goes to the vehicle that
 // was selected when its button was pressed, named in the confirmation,
@@ -21,7 +22,7 @@ import { COLORS, createMap, fit, markPlaced, pathLayer, rowsLayer, vehicleColor 
 import { TimePlot } from "../plot";
 import { applyRole, canOperate } from "../session";
 import { loadSettings } from "../settings";
-import type { StoredMission } from "../types";
+import type { LinkStats, StoredMission } from "../types";
 import { vehicleState } from "../vehicleState";
 
 const FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
@@ -46,6 +47,8 @@ export function mount(root: HTMLElement, arg?: string): () => void {
   let storedTrack: [number, number][] = [];
   let frameDrawn = -1;
   let renderPending = false;
+  // The station's counts of each vehicle's link, read every 2 s.
+  let links = new Map<string, LinkStats>();
 
   const list = el("ul", { class: "vehicle-list", "aria-label": "vehicles" });
   const status = el("dl", { class: "stats status", id: "vehicle-status" });
@@ -233,6 +236,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
           ["battery", "Battery", `${num(t.battery_pct, 0, "%")} ${t.battery_v !== null ? `(${num(t.battery_v, 1, "V")})` : ""}`],
           ["gnss", "GNSS", `${t.gnss_fix !== null ? FIX[t.gnss_fix] ?? `fix ${t.gnss_fix}` : "–"}, ${t.satellites ?? "–"} satellites`],
           ["link", "Link", `autopilot ${t.link.autopilot ? "ok" : "LOST"} (heartbeat ${t.link.heartbeat_age_s.toFixed(1)} s), camera ${t.link.camera ? "ok" : "LOST"}`],
+          ["station_link", "To the station", stationLink(v ? links.get(v.id) : undefined)],
           ["row", "Current row", row ? `${row}${pr ? ` (${pr.rows_done}/${pr.rows_total} done)` : ""}` : "–"],
           ["line_lost", "Line", vs.lineLabel],
           ["cross_track", "Cross-track", num(t.cross_track_m, 2, "m")],
@@ -349,6 +353,16 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     }, 150);
   }
 
+  async function loadLinks(): Promise<void> {
+    try {
+      links = new Map((await api.links()).map((l) => [l.vehicle, l]));
+    } catch {
+      /* shown in the header */
+    }
+  }
+  const linkTimer = window.setInterval(() => void loadLinks(), 2000);
+  void loadLinks();
+
   const offs = [live.on("vehicle", scheduleRender), live.on("frame", scheduleRender)];
   const timer = window.setInterval(scheduleRender, 1000);
   void (async () => {
@@ -369,8 +383,19 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     alive = false;
     offs.forEach((f) => f());
     clearInterval(timer);
+    clearInterval(linkTimer);
     clearTimeout(t);
     camera.clear();
     m.destroy();
   };
 }
+
+/** The station's link to a vehicle: telemetry rate, and what was lost of its telemetry and events. */
+function stationLink(l: LinkStats | undefined): string {
+  if (!l) return "–";
+  const sent = l.telemetry.received + l.telemetry.lost;
+  const pct = sent > 0 ? (100 * l.telemetry.lost) / sent : 0;
+  const dropped = l.over_budget > 0 ? `, ${l.over_budget} over its rate budget` : "";
+  return `telemetry ${l.telemetry_hz.toFixed(1)} Hz, ${l.telemetry.lost} lost (${pct.toFixed(1)} %), ${l.events.lost} events lost${dropped}`;
+}
+
