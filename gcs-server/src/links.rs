@@ -51,6 +51,11 @@ impl Default for Budget {
 /// The window of the telemetry rate, seconds.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
 
+/// A jump in a sequence larger than this is a new start, not messages
+/// lost: an agent that restarted, or a peer sending absurd numbers (which
+/// would otherwise report trillions lost).
+const MAX_GAP: u64 = 100_000;
+
 /// How often a vehicle's drops and refusals are told in the log at most.
 const TELL_EVERY: Duration = Duration::from_secs(10);
 
@@ -73,7 +78,7 @@ impl Sequence {
         if seq == 0 {
             return;
         }
-        if seq <= self.last {
+        if seq <= self.last || (self.last > 0 && seq - self.last > MAX_GAP) {
             self.restarts += 1;
         } else if self.last > 0 {
             self.lost += seq - self.last - 1;
@@ -313,6 +318,11 @@ mod tests {
             s.on(n);
         }
         assert_eq!((s.received, s.lost, s.restarts), (10, 4, 1));
+        // Absurd numbers are new starts, not trillions lost.
+        for n in [u64::MAX, 3, 4, u64::MAX - 1] {
+            s.on(n);
+        }
+        assert_eq!((s.received, s.lost, s.restarts), (14, 4, 4));
     }
 
     #[test]

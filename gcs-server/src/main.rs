@@ -193,7 +193,9 @@ fn main() -> anyhow::Result<()> {
         } => {
             let mut z = match config {
                 Some(p) => rowpilot_gcs::read_zenoh_config(&p)?,
+                // A router is told where to listen: no default port.
                 None => rowpilot_bus::BusConfig {
+                    listen: vec![],
                     connect: vec![],
                     ..Default::default()
                 },

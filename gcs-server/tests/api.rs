@@ -621,6 +621,36 @@ async fn decisions_are_stored_once_correct_the_plant_and_survive_a_restart() {
 }
 
 #[test]
+fn router_and_zenoh_mode_flags_are_refused_by_name() {
+    let run = |args: &[&str]| Command::new(BIN).args(args).output().unwrap();
+    // A router with nowhere to listen, however it is asked for.
+    let out = run(&["router"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("zenoh.listen") && err.contains("router"),
+        "{err}"
+    );
+    let out = run(&["router", "--listen", "udp/127.0.0.1:7447"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("zenoh.listen") && err.contains("udp/127.0.0.1:7447"),
+        "{err}"
+    );
+    let out = run(&["router", "--config", "/nonexistent/station.toml"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/station.toml"));
+    // Client and router at once, or a router without Zenoh.
+    let out = run(&["serve", "--zenoh-router", "--zenoh-client"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--zenoh-client"));
+    let out = run(&["serve", "--zenoh-router", "--no-zenoh"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--no-zenoh"));
+}
+
+#[test]
 fn user_add_refuses_bad_flags_and_duplicates() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("gcs.db");

@@ -27,6 +27,9 @@ fn bad_flags_are_named_and_nothing_stored_is_touched() {
     let (code, err) = demo(&["--scenario", "/nonexistent/scenario.toml"], None);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("/nonexistent/scenario.toml"), "{err}");
+    let (code, err) = demo(&["--extra-vehicles", "99"], None);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("--extra-vehicles must be at most 15"), "{err}");
     let (code, err) = demo(&["--listen", "here"], None);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--listen"), "{err}");

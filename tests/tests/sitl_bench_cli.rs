@@ -33,6 +33,41 @@ fn bad_flags_are_named() {
 }
 
 #[test]
+fn bad_fleet_flags_are_named_before_anything_flies() {
+    for (args, want) in [
+        (&["--fleet", "0"][..], "--fleet must be 1 to 64"),
+        (&["--fleet", "65"][..], "--fleet must be 1 to 64"),
+        (&["--fleet", "-1"][..], "-1"),
+        (
+            &["--fleet", "3", "--fleet-kill", "4"][..],
+            "--fleet-kill must name one of the 3",
+        ),
+        (
+            &["--fleet", "3", "--fleet-kill", "0"][..],
+            "--fleet-kill must name one of the 3",
+        ),
+        (
+            &["--fleet", "3", "--fleet-rows", "0"][..],
+            "--fleet-rows must be 1 to 50",
+        ),
+        (
+            &["--fleet", "3", "--fleet-rows", "1000000"][..],
+            "--fleet-rows must be 1 to 50",
+        ),
+        (&["--fleet-kill", "1"][..], "--fleet"),
+        (&["--fleet", "2", "--sweep", "2"][..], "--sweep"),
+        (
+            &["--fleet", "2", "--gcs-bin", "/nonexistent/rowpilot-gcs"][..],
+            "/nonexistent/rowpilot-gcs: no such file",
+        ),
+    ] {
+        let (c, err) = bench(args);
+        assert_eq!(c, 2, "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
+#[test]
 fn bad_sweep_flags_are_named_before_anything_flies() {
     for (args, code, want) in [
         (
