@@ -27,8 +27,8 @@ use rowpilot_core::{EndAction, GeoPoint, Mission};
 
 use crate::config::{AgentConfig, CorrectionMode};
 use crate::guidance::{
-    Entry, ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation, RowGuidance,
-    RowPattern, RowSighting, SightingUse,
+    EdgeLook, Entry, ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation,
+    RowGuidance, RowPattern, RowSighting, SightingUse,
 };
 use crate::link::{FlightMode, PositionTarget};
 
@@ -737,6 +737,11 @@ impl Runner {
         let complete = self.mission.as_ref().is_some_and(|m| m.rows_complete);
         if let Some(p) = RowPattern::new(&beside).filter(|_| complete) {
             g = g.with_row_pattern(p);
+            // With nothing learnt yet the row taken may be one over: an
+            // edge row is checked by looking past the plant's edge.
+            if self.carry_ne == [0.0, 0.0] && self.applied.is_none() {
+                g = g.with_edge_look();
+            }
         }
         self.guidance = Some(g);
         self.row_correction = self.applied;
@@ -1148,8 +1153,20 @@ impl Runner {
                 let course = g.course_rad();
                 let entry = g.entry();
                 self.last_along = Some(s.along_m);
-                if let (Entry::Waiting { .. }, Entry::Released { timed_out }) = (was, entry) {
+                if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
                     let id = self.rows[row].id.clone();
+                    if let EdgeLook::Done { moved } = edge {
+                        let message = if moved == 0 {
+                            format!("row {id}: no row past the plant's edge; the row taken is the edge row")
+                        } else {
+                            format!(
+                                "row {id}: a row past the one taken, where the plant has none: \
+                                 following the row {moved} over (the map is off by more than half \
+                                 the row pitch)"
+                            )
+                        };
+                        self.event(EventKind::Info, message, Some(id.clone()));
+                    }
                     let message = if timed_out {
                         format!(
                             "row {id}: not on the corrected line after waiting at the entry; \

@@ -982,7 +982,11 @@ pub fn fly(o: &ApFlight, agent_binary: &Path) -> anyhow::Result<ApScore> {
         let mut path = PathBuf::from(path);
         path.as_mut_os_string()
             .push(if o.vision { ".on" } else { ".off" });
-        std::fs::write(path, lines.join("\n"))?;
+        std::fs::write(&path, lines.join("\n"))?;
+        // And the agent's own log (RUST_LOG=rowpilot_agent=debug for each
+        // sighting and what guidance did with it).
+        path.as_mut_os_string().push(".agent.log");
+        std::fs::copy(&rig.agent.log, path)?;
     }
     rig.camera.stop().map(|_| score)
 }

@@ -131,6 +131,12 @@ fn ardupilot_bench_names_a_bad_draw_count_before_anything_flies() {
         ),
         (&["--draws", "-1"][..], "-1"),
         (&["--seed", "x"][..], "--seed"),
+        (
+            &["--from", "199", "--draws", "2"][..],
+            "--from 199 with --draws 2 goes past draw 200",
+        ),
+        (&["--from", "4294967295"][..], "goes past draw 200"),
+        (&["--from", "-3"][..], "-3"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_ardupilot-bench"))
             .args(args)

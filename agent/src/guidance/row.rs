@@ -350,11 +350,96 @@ pub enum Entry {
         /// Seconds searched so far (nothing in view): where the search has
         /// the vehicle follows from it ([`RowGuidance::search_across_m`]).
         searched_s: f64,
+        /// The latest row seen below the confidence the loop takes, before
+        /// the row is acquired: a row at the edge of the view, half of it
+        /// outside, is found but not trusted.
+        hint: Option<Hint>,
+        /// How far the waiting point has moved across towards the hint,
+        /// metres right of the correction. Over the row the detector sees it
+        /// whole and sure, and the usual gates then decide whether to take
+        /// it; the hint itself never acquires.
+        toward_m: f64,
+        /// The look past the plant's edge before the first row is flown.
+        edge: EdgeLook,
     },
     /// The row is flown; `timed_out` when the wait ran out rather than the
     /// vehicle reached the line.
-    Released { timed_out: bool },
+    Released { timed_out: bool, edge: EdgeLook },
 }
+
+/// The look past the plant's edge at the entry of an edge row flown with
+/// no correction learnt yet (the flight's first row). With the map off by
+/// about half the pitch the row taken may be the edge row or its inner
+/// neighbour, and with one row in view nothing tells them apart. Past the
+/// edge the plant has no row: the vehicle moves one pitch outwards from the
+/// row taken and looks. A row there is the edge row, and is taken instead;
+/// none, and the row taken was right.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EdgeLook {
+    /// Not asked (a row with rows on both sides, or a correction learnt).
+    Off,
+    /// To be done once the row is acquired. `outward`: +1 when the plant's
+    /// edge is right of the flight direction, -1 left; `looks` done so far,
+    /// `moved`: of them, those that found a row beyond and took it.
+    Pending {
+        outward: f64,
+        looks: u32,
+        moved: u32,
+    },
+    /// The waiting point is over `beyond_m` (offset from the row line,
+    /// right positive), where a row beyond the one taken would be. `over_s`:
+    /// since when the vehicle is over it; `seen`: sightings of a row there.
+    Looking {
+        outward: f64,
+        looks: u32,
+        moved: u32,
+        beyond_m: f64,
+        /// When the look started (message time): it gives up after
+        /// [`GuidanceConfig::entry_hold_s`] without getting there.
+        from_s: f64,
+        over_s: Option<f64>,
+        seen: u32,
+    },
+    /// Looked: `moved` rows outwards from the one first taken (0: it was
+    /// the edge row).
+    Done { moved: u32 },
+}
+
+/// The vehicle moves across for the edge look at this speed, m/s.
+pub const EDGE_LOOK_M_S: f64 = 2.0;
+
+/// The vehicle is over the place looked at within this distance, metres ...
+pub const EDGE_OVER_M: f64 = 0.5;
+
+/// ... and looks this long there (message time) before it concludes that
+/// no row lies there, seconds: 10 frames or more at the cameras' rates.
+pub const EDGE_LOOK_S: f64 = 1.0;
+
+/// Sightings of a row beyond the one taken that make it the row to follow.
+pub const EDGE_SIGHTINGS: u32 = 3;
+
+/// Most looks at one entry: a map off by two pitches needs two.
+pub const EDGE_MAX_LOOKS: u32 = 3;
+
+/// A row seen at the entry with too little confidence to be taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hint {
+    /// Its offset from the row line, right positive, metres.
+    pub offset_m: f64,
+    /// When it was seen (message time).
+    pub seen_s: f64,
+}
+
+/// A sighting below [`GuidanceConfig::min_confidence`] but at least this
+/// confident is a [`Hint`] at the entry: the detector reports rows from
+/// 0.33, and a row cut by the image's edge scores 0.3-0.4 (one edge and
+/// half its texture in view).
+pub const HINT_MIN_CONFIDENCE: f64 = 0.25;
+
+/// The waiting point moves across towards a hint at this speed, m/s, and
+/// back to the line when the hint is no longer seen: as slow as the search
+/// along, so that the frames on the way see the row grow surer.
+pub const ENTRY_HINT_M_S: f64 = 1.0;
 
 /// The vehicle has reached the entry (and the wait's clock starts) this
 /// near it along the row, metres.
@@ -504,6 +589,10 @@ pub struct ExpectedRow {
     /// Before acquisition: where the plant's other rows lie from this one
     /// (see [`RowPattern`]), when the mission knows them all.
     pattern: Option<RowPattern>,
+    /// During the look past the plant's edge ([`EdgeLook::Looking`]): the
+    /// pattern is weighed as before acquisition, so that a row beyond the
+    /// one taken is chosen over it.
+    looking: bool,
 }
 
 /// Most candidates weighed against the pattern in one frame.
@@ -620,8 +709,9 @@ impl ExpectedRow {
             }
         }
         let seen = &offsets[..n];
-        let contradictions = |o: f64| match (self.acquired, self.pattern) {
-            (false, Some(p)) => seen
+        let weigh = !self.acquired || self.looking;
+        let contradictions = |o: f64| match (weigh, self.pattern) {
+            (true, Some(p)) => seen
                 .iter()
                 .filter(|(_, k)| {
                     let rel = k - o;
@@ -890,9 +980,15 @@ impl RowGuidance {
                     stop_m: -ENTRY_WAIT_BEFORE_M,
                     crept_s: None,
                     searched_s: 0.0,
+                    hint: None,
+                    toward_m: 0.0,
+                    edge: EdgeLook::Off,
                 }
             } else {
-                Entry::Released { timed_out: false }
+                Entry::Released {
+                    timed_out: false,
+                    edge: EdgeLook::Off,
+                }
             },
         }
     }
@@ -915,6 +1011,40 @@ impl RowGuidance {
         self
     }
 
+    /// Asks for the look past the plant's edge ([`EdgeLook`]) at this
+    /// row's entry, when the pattern ([`Self::with_row_pattern`]) shows the
+    /// row is at the plant's edge. For the first row of a flight: later
+    /// rows start from the correction the rows flown have learnt.
+    pub fn with_edge_look(mut self) -> Self {
+        let Some(p) = self.pattern else {
+            return self;
+        };
+        let o = &p.offsets_m[..p.len];
+        let outward = if o.iter().all(|&x| x > 0.0) {
+            -1.0
+        } else if o.iter().all(|&x| x < 0.0) {
+            1.0
+        } else {
+            return self;
+        };
+        if let Entry::Waiting { edge, .. } = &mut self.entry {
+            *edge = EdgeLook::Pending {
+                outward,
+                looks: 0,
+                moved: 0,
+            };
+        }
+        self
+    }
+
+    /// The look past the plant's edge, when the row has one.
+    pub fn edge_look(&self) -> EdgeLook {
+        match self.entry {
+            Entry::Waiting { edge, .. } => edge,
+            Entry::Released { edge, .. } => edge,
+        }
+    }
+
     /// Where the loop expects the row (see [`ExpectedRow`]).
     pub fn expected(&self) -> ExpectedRow {
         ExpectedRow {
@@ -926,6 +1056,7 @@ impl RowGuidance {
             min_confidence: self.cfg.min_confidence,
             max_heading_offset_rad: self.cfg.max_heading_offset_deg.to_radians(),
             pattern: self.pattern,
+            looking: matches!(self.edge_look(), EdgeLook::Looking { .. }),
         }
     }
 
@@ -965,6 +1096,7 @@ impl RowGuidance {
         }
         self.tick(time_s);
         if confidence < self.cfg.min_confidence {
+            self.hint(time_s, vehicle_ne, s, confidence);
             return SightingUse::Rejected(LowConfidence { confidence });
         }
         let m = match self
@@ -991,6 +1123,9 @@ impl RowGuidance {
                 self.cfg.max_sighting_jump_m.min(p / 2.0)
             });
             if jump.abs() > gate {
+                if self.edge_row_seen(time_s, offset, confidence) {
+                    return SightingUse::Accepted;
+                }
                 return SightingUse::Rejected(Jump { jump_m: jump });
             }
             let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
@@ -1015,8 +1150,7 @@ impl RowGuidance {
                     return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
                 }
             }
-            self.offset_filtered = Some(offset);
-            self.lateral.acquire(&self.cfg.drift, time_s, offset);
+            self.take_row(time_s, offset);
         }
         self.heading_filtered = Some(match self.heading_filtered {
             Some(h) if dt > 0.0 => {
@@ -1044,6 +1178,86 @@ impl RowGuidance {
         SightingUse::Accepted
     }
 
+    /// Acquires the row at `offset` (the row line's offset, right
+    /// positive): the correction starts there. The waiting point at the
+    /// entry stays where it is and moves to the new line at its own pace.
+    fn take_row(&mut self, time_s: f64, offset: f64) {
+        let before = self.lateral.output();
+        self.offset_filtered = Some(offset);
+        self.lateral.acquire(&self.cfg.drift, time_s, offset);
+        let moved = self.lateral.output() - before;
+        if let Entry::Waiting { toward_m, .. } = &mut self.entry {
+            *toward_m -= moved;
+        }
+    }
+
+    /// During the edge look, a sighting near the place looked at counts;
+    /// with [`EDGE_SIGHTINGS`] of them that row is taken instead (the map
+    /// is off by more than half the pitch), and one more look is asked
+    /// for, past it. True when this sighting made the change.
+    fn edge_row_seen(&mut self, time_s: f64, offset: f64, confidence: f64) -> bool {
+        let Entry::Waiting { edge, .. } = &mut self.entry else {
+            return false;
+        };
+        let EdgeLook::Looking {
+            outward,
+            looks,
+            moved,
+            beyond_m,
+            ref mut seen,
+            ..
+        } = *edge
+        else {
+            return false;
+        };
+        let near = self
+            .row_pitch_m
+            .is_some_and(|p| (offset - beyond_m).abs() <= p / 4.0);
+        if !near || confidence < self.cfg.min_confidence {
+            return false;
+        }
+        *seen += 1;
+        if *seen < EDGE_SIGHTINGS {
+            return false;
+        }
+        let moved = moved + 1;
+        *edge = if looks < EDGE_MAX_LOOKS {
+            EdgeLook::Pending {
+                outward,
+                looks,
+                moved,
+            }
+        } else {
+            EdgeLook::Done { moved }
+        };
+        self.take_row(time_s, offset);
+        self.observed_offset = Some(offset);
+        self.last_accepted = Some(time_s);
+        self.clock_from = Some(time_s);
+        true
+    }
+
+    /// Keeps a sighting too weak to be taken as the entry's [`Hint`], when
+    /// the vehicle waits at the entry for a row not yet acquired and the
+    /// line runs the row's way.
+    fn hint(&mut self, time_s: f64, vehicle_ne: [f64; 2], s: &RowSighting, confidence: f64) {
+        let Entry::Waiting { hint, .. } = &mut self.entry else {
+            return;
+        };
+        if self.offset_filtered.is_some() || confidence < HINT_MIN_CONFIDENCE {
+            return;
+        }
+        let max_rad = self.cfg.max_heading_offset_deg.to_radians();
+        if let Ok(m) = self.line.measure(vehicle_ne, s, max_rad) {
+            if m.offset_m.is_finite() && hint.is_none_or(|h| h.seen_s <= time_s) {
+                *hint = Some(Hint {
+                    offset_m: m.offset_m,
+                    seen_s: time_s,
+                });
+            }
+        }
+    }
+
     /// The set-point at `time_s` (vehicle time; call at the set-point rate,
     /// e.g. 20 Hz) for the autopilot's estimated position `vehicle_ne`.
     pub fn setpoint(&mut self, time_s: f64, vehicle_ne: [f64; 2]) -> RowSetpoint {
@@ -1059,8 +1273,11 @@ impl RowGuidance {
         self.update_entry(time_s, sv, self.line.right_of(vehicle_ne) - c);
         let (stop_at, search) = match self.entry {
             Entry::Waiting {
-                stop_m, searched_s, ..
-            } => (Some(stop_m), self.search_across_m(searched_s)),
+                stop_m,
+                searched_s,
+                toward_m,
+                ..
+            } => (Some(stop_m), self.search_across_m(searched_s) + toward_m),
             Entry::Released { .. } => (None, 0.0),
         };
         let waiting = stop_at.is_some();
@@ -1114,18 +1331,28 @@ impl RowGuidance {
             stop_m,
             crept_s,
             searched_s,
+            hint,
+            toward_m,
+            edge,
         } = &mut self.entry
         else {
             return;
         };
+        let correction_m = self.lateral.output();
         let acquired = self.offset_filtered.is_some();
+        let looked = matches!(edge, EdgeLook::Off | EdgeLook::Done { .. });
         let on_line = acquired
+            && looked
             && !self.lateral.rate_limited()
             && lateral_error_m.abs() <= self.cfg.entry_settle_m;
         // A vehicle already past where it waits (a row resumed mid-way) is
         // never sent back.
         if on_line || along_m > *stop_m + ENTRY_WAIT_BEFORE_M + ENTRY_REACHED_M {
-            self.entry = Entry::Released { timed_out: false };
+            let edge = *edge;
+            self.entry = Entry::Released {
+                timed_out: false,
+                edge,
+            };
             return;
         }
         if !time_s.is_finite() {
@@ -1140,12 +1367,67 @@ impl RowGuidance {
         if acquired && acquired_s.is_none() {
             *acquired_s = Some(time_s);
         }
+        // The look past the plant's edge, once a row is taken: out one
+        // pitch from it, a while there, and back.
+        let pitch = self.row_pitch_m.unwrap_or(0.0);
+        match *edge {
+            EdgeLook::Pending {
+                outward,
+                looks,
+                moved,
+            } if acquired && pitch > 0.0 => {
+                *edge = EdgeLook::Looking {
+                    outward,
+                    looks: looks + 1,
+                    moved,
+                    beyond_m: self.offset_filtered.unwrap_or(correction_m) + outward * pitch,
+                    from_s: time_s,
+                    over_s: None,
+                    seen: 0,
+                };
+            }
+            EdgeLook::Looking {
+                beyond_m,
+                from_s,
+                moved,
+                ref mut over_s,
+                ..
+            } => {
+                let over = (lateral_error_m - (beyond_m - correction_m)).abs() <= EDGE_OVER_M;
+                if over && over_s.is_none() {
+                    *over_s = Some(time_s);
+                }
+                let looked_long = over_s.is_some_and(|o| time_s - o >= EDGE_LOOK_S);
+                if looked_long || time_s - from_s >= self.cfg.entry_hold_s {
+                    *edge = EdgeLook::Done { moved };
+                    // The hold starts again: the look took its time.
+                    *acquired_s = Some(time_s);
+                }
+            }
+            _ => {}
+        }
         // The search goes on only while no row at all is in view: rows seen
         // but not yet taken for this one (a neighbour's place, a jump) are
         // weighed where the vehicle is, not while it moves along.
-        let nothing_seen = self.seen_s.is_none_or(|s| time_s - s > ENTRY_SEARCH_S);
+        let fresh = |s: f64| time_s - s <= ENTRY_SEARCH_S;
+        let hinted = hint.filter(|h| !acquired && fresh(h.seen_s));
+        let nothing_seen = !self.seen_s.is_some_and(fresh) && hinted.is_none();
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
         *crept_s = Some(time_s);
+        // Towards a row seen too weakly to be taken, across only (it may lie
+        // beside the view, not ahead); back to the line once it is no longer
+        // seen, or once the row is acquired (the correction then holds where
+        // it is).
+        // Over the edge look's place while it lasts.
+        let max = self.cfg.pi.max_correction_m;
+        let (goal, speed) = match (*edge, hinted) {
+            (EdgeLook::Looking { beyond_m, .. }, _) => (beyond_m - correction_m, EDGE_LOOK_M_S),
+            (_, Some(h)) => (h.offset_m - correction_m, ENTRY_HINT_M_S),
+            _ if acquired => (0.0, EDGE_LOOK_M_S),
+            _ => (0.0, ENTRY_HINT_M_S),
+        };
+        let step = speed * dt;
+        *toward_m += (goal.clamp(-max, max) - *toward_m).clamp(-step, step);
         // First one sweep across at the entry, then on along the row on the
         // line: searching forward first would carry the vehicle over the
         // row's first panels off the line when the row is beside the view
@@ -1161,8 +1443,12 @@ impl RowGuidance {
         // The hold counts from the row's first sighting; without one, from
         // the end of the sweep across.
         let hold_from = acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s);
-        if time_s - hold_from >= self.cfg.entry_hold_s {
-            self.entry = Entry::Released { timed_out: true };
+        if looked && time_s - hold_from >= self.cfg.entry_hold_s {
+            let edge = *edge;
+            self.entry = Entry::Released {
+                timed_out: true,
+                edge,
+            };
         }
     }
 
@@ -1323,6 +1609,23 @@ mod tests {
         row_start: f64,
         view_across: f64,
     ) -> Trace {
+        fly_seen_edge(cfg, length, bias, run_in, row_start, view_across, 0.0)
+    }
+
+    /// The detector's confidence in a row cut by the image's edge.
+    const EDGE_CONFIDENCE: f64 = 0.35;
+
+    /// [`fly_seen`] with the row also seen `edge` metres beyond
+    /// `view_across`, at [`EDGE_CONFIDENCE`]: half in view.
+    fn fly_seen_edge(
+        cfg: &GuidanceConfig,
+        length: f64,
+        bias: [f64; 2],
+        run_in: f64,
+        row_start: f64,
+        view_across: f64,
+        edge: f64,
+    ) -> Trace {
         let psi = 30f64.to_radians();
         let (u, r) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
         let exit = [u[0] * length, u[1] * length];
@@ -1333,7 +1636,7 @@ mod tests {
         let mut sp = est;
         let (h, mut t) = (0.005, 0.0);
         let (mut next_frame, mut next_sp) = (0.0, 0.0);
-        let mut queue: Vec<(f64, f64, [f64; 2], RowSighting)> = Vec::new();
+        let mut queue: Vec<(f64, f64, [f64; 2], RowSighting, f64)> = Vec::new();
         let mut rng = Xorshift(0x2545f4914f6cdd1d);
         let mut trace = Trace {
             samples: Vec::new(),
@@ -1346,18 +1649,23 @@ mod tests {
             let truth = [est[0] - bias[0], est[1] - bias[1]];
             let across = (truth[0] - true_a[0]) * r[0] + (truth[1] - true_a[1]) * r[1];
             let in_view = truth[0] * u[0] + truth[1] * u[1] + VIEW_AHEAD_M >= row_start
-                && across.abs() <= view_across;
+                && across.abs() <= view_across + edge;
+            let confidence = if across.abs() <= view_across {
+                0.9
+            } else {
+                EDGE_CONFIDENCE
+            };
             if t >= next_frame - 1e-9 && in_view {
                 let mut s = sighting(truth, true_a, psi);
                 let n = 0.05 * rng.noise();
                 s.nearest_ne = [s.nearest_ne[0] + n * r[0], s.nearest_ne[1] + n * r[1]];
                 s.right_m += n;
-                queue.push((t + 0.1, t, est, s));
+                queue.push((t + 0.1, t, est, s, confidence));
                 next_frame += 1.0 / 15.0;
             }
             while !queue.is_empty() && queue[0].0 <= t + 1e-9 {
-                let (_, tf, e, s) = queue.remove(0);
-                if g.on_sighting(tf, e, &s, 0.9) != SightingUse::Accepted {
+                let (_, tf, e, s, confidence) = queue.remove(0);
+                if g.on_sighting(tf, e, &s, confidence) != SightingUse::Accepted {
                     trace.rejected += 1;
                 }
             }
@@ -1886,6 +2194,178 @@ mod tests {
     }
 
     #[test]
+    fn a_row_seen_weakly_at_the_views_edge_draws_the_vehicle_over_it() {
+        // The true row 3.9 m right of the vehicle on the map line; the
+        // camera sees it sure within 3 m either side and, half cut by the
+        // image's edge, weakly out to 4.5 m.
+        let bias = [0.0, 1.0];
+        let fly = |edge: f64| {
+            let trace = fly_seen_edge(&GuidanceConfig::default(), 60.0, bias, 2.0, 0.0, 3.0, edge);
+            assert!(trace.finished_at.is_some(), "the row was never finished");
+            (trace.samples.iter())
+                .filter(|s| s.2 >= 0.0)
+                .map(|s| s.1.abs())
+                .fold(0.0f64, f64::max)
+        };
+        let (hinted, unseen) = (fly(1.5), fly(0.0));
+        eprintln!("worst over the row: with the edge seen {hinted:.3} m, unseen {unseen:.3} m");
+        assert!(
+            hinted < 0.5,
+            "with the edge seen: {hinted:.3} m off the row"
+        );
+        assert!(unseen > 3.0, "unseen: {unseen:.3} m off the row");
+    }
+
+    #[test]
+    fn a_hint_moves_the_wait_across_but_never_acquires() {
+        let cfg = GuidanceConfig::default();
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
+        let v = [-0.5, 0.0];
+        assert!(g.setpoint(1.0, v).waiting_at_entry);
+        let weak = sighting(v, [0.0, 4.0], 0.0);
+        let mut last = g.setpoint(1.0, v);
+        for k in 0..=30 {
+            let t = 1.1 + 0.1 * k as f64;
+            assert!(matches!(
+                g.on_sighting(t, v, &weak, 0.3),
+                SightingUse::Rejected(RejectReason::LowConfidence { .. })
+            ));
+            last = g.setpoint(t, v);
+        }
+        assert!(last.waiting_at_entry && g.observed_offset_m().is_none());
+        assert!(
+            (last.ne[1] - (4.0f64).min(ENTRY_HINT_M_S * 3.0)).abs() < 0.15,
+            "the wait moved across to {:?}",
+            last.ne
+        );
+        assert!(
+            (last.carrot_along_m + ENTRY_WAIT_BEFORE_M).abs() < 1e-9,
+            "no search along while a hint is seen: {}",
+            last.carrot_along_m
+        );
+        // Too weak, or the wrong way: no hint.
+        let mut g2 = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
+        g2.setpoint(1.0, v);
+        let cross = sighting(v, [0.0, 4.0], 1.0);
+        for k in 0..=20 {
+            let t = 1.1 + 0.1 * k as f64;
+            g2.on_sighting(t, v, &weak, HINT_MIN_CONFIDENCE - 0.01);
+            g2.on_sighting(t, v, &cross, 0.3);
+            assert!(g2.setpoint(t, v).ne[1].abs() < 1e-9);
+        }
+        // Seen no more: back to the line.
+        let back = g.setpoint(4.1 + ENTRY_SEARCH_S + 4.0, v);
+        assert!(back.ne[1].abs() < 1e-9, "{:?}", back.ne);
+        // Taken once sure: the correction jumps there, the waiting point
+        // does not; it goes to the row at its pace.
+        let sure = sighting(v, [0.0, 4.0], 0.0);
+        assert_eq!(g.on_sighting(9.2, v, &sure, 0.9), SightingUse::Accepted);
+        let on = g.setpoint(9.25, v);
+        assert!((on.correction_m - 4.0).abs() < 0.1, "{on:?}");
+        assert!(on.ne[1].abs() < 0.5, "the waiting point jumped: {on:?}");
+        let mut t = 9.25;
+        while t < 16.0 {
+            t += 0.1;
+            g.on_sighting(t, v, &sure, 0.9);
+            g.setpoint(t, v);
+        }
+        let there = g.setpoint(t, v);
+        assert!((there.ne[1] - there.correction_m).abs() < 1e-6, "{there:?}");
+    }
+
+    /// The flight's first row at the plant's edge, the other rows `pitch`
+    /// apart to its right, and a camera seeing `view` m either side: the
+    /// vehicle flies the map line north from (0, 0), the planned (edge) row
+    /// lies `edge_at` m right of it. Each frame the vision side chooses
+    /// among the rows in view as the agent does ([`ExpectedRow::choose`]).
+    /// Returns the median cross-track to the planned row over the row and
+    /// the entry's edge look.
+    fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) {
+        let cfg = GuidanceConfig::default();
+        let length = 60.0;
+        let pattern = RowPattern::new(&[pitch, 2.0 * pitch]).expect("a pattern");
+        let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [length, 0.0], -16.0, 3.0, 5.0, 5.0, 0.0)
+            .with_row_pitch(pitch)
+            .with_row_pattern(pattern);
+        if look {
+            g = g.with_edge_look();
+        }
+        let rows = [edge_at, edge_at + pitch, edge_at + 2.0 * pitch];
+        let (mut v, mut sp) = ([-5.0, 0.0], [-5.0, 0.0]);
+        let (h, mut t, mut next_frame, mut next_sp) = (0.005, 0.0, 0.0, 0.0);
+        let mut over_row = Vec::new();
+        let mut edge = g.edge_look();
+        while t < 120.0 {
+            if t >= next_frame - 1e-9 {
+                let seen: Vec<(RowSighting, f64)> = (rows.iter())
+                    .filter(|&&r| (r - v[1]).abs() <= view)
+                    .map(|&r| (sighting(v, [0.0, r], 0.0), 0.9))
+                    .collect();
+                if let Some(k) = g.expected().choose(v, &seen) {
+                    g.on_sighting(t, v, &seen[k].0, 0.9);
+                }
+                next_frame += 0.1;
+            }
+            if t >= next_sp - 1e-9 {
+                let out = g.setpoint(t, v);
+                sp = out.ne;
+                edge = g.edge_look();
+                if (0.0..=length).contains(&out.along_m) && !out.waiting_at_entry {
+                    over_row.push((v[1] - edge_at).abs());
+                }
+                if out.finished {
+                    break;
+                }
+                next_sp += 0.05;
+            }
+            v = [v[0] + K * (sp[0] - v[0]) * h, v[1] + K * (sp[1] - v[1]) * h];
+            t += h;
+        }
+        over_row.sort_by(f64::total_cmp);
+        assert!(!over_row.is_empty(), "the row was never flown");
+        (over_row[over_row.len() / 2], edge)
+    }
+
+    #[test]
+    fn the_look_past_the_plants_edge_tells_the_edge_row_from_its_neighbour() {
+        // The map line half a pitch from both: the edge row 3.9 m left,
+        // its neighbour 3.6 m right, the camera seeing 3.75 m either side.
+        let (off, edge) = fly_edge(-3.9, 7.5, 3.75, false);
+        assert!(
+            off > 7.0,
+            "without the look the neighbour is flown: {off:.2} m"
+        );
+        assert_eq!(edge, EdgeLook::Off);
+        let (off, edge) = fly_edge(-3.9, 7.5, 3.75, true);
+        assert!(off < 0.2, "with the look: {off:.2} m off the edge row");
+        assert_eq!(edge, EdgeLook::Done { moved: 1 });
+        // The row taken is the edge row: nothing past it, flown as taken.
+        let (off, edge) = fly_edge(3.6, 7.5, 3.75, true);
+        assert!(off < 0.2, "{off:.2} m off the edge row");
+        assert_eq!(edge, EdgeLook::Done { moved: 0 });
+        // The map two pitches off: two looks.
+        let (off, edge) = fly_edge(-11.4, 7.5, 3.75, true);
+        assert!(off < 0.2, "{off:.2} m off the edge row");
+        assert_eq!(edge, EdgeLook::Done { moved: 2 });
+        // Rows on both sides: no look is asked.
+        let both = RowPattern::new(&[7.5, -7.5]).expect("a pattern");
+        let g = RowGuidance::new(
+            &GuidanceConfig::default(),
+            [0.0, 0.0],
+            [50.0, 0.0],
+            -16.0,
+            3.0,
+            5.0,
+            5.0,
+            0.0,
+        )
+        .with_row_pitch(7.5)
+        .with_row_pattern(both)
+        .with_edge_look();
+        assert_eq!(g.edge_look(), EdgeLook::Off);
+    }
+
+    #[test]
     fn the_search_stands_while_a_row_is_in_view_but_not_yet_taken() {
         let cfg = GuidanceConfig {
             entry_search_across_m: 3.0,
@@ -1956,7 +2436,13 @@ mod tests {
         );
         let later = g.setpoint(1.0 + ENTRY_SEARCH_S + sweep + cfg.entry_hold_s, [2.0, 0.0]);
         assert!(!later.waiting_at_entry);
-        assert_eq!(g.entry(), Entry::Released { timed_out: true });
+        assert_eq!(
+            g.entry(),
+            Entry::Released {
+                timed_out: true,
+                edge: EdgeLook::Off
+            }
+        );
         assert!(
             later.carrot_along_m > 0.5,
             "the row is flown on the correction in force"
@@ -1965,7 +2451,13 @@ mod tests {
         let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [50.0, 0.0], -16.0, 3.0, 10.0, 5.0, 0.0);
         let mid = g.setpoint(0.0, [20.0, 0.0]);
         assert!(!mid.waiting_at_entry && mid.carrot_along_m > 20.0);
-        assert_eq!(g.entry(), Entry::Released { timed_out: false });
+        assert_eq!(
+            g.entry(),
+            Entry::Released {
+                timed_out: false,
+                edge: EdgeLook::Off
+            }
+        );
     }
 
     #[test]

@@ -363,13 +363,21 @@ impl ToGrey {
         let lim = ON_PALETTE_DIST * ON_PALETTE_DIST;
         let near_lim = NEAR_PALETTE_DIST * NEAR_PALETTE_DIST;
         let mut best: Option<(usize, KnownPalette)> = None;
+        // A palette is given up as soon as too many samples are off it (or
+        // too few near) for it to pass: on a visible-light frame every ramp
+        // goes after a tenth of the samples, not all of them.
+        let off_max = n - (ON_PALETTE_SHARE * n as f32).ceil() as usize;
+        let far_max = n / 2;
         for p in KnownPalette::ALL {
             let stops = p.stops();
             let (mut on, mut near) = (0usize, 0usize);
             // Levels seen, coarsely: a frame of one colour is on every ramp
             // that passes through it and says nothing about which.
             let mut seen = [false; 16];
-            for c in &self.samples {
+            for (k, c) in self.samples.iter().enumerate() {
+                if k - on > off_max || k - near > far_max {
+                    break;
+                }
                 let c = c.map(|v| v as i32);
                 let mut dmin = i32::MAX;
                 let mut at = 0usize;

@@ -29,6 +29,10 @@ struct Args {
     /// Seed of the draws (draw k is stream k of it).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The first draw flown (draws `from` .. `from + draws`): one draw of a
+    /// run flown again alone.
+    #[arg(long, default_value_t = 0)]
+    from: u32,
     /// Print the agent's events and progress to stderr.
     #[arg(long)]
     verbose: bool,
@@ -64,6 +68,16 @@ fn main() -> ExitCode {
         eprintln!(
             "ardupilot-bench: --draws must be between 1 and {MAX_DRAWS}, got {}",
             a.draws
+        );
+        return ExitCode::from(2);
+    }
+    if a.from
+        .checked_add(a.draws)
+        .is_none_or(|end| end > MAX_DRAWS)
+    {
+        eprintln!(
+            "ardupilot-bench: --from {} with --draws {} goes past draw {MAX_DRAWS}",
+            a.from, a.draws
         );
         return ExitCode::from(2);
     }
@@ -103,7 +117,7 @@ fn main() -> ExitCode {
         }
     };
     let mut rms = Vec::new();
-    for k in 0..a.draws {
+    for k in a.from..a.from + a.draws {
         let d = draw(a.seed, k);
         let mut sc = base.clone();
         sc.map_error.north_m = d.map[0];
