@@ -231,11 +231,16 @@ impl Control<'_> {
                 let used =
                     self.runner
                         .on_sighting(s.time_s, s.vehicle_ne, &s.sighting, s.confidence);
+                let g = self.runner.guidance();
                 tracing::debug!(
                     time_s = s.time_s,
+                    vehicle_n = s.vehicle_ne[0],
+                    vehicle_e = s.vehicle_ne[1],
                     right_m = s.sighting.right_m,
                     direction_deg = s.sighting.direction_rad.to_degrees(),
                     confidence = s.confidence,
+                    correction_m = g.map(|g| g.correction_m()),
+                    edge = ?g.map(|g| g.edge_look()),
                     "sighting -> {used:?}"
                 );
             }

@@ -1155,9 +1155,17 @@ impl Runner {
                 self.last_along = Some(s.along_m);
                 if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
                     let id = self.rows[row].id.clone();
-                    if let EdgeLook::Done { moved } = edge {
+                    if let EdgeLook::Done { moved } | EdgeLook::Unneeded { moved } = edge {
                         let message = if moved == 0 {
-                            format!("row {id}: no row past the plant's edge; the row taken is the edge row")
+                            match edge {
+                                EdgeLook::Done { .. } => format!(
+                                    "row {id}: no row past the plant's edge; the row taken is the edge row"
+                                ),
+                                _ => format!(
+                                    "row {id}: the row taken lies where the map puts the plant's \
+                                     edge row or outwards of it; not looked past the edge"
+                                ),
+                            }
                         } else {
                             format!(
                                 "row {id}: a row past the one taken, where the plant has none: \

@@ -389,6 +389,8 @@ pub enum EdgeLook {
     /// The waiting point is over `beyond_m` (offset from the row line,
     /// right positive), where a row beyond the one taken would be. `over_s`:
     /// since when the vehicle is over it; `seen`: sightings of a row there.
+    /// The line-lost clock stands meanwhile: the row taken leaves the view
+    /// on purpose.
     Looking {
         outward: f64,
         looks: u32,
@@ -403,6 +405,12 @@ pub enum EdgeLook {
     /// Looked: `moved` rows outwards from the one first taken (0: it was
     /// the edge row).
     Done { moved: u32 },
+    /// Not looked: the row taken lies where the map puts the edge row, or
+    /// outwards of it. Its inner neighbour would lie further from the map
+    /// than the row taken by more than half the pitch; such a map error is
+    /// far less likely than the one seen, and the look would cost imaging
+    /// time over the row's first panels for nothing.
+    Unneeded { moved: u32 },
 }
 
 /// The vehicle moves across for the edge look at this speed, m/s.
@@ -417,6 +425,13 @@ pub const EDGE_LOOK_S: f64 = 1.0;
 
 /// Sightings of a row beyond the one taken that make it the row to follow.
 pub const EDGE_SIGHTINGS: u32 = 3;
+
+/// The look is made when the row taken lies inwards of the map's edge row
+/// by more than this share of the pitch: the edge row itself would then be
+/// outwards by at most `1 - share` of the pitch, a map error about as
+/// likely as the one the row taken implies (from a quarter of a pitch
+/// inwards, the edge row's error is within half a pitch of the taken one's).
+pub const EDGE_LOOK_MIN_INWARD: f64 = 0.2;
 
 /// Most looks at one entry: a map off by two pitches needs two.
 pub const EDGE_MAX_LOOKS: u32 = 3;
@@ -1340,7 +1355,10 @@ impl RowGuidance {
         };
         let correction_m = self.lateral.output();
         let acquired = self.offset_filtered.is_some();
-        let looked = matches!(edge, EdgeLook::Off | EdgeLook::Done { .. });
+        let looked = matches!(
+            edge,
+            EdgeLook::Off | EdgeLook::Done { .. } | EdgeLook::Unneeded { .. }
+        );
         let on_line = acquired
             && looked
             && !self.lateral.rate_limited()
@@ -1376,14 +1394,19 @@ impl RowGuidance {
                 looks,
                 moved,
             } if acquired && pitch > 0.0 => {
-                *edge = EdgeLook::Looking {
-                    outward,
-                    looks: looks + 1,
-                    moved,
-                    beyond_m: self.offset_filtered.unwrap_or(correction_m) + outward * pitch,
-                    from_s: time_s,
-                    over_s: None,
-                    seen: 0,
+                let taken = self.offset_filtered.unwrap_or(correction_m);
+                *edge = if -outward * taken > EDGE_LOOK_MIN_INWARD * pitch {
+                    EdgeLook::Looking {
+                        outward,
+                        looks: looks + 1,
+                        moved,
+                        beyond_m: taken + outward * pitch,
+                        from_s: time_s,
+                        over_s: None,
+                        seen: 0,
+                    }
+                } else {
+                    EdgeLook::Unneeded { moved }
                 };
             }
             EdgeLook::Looking {
@@ -1393,6 +1416,8 @@ impl RowGuidance {
                 ref mut over_s,
                 ..
             } => {
+                // The row taken leaves the view on purpose: not a lost line.
+                self.clock_from = Some(time_s);
                 let over = (lateral_error_m - (beyond_m - correction_m)).abs() <= EDGE_OVER_M;
                 if over && over_s.is_none() {
                     *over_s = Some(time_s);
@@ -2310,6 +2335,10 @@ mod tests {
                 let out = g.setpoint(t, v);
                 sp = out.ne;
                 edge = g.edge_look();
+                assert!(
+                    !(out.line_lost && matches!(edge, EdgeLook::Looking { .. })),
+                    "line lost during the look at {t:.2} s"
+                );
                 if (0.0..=length).contains(&out.along_m) && !out.waiting_at_entry {
                     over_row.push((v[1] - edge_at).abs());
                 }
@@ -2338,15 +2367,28 @@ mod tests {
         assert_eq!(edge, EdgeLook::Off);
         let (off, edge) = fly_edge(-3.9, 7.5, 3.75, true);
         assert!(off < 0.2, "with the look: {off:.2} m off the edge row");
-        assert_eq!(edge, EdgeLook::Done { moved: 1 });
+        // Once on the edge row, which lies outwards of the map's, no
+        // second look.
+        assert_eq!(edge, EdgeLook::Unneeded { moved: 1 });
         // The row taken is the edge row: nothing past it, flown as taken.
         let (off, edge) = fly_edge(3.6, 7.5, 3.75, true);
         assert!(off < 0.2, "{off:.2} m off the edge row");
         assert_eq!(edge, EdgeLook::Done { moved: 0 });
-        // The map two pitches off: two looks.
+        // The row taken lies outwards of the map's edge row, or on it: its
+        // neighbour would need a map error larger by more than half a
+        // pitch, and no look is made.
+        for at in [-2.0, 1.0] {
+            let (off, edge) = fly_edge(at, 7.5, 3.75, true);
+            assert!(off < 0.2, "{off:.2} m off the edge row");
+            assert_eq!(edge, EdgeLook::Unneeded { moved: 0 });
+        }
+        // The map more than a pitch off outwards: the first look finds the
+        // row past the one taken, which lies outwards of the map's edge row,
+        // and no second look is made (such an error is taken as unlikely):
+        // the row flown is one over.
         let (off, edge) = fly_edge(-11.4, 7.5, 3.75, true);
-        assert!(off < 0.2, "{off:.2} m off the edge row");
-        assert_eq!(edge, EdgeLook::Done { moved: 2 });
+        assert!((off - 7.5).abs() < 0.3, "{off:.2} m off the edge row");
+        assert_eq!(edge, EdgeLook::Unneeded { moved: 1 });
         // Rows on both sides: no look is asked.
         let both = RowPattern::new(&[7.5, -7.5]).expect("a pattern");
         let g = RowGuidance::new(

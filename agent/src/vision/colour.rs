@@ -323,6 +323,49 @@ impl ToGrey {
         }
     }
 
+    /// [`Self::convert_with`] and [`super::downsample`] by `f` in one: `out`
+    /// gets the frame reduced by `f`, each pixel the grey of an f x f
+    /// block. A linear conversion (luminance, projection) of a colour frame
+    /// is taken on the block's sums, so the full-size grey is never
+    /// written; anything else is converted into `full` first, then reduced.
+    pub fn convert_reduced(
+        &mut self,
+        img: &DynamicImage,
+        f: u32,
+        out: &mut GrayImage,
+        full: &mut GrayImage,
+        choice: GreyChoice,
+    ) -> GreyMethod {
+        self.choice = choice;
+        let (px, stride) = match img {
+            DynamicImage::ImageRgb8(rgb) if f > 1 => (rgb.as_raw(), 3),
+            DynamicImage::ImageRgba8(rgba) if f > 1 => (rgba.as_raw(), 4),
+            _ => {
+                let m = self.convert_with(img, full, choice);
+                super::downsample(full, f, out);
+                return m;
+            }
+        };
+        let (w, h) = (img.width(), img.height());
+        let method = self.decide(px, stride);
+        let linear = match method {
+            GreyMethod::Luminance => Some(([77, 150, 29], 128)),
+            GreyMethod::Projection { weights } => Some(projection_fixed(weights, &self.samples)),
+            _ => None,
+        };
+        match linear {
+            Some((wi, off)) => reduce_linear(px, stride, w, h, f, wi, off, out),
+            None => {
+                if full.dimensions() != (w, h) {
+                    *full = GrayImage::new(w, h);
+                }
+                self.apply(method, px, stride, full);
+                super::downsample(full, f, out);
+            }
+        }
+        method
+    }
+
     /// The palette the frame's colours lie on, if any, with the share of
     /// samples on it (exposed for tests and the accuracy tools).
     pub fn palette_of(&mut self, px: &[u8], stride: usize) -> Option<KnownPalette> {
@@ -408,17 +451,33 @@ impl ToGrey {
     }
 
     fn colour(&mut self, px: &[u8], stride: usize, out: &mut GrayImage) -> GreyMethod {
+        let method = self.decide(px, stride);
+        self.apply(method, px, stride, out);
+        method
+    }
+
+    /// Converts `px` into `out` (of the frame's size) as `method` says.
+    fn apply(&mut self, method: GreyMethod, px: &[u8], stride: usize, out: &mut GrayImage) {
+        match method {
+            GreyMethod::Palette { palette } => {
+                self.invert_palette(palette, px, stride, out.as_mut())
+            }
+            GreyMethod::Projection { weights } => project(px, stride, weights, &self.samples, out),
+            _ => luminance(px, stride, out),
+        }
+    }
+
+    /// How this colour frame becomes grey, from a sample of it (kept for
+    /// the conversion).
+    fn decide(&mut self, px: &[u8], stride: usize) -> GreyMethod {
         self.sample(px, stride);
         match self.choice {
             GreyChoice::Auto => {}
-            GreyChoice::Luminance => {
-                luminance(px, stride, out);
-                return GreyMethod::Luminance;
-            }
+            GreyChoice::Luminance => return GreyMethod::Luminance,
             GreyChoice::Projection => {
-                let weights = principal_component(&self.samples);
-                project(px, stride, weights, &self.samples, out);
-                return GreyMethod::Projection { weights };
+                return GreyMethod::Projection {
+                    weights: principal_component(&self.samples),
+                }
             }
         }
         let n = self.samples.len().max(1);
@@ -431,16 +490,14 @@ impl ToGrey {
             })
             .count();
         if grey as f32 >= GREY_SHARE * n as f32 {
-            luminance(px, stride, out);
             return GreyMethod::Luminance;
         }
         if let Some(p) = self.choose_palette() {
-            self.invert_palette(p, px, stride, out.as_mut());
             return GreyMethod::Palette { palette: p };
         }
-        let weights = principal_component(&self.samples);
-        project(px, stride, weights, &self.samples, out);
-        GreyMethod::Projection { weights }
+        GreyMethod::Projection {
+            weights: principal_component(&self.samples),
+        }
     }
 }
 
@@ -492,8 +549,9 @@ pub fn principal_component(samples: &[[u8; 3]]) -> [f32; 3] {
     v.map(|x| sign * x / l1)
 }
 
-/// Grey = weights . (RGB - mean) + 128, in fixed point.
-fn project(px: &[u8], stride: usize, w: [f32; 3], samples: &[[u8; 3]], out: &mut GrayImage) {
+/// The projection in fixed point: grey = (wi . RGB + off) >> 8 is
+/// weights . (RGB - mean) + 128, rounded, the mean over `samples`.
+fn projection_fixed(w: [f32; 3], samples: &[[u8; 3]]) -> ([i32; 3], i32) {
     let n = samples.len().max(1) as f32;
     let mean: f32 = samples
         .iter()
@@ -501,7 +559,75 @@ fn project(px: &[u8], stride: usize, w: [f32; 3], samples: &[[u8; 3]], out: &mut
         .sum::<f32>()
         / n;
     let wi = w.map(|x| (x * 256.0).round() as i32);
-    let off = ((128.0 - mean) * 256.0).round() as i32 + 128;
+    (wi, ((128.0 - mean) * 256.0).round() as i32 + 128)
+}
+
+/// The frame reduced by `f` (right and bottom remainders dropped, as
+/// [`super::downsample`]), each pixel (wi . S + off f^2) / (256 f^2) with S
+/// the f x f block's sums of R, G and B: the block mean of the per-pixel
+/// grey (wi . RGB + off) >> 8, clamped to 0..255.
+#[allow(clippy::too_many_arguments)]
+fn reduce_linear(
+    px: &[u8],
+    stride: usize,
+    width: u32,
+    height: u32,
+    f: u32,
+    wi: [i32; 3],
+    off: i32,
+    out: &mut GrayImage,
+) {
+    let (w, h) = (width / f, height / f);
+    if out.dimensions() != (w, h) {
+        *out = GrayImage::new(w, h);
+    }
+    let (fw, f, w) = (width as usize, f as usize, w as usize);
+    let n = (f * f) as i64;
+    let (bias, div) = (off as i64 * n, 256 * n);
+    // A power of two (f = 2, 4, ...) divides by a shift; floor either way.
+    let shift = (div as u64).is_power_of_two().then(|| div.trailing_zeros());
+    let grey = |s: [i64; 3]| {
+        let v = wi[0] as i64 * s[0] + wi[1] as i64 * s[1] + wi[2] as i64 * s[2] + bias;
+        let v = match shift {
+            Some(k) => v >> k,
+            None => (v as f64 / div as f64).floor() as i64,
+        };
+        v.clamp(0, 255) as u8
+    };
+    let row_len = fw * stride;
+    for (y, row) in out.as_mut().chunks_exact_mut(w).enumerate() {
+        let rows = &px[y * f * row_len..(y * f + f) * row_len];
+        if f == 2 {
+            // The common case (VGA to QVGA), without the inner loops.
+            let (a, b) = rows.split_at(row_len);
+            let pairs = a.chunks_exact(2 * stride).zip(b.chunks_exact(2 * stride));
+            for (o, (p, q)) in row.iter_mut().zip(pairs) {
+                let (t, u) = (stride, stride + 1);
+                *o = grey([
+                    (p[0] as u32 + p[t] as u32 + q[0] as u32 + q[t] as u32) as i64,
+                    (p[1] as u32 + p[u] as u32 + q[1] as u32 + q[u] as u32) as i64,
+                    (p[2] as u32 + p[u + 1] as u32 + q[2] as u32 + q[u + 1] as u32) as i64,
+                ]);
+            }
+            continue;
+        }
+        for (x, o) in row.iter_mut().enumerate() {
+            let mut s = [0i64; 3];
+            for r in rows.chunks_exact(row_len) {
+                for p in r[x * f * stride..(x * f + f) * stride].chunks_exact(stride) {
+                    s[0] += p[0] as i64;
+                    s[1] += p[1] as i64;
+                    s[2] += p[2] as i64;
+                }
+            }
+            *o = grey(s);
+        }
+    }
+}
+
+/// Grey = weights . (RGB - mean) + 128, in fixed point.
+fn project(px: &[u8], stride: usize, w: [f32; 3], samples: &[[u8; 3]], out: &mut GrayImage) {
+    let (wi, off) = projection_fixed(w, samples);
     for (o, p) in out.iter_mut().zip(px.chunks_exact(stride)) {
         let v = (wi[0] * p[0] as i32 + wi[1] * p[1] as i32 + wi[2] * p[2] as i32 + off) >> 8;
         *o = v.clamp(0, 255) as u8;
@@ -559,6 +685,40 @@ mod tests {
         let (panel, grass) = (g.get_pixel(30, 5)[0] as i32, g.get_pixel(5, 5)[0] as i32);
         // Their luminances differ by 3 levels; the projection by far more.
         assert!((panel - grass).abs() > 40, "{panel} {grass}");
+    }
+
+    #[test]
+    fn reduced_conversion_is_the_block_mean_of_the_full_one() {
+        // Natural colour (projection), grey (luminance) and a palette frame,
+        // reduced by 2, 3 and 4 straight from colour and through the
+        // full-size grey: within one level (rounding) everywhere.
+        let field = RgbImage::from_fn(97, 61, |x, y| {
+            let v = ((x * 7 + y * 3) % 50) as u8;
+            if (30..60).contains(&x) {
+                Rgb([40 + v, 60, 130 - v])
+            } else {
+                Rgb([70, 80 + v, 40])
+            }
+        });
+        let grey = RgbImage::from_fn(97, 61, |x, y| Rgb([((x * 5 + y) % 256) as u8; 3]));
+        let palette = palette_frame(KnownPalette::Plasma);
+        for img in [field, grey, palette].map(DynamicImage::ImageRgb8) {
+            for f in [2, 3, 4] {
+                let mut tg = ToGrey::new();
+                let (mut full, mut reduced) = (GrayImage::new(1, 1), GrayImage::new(1, 1));
+                let direct = tg.convert_reduced(&img, f, &mut reduced, &mut full, GreyChoice::Auto);
+                let mut via = GrayImage::new(1, 1);
+                let m = tg.convert(&img, &mut full);
+                assert_eq!(m, direct, "the same choice either way");
+                super::super::downsample(&full, f, &mut via);
+                assert_eq!(via.dimensions(), reduced.dimensions());
+                let worst = (via.iter().zip(reduced.iter()))
+                    .map(|(a, b)| (*a as i32 - *b as i32).abs())
+                    .max()
+                    .unwrap_or(0);
+                assert!(worst <= 1, "{m:?} by {f}: {worst} levels apart");
+            }
+        }
     }
 
     #[test]

@@ -328,12 +328,41 @@ impl Detector {
         if let Some(u) = size_unusable(img.width(), img.height()) {
             return self.refuse(img.width(), img.height(), u);
         }
-        let mut gray = std::mem::take(&mut self.gray);
-        let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
-        self.detect_gray(&gray);
-        self.gray = gray;
+        let f = self.work_factor(img.width());
+        let method = if f == 1 {
+            let mut gray = std::mem::take(&mut self.gray);
+            let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
+            self.detect_gray(&gray);
+            self.gray = gray;
+            method
+        } else {
+            // Straight to the working resolution: a linear conversion of
+            // the block means is the block mean of the conversion, and the
+            // full-size grey frame is never written.
+            let (mut work, mut gray) = (
+                std::mem::take(&mut self.work),
+                std::mem::take(&mut self.gray),
+            );
+            let method = self
+                .to_grey
+                .convert_reduced(img, f, &mut work, &mut gray, self.cfg.grey);
+            self.detect_work(&work);
+            self.scale_up(f, img.width(), img.height());
+            (self.work, self.gray) = (work, gray);
+            method
+        };
         self.out.grey = method;
         &self.out
+    }
+
+    /// The integer reduction of a frame `width` wide to the working width.
+    fn work_factor(&self, width: u32) -> u32 {
+        let max = self.cfg.max_work_width;
+        if max > 0 && width > max {
+            width.div_ceil(max)
+        } else {
+            1
+        }
     }
 
     fn refuse(&mut self, width: u32, height: u32, why: Unusable) -> &Detection {
@@ -358,12 +387,7 @@ impl Detector {
             return self.refuse(fw, fh, u);
         }
         self.out.grey = GreyMethod::Grey;
-        let max = self.cfg.max_work_width;
-        let f = if max > 0 && fw > max {
-            fw.div_ceil(max)
-        } else {
-            1
-        };
+        let f = self.work_factor(fw);
         if f == 1 {
             self.detect_work(gray);
         } else {
@@ -372,6 +396,12 @@ impl Detector {
             self.detect_work(&work);
             self.work = work;
         }
+        self.scale_up(f, fw, fh)
+    }
+
+    /// The last detection, made on a working image reduced by `f` from a
+    /// `fw` x `fh` frame, in the frame's pixels.
+    fn scale_up(&mut self, f: u32, fw: u32, fh: u32) -> &Detection {
         let out = &mut self.out;
         out.scale = f;
         out.width = fw;
