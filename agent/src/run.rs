@@ -523,6 +523,7 @@ fn spawn_vision(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<JoinHandle<u64>> {
     let mut detector = Detector::new(cfg.detector)?;
+    detector.keep_for_stream(true);
     let mut tracker = RowTracker::new(TrackerConfig::default());
     let camera = cfg.camera_model();
     let flipped = cfg.camera.yaw_offset_deg == 180.0;

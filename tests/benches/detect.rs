@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use criterion::{criterion_group, Criterion};
 use image::{DynamicImage, GrayImage};
 use imageproc::hough::LineDetectionOptions;
-use rowpilot_agent::vision::{load, Detector, DetectorConfig};
+use rowpilot_agent::vision::{load, Detector, DetectorConfig, GreyChoice, ToGrey};
 use rowpilot_sim::testset;
 
 /// Set seed of the frames; the first RGB scene with a target row is used.
@@ -97,6 +97,11 @@ fn bench_detect(c: &mut Criterion) {
         g.bench_function("rowpilot/detect_rgb", |b| {
             b.iter(|| black_box(det.detect_image(black_box(&f.rgb)).target))
         });
+        let mut streamed = detector();
+        streamed.keep_for_stream(true);
+        g.bench_function("rowpilot/detect_rgb_stream", |b| {
+            b.iter(|| black_box(streamed.detect_image(black_box(&f.rgb)).target))
+        });
         // The same pipeline without the working-resolution reduction.
         let mut full = Detector::new(DetectorConfig {
             max_work_width: 0,
@@ -147,17 +152,47 @@ fn median_table() {
         let rgb = median_ms(TABLE_ITERS, || {
             black_box(det.detect_image(black_box(&f.rgb)).target);
         });
+        // As in flight: the frames one camera's stream.
+        let mut streamed = detector();
+        streamed.keep_for_stream(true);
+        let rgb_stream = median_ms(TABLE_ITERS, || {
+            black_box(streamed.detect_image(black_box(&f.rgb)).target);
+        });
         let reference_ms = median_ms(TABLE_ITERS, || {
             black_box(reference(black_box(&f.gray), low, high, opts));
+        });
+        // Where the RGB frame's extra time goes: the colour to grey at the
+        // working resolution alone, and of it the palette test alone.
+        let mut tg = ToGrey::new();
+        let (mut work, mut full) = (GrayImage::new(1, 1), GrayImage::new(1, 1));
+        let factor = f
+            .rgb
+            .width()
+            .div_ceil(DetectorConfig::default().max_work_width.max(1));
+        let grey_ms = median_ms(TABLE_ITERS, || {
+            black_box(tg.convert_reduced(
+                black_box(&f.rgb),
+                factor,
+                &mut work,
+                &mut full,
+                GreyChoice::Auto,
+            ));
+        });
+        let raw = f.rgb.to_rgb8();
+        let palette_ms = median_ms(TABLE_ITERS, || {
+            black_box(tg.palette_of(black_box(raw.as_raw()), 3));
         });
         // What each found on this frame, to show both did real work.
         let d = det.detect_gray(&f.gray);
         let (rows, target, edge_px) = (d.rows.len(), d.target, d.edge_pixels);
         let ref_lines = reference(&f.gray, low, high, opts);
         println!(
-            "| {} | rowpilot gray {gray:.2} ms | rowpilot rgb {rgb:.2} ms | imageproc {reference_ms:.1} ms | ratio {:.1}x |",
+            "| {} | rowpilot gray {gray:.2} ms | rowpilot rgb {rgb:.2} ms | rgb as a stream {rgb_stream:.2} ms | imageproc {reference_ms:.1} ms | ratio {:.1}x |",
             f.label,
             reference_ms / gray,
+        );
+        println!(
+            "    colour to grey (reduced by {factor}) {grey_ms:.3} ms, of it the palette test {palette_ms:.3} ms"
         );
         println!(
             "    rowpilot: {edge_px} edge px, {rows} rows, target {target:?}; \

@@ -274,11 +274,45 @@ pub struct ToGrey {
     inverse: [Option<Inverse>; KnownPalette::ALL.len()],
     samples: Vec<[u8; 3]>,
     choice: GreyChoice,
+    /// For a camera stream ([`Self::keep_for_stream`]): the kind of frame
+    /// last decided and the frames since.
+    stream: Option<Kept>,
 }
+
+/// What a stream's frames were last found to be, kept for
+/// [`STREAM_KEEP_FRAMES`] frames.
+#[derive(Debug, Clone, Copy, Default)]
+struct Kept {
+    kind: Option<Kind>,
+    frames: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Grey,
+    Palette(KnownPalette),
+    Colour,
+}
+
+/// A stream's kind of frame is decided again after this many frames (about
+/// a second at a thermal camera's 9-30 fps): a pilot may switch palette in
+/// flight. A palette kept is checked on every frame against that palette
+/// alone, and decided again at once when the frame is off it.
+pub const STREAM_KEEP_FRAMES: u32 = 15;
 
 impl ToGrey {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The frames to come are one camera's stream: the kind of frame (grey,
+    /// a palette, natural colour) is kept from frame to frame and decided
+    /// again every [`STREAM_KEEP_FRAMES`] frames, or at once when a kept
+    /// palette no longer fits; the projection's weights still follow each
+    /// frame. Off (the default): every frame is decided on its own, as
+    /// files of different cameras need.
+    pub fn keep_for_stream(&mut self, on: bool) {
+        self.stream = on.then(Kept::default);
     }
 
     /// Convert `img` into `out` (reusing its buffer when the size is
@@ -399,55 +433,63 @@ impl ToGrey {
     }
 
     fn choose_palette(&self) -> Option<KnownPalette> {
+        let mut best: Option<(usize, KnownPalette)> = None;
+        for p in KnownPalette::ALL {
+            if let Some(near) = self.on_palette(p) {
+                if best.is_none_or(|(b, _)| near > b) {
+                    best = Some((near, p));
+                }
+            }
+        }
+        best.map(|(_, p)| p)
+    }
+
+    /// The sampled colours lie on `p` (see [`Self::on_palette`]).
+    fn fits_palette(&self, p: KnownPalette) -> bool {
+        self.on_palette(p).is_some()
+    }
+
+    /// When the sampled colours lie on `p`, how many lie close to its ramp.
+    fn on_palette(&self, p: KnownPalette) -> Option<usize> {
         let n = self.samples.len();
         if n == 0 {
             return None;
         }
         let lim = ON_PALETTE_DIST * ON_PALETTE_DIST;
         let near_lim = NEAR_PALETTE_DIST * NEAR_PALETTE_DIST;
-        let mut best: Option<(usize, KnownPalette)> = None;
         // A palette is given up as soon as too many samples are off it (or
         // too few near) for it to pass: on a visible-light frame every ramp
         // goes after a tenth of the samples, not all of them.
         let off_max = n - (ON_PALETTE_SHARE * n as f32).ceil() as usize;
         let far_max = n / 2;
-        for p in KnownPalette::ALL {
-            let stops = p.stops();
-            let (mut on, mut near) = (0usize, 0usize);
-            // Levels seen, coarsely: a frame of one colour is on every ramp
-            // that passes through it and says nothing about which.
-            let mut seen = [false; 16];
-            for (k, c) in self.samples.iter().enumerate() {
-                if k - on > off_max || k - near > far_max {
-                    break;
-                }
-                let c = c.map(|v| v as i32);
-                let mut dmin = i32::MAX;
-                let mut at = 0usize;
-                for (k, s) in stops.windows(2).enumerate() {
-                    let d = seg_dist2(c, s[0].1, s[1].1);
-                    if d < dmin {
-                        dmin = d;
-                        at = k;
-                    }
-                }
-                near += (dmin <= near_lim) as usize;
-                if dmin <= lim {
-                    on += 1;
-                    let lv = 0.5 * (stops[at].0 + stops[at + 1].0);
-                    seen[((lv * 16.0) as usize).min(15)] = true;
+        let stops = p.stops();
+        let (mut on, mut near) = (0usize, 0usize);
+        // Levels seen, coarsely: a frame of one colour is on every ramp
+        // that passes through it and says nothing about which.
+        let mut seen = [false; 16];
+        for (k, c) in self.samples.iter().enumerate() {
+            if k - on > off_max || k - near > far_max {
+                break;
+            }
+            let c = c.map(|v| v as i32);
+            let mut dmin = i32::MAX;
+            let mut at = 0usize;
+            for (k, s) in stops.windows(2).enumerate() {
+                let d = seg_dist2(c, s[0].1, s[1].1);
+                if d < dmin {
+                    dmin = d;
+                    at = k;
                 }
             }
-            let spread = seen.iter().filter(|&&s| s).count();
-            if on as f32 >= ON_PALETTE_SHARE * n as f32
-                && 2 * near >= n
-                && spread >= 2
-                && best.is_none_or(|(b, _)| near > b)
-            {
-                best = Some((near, p));
+            near += (dmin <= near_lim) as usize;
+            if dmin <= lim {
+                on += 1;
+                let lv = 0.5 * (stops[at].0 + stops[at + 1].0);
+                seen[((lv * 16.0) as usize).min(15)] = true;
             }
         }
-        best.map(|(_, p)| p)
+        let spread = seen.iter().filter(|&&s| s).count();
+        (on as f32 >= ON_PALETTE_SHARE * n as f32 && 2 * near >= n && spread >= 2).then_some(near)
     }
 
     fn colour(&mut self, px: &[u8], stride: usize, out: &mut GrayImage) -> GreyMethod {
@@ -480,6 +522,38 @@ impl ToGrey {
                 }
             }
         }
+        let kept = self
+            .stream
+            .and_then(|k| k.kind.filter(|_| k.frames < STREAM_KEEP_FRAMES));
+        let kind = match kept {
+            Some(Kind::Palette(p)) if self.fits_palette(p) => Kind::Palette(p),
+            Some(Kind::Grey) if self.looks_grey() => Kind::Grey,
+            Some(Kind::Colour) if !self.looks_grey() => Kind::Colour,
+            _ => {
+                let kind = self.kind_of_frame();
+                if let Some(k) = &mut self.stream {
+                    *k = Kept {
+                        kind: Some(kind),
+                        frames: 0,
+                    };
+                }
+                kind
+            }
+        };
+        if let Some(k) = &mut self.stream {
+            k.frames += 1;
+        }
+        match kind {
+            Kind::Grey => GreyMethod::Luminance,
+            Kind::Palette(palette) => GreyMethod::Palette { palette },
+            Kind::Colour => GreyMethod::Projection {
+                weights: principal_component(&self.samples),
+            },
+        }
+    }
+
+    /// Nearly every sampled colour is grey.
+    fn looks_grey(&self) -> bool {
         let n = self.samples.len().max(1);
         let grey = self
             .samples
@@ -489,14 +563,17 @@ impl ToGrey {
                 (*hi as i32 - *lo as i32) <= GREY_CHROMA
             })
             .count();
-        if grey as f32 >= GREY_SHARE * n as f32 {
-            return GreyMethod::Luminance;
-        }
-        if let Some(p) = self.choose_palette() {
-            return GreyMethod::Palette { palette: p };
-        }
-        GreyMethod::Projection {
-            weights: principal_component(&self.samples),
+        grey as f32 >= GREY_SHARE * n as f32
+    }
+
+    /// The kind of the sampled frame, decided from scratch.
+    fn kind_of_frame(&self) -> Kind {
+        if self.looks_grey() {
+            Kind::Grey
+        } else if let Some(p) = self.choose_palette() {
+            Kind::Palette(p)
+        } else {
+            Kind::Colour
         }
     }
 }
@@ -595,22 +672,17 @@ fn reduce_linear(
         v.clamp(0, 255) as u8
     };
     let row_len = fw * stride;
+    if f == 2 {
+        // The common case (VGA to QVGA) on its own, the channel count known
+        // to the compiler.
+        match stride {
+            3 => reduce_by_2::<3>(px, row_len, w, wi, off, out),
+            _ => reduce_by_2::<4>(px, row_len, w, wi, off, out),
+        }
+        return;
+    }
     for (y, row) in out.as_mut().chunks_exact_mut(w).enumerate() {
         let rows = &px[y * f * row_len..(y * f + f) * row_len];
-        if f == 2 {
-            // The common case (VGA to QVGA), without the inner loops.
-            let (a, b) = rows.split_at(row_len);
-            let pairs = a.chunks_exact(2 * stride).zip(b.chunks_exact(2 * stride));
-            for (o, (p, q)) in row.iter_mut().zip(pairs) {
-                let (t, u) = (stride, stride + 1);
-                *o = grey([
-                    (p[0] as u32 + p[t] as u32 + q[0] as u32 + q[t] as u32) as i64,
-                    (p[1] as u32 + p[u] as u32 + q[1] as u32 + q[u] as u32) as i64,
-                    (p[2] as u32 + p[u + 1] as u32 + q[2] as u32 + q[u + 1] as u32) as i64,
-                ]);
-            }
-            continue;
-        }
         for (x, o) in row.iter_mut().enumerate() {
             let mut s = [0i64; 3];
             for r in rows.chunks_exact(row_len) {
@@ -621,6 +693,29 @@ fn reduce_linear(
                 }
             }
             *o = grey(s);
+        }
+    }
+}
+
+/// [`reduce_linear`] by 2 for `C` channels a pixel: the sums of four
+/// pixels and the weights fit in i32, and the division is a shift by 10.
+fn reduce_by_2<const C: usize>(
+    px: &[u8],
+    row_len: usize,
+    w: usize,
+    wi: [i32; 3],
+    off: i32,
+    out: &mut GrayImage,
+) {
+    let bias = 4 * off;
+    for (y, row) in out.as_mut().chunks_exact_mut(w).enumerate() {
+        let a = &px[2 * y * row_len..(2 * y + 1) * row_len];
+        let b = &px[(2 * y + 1) * row_len..(2 * y + 2) * row_len];
+        let pairs = a.chunks_exact(2 * C).zip(b.chunks_exact(2 * C));
+        for (o, (p, q)) in row.iter_mut().zip(pairs) {
+            let sum = |c: usize| p[c] as i32 + p[C + c] as i32 + q[c] as i32 + q[C + c] as i32;
+            let v = (wi[0] * sum(0) + wi[1] * sum(1) + wi[2] * sum(2) + bias) >> 10;
+            *o = v.clamp(0, 255) as u8;
         }
     }
 }
@@ -719,6 +814,56 @@ mod tests {
                 assert!(worst <= 1, "{m:?} by {f}: {worst} levels apart");
             }
         }
+    }
+
+    #[test]
+    fn a_stream_keeps_its_kind_and_notices_a_change() {
+        let natural = DynamicImage::ImageRgb8(RgbImage::from_fn(64, 48, |x, y| {
+            let v = ((x * 7 + y * 3) % 50) as u8;
+            if (20..40).contains(&x) {
+                Rgb([40 + v, 60, 130 - v])
+            } else {
+                Rgb([70, 80 + v, 40])
+            }
+        }));
+        let plasma = DynamicImage::ImageRgb8(palette_frame(KnownPalette::Plasma));
+        let inferno = DynamicImage::ImageRgb8(palette_frame(KnownPalette::Inferno));
+        let (mut alone, mut stream) = (ToGrey::new(), ToGrey::new());
+        stream.keep_for_stream(true);
+        let mut g = GrayImage::new(1, 1);
+        // Kept, the same answers as deciding every frame.
+        for img in [&plasma, &plasma, &plasma] {
+            assert_eq!(stream.convert(img, &mut g), alone.convert(img, &mut g));
+        }
+        // A palette switched in flight: off the kept one, decided at once.
+        assert_eq!(
+            stream.convert(&inferno, &mut g),
+            GreyMethod::Palette {
+                palette: KnownPalette::Inferno
+            }
+        );
+        assert!(matches!(
+            stream.convert(&natural, &mut g),
+            GreyMethod::Projection { .. }
+        ));
+        // Natural colour kept: a palette that comes in is seen within the
+        // frames the kind is kept for.
+        let switched = (1..=STREAM_KEEP_FRAMES + 1)
+            .find(|_| matches!(stream.convert(&plasma, &mut g), GreyMethod::Palette { .. }));
+        assert!(switched.is_some(), "the palette was never seen");
+        assert!(
+            switched > Some(1),
+            "natural colour was not kept: the palette seen at once"
+        );
+        // Not kept: every frame decided.
+        assert!(matches!(
+            alone.convert(&natural, &mut g),
+            GreyMethod::Projection { .. }
+        ));
+        assert!(matches!(
+            alone.convert(&plasma, &mut g),
+            GreyMethod::Palette { .. }
+        ));
     }
 
     #[test]

@@ -320,6 +320,12 @@ impl Detector {
         self.prior
     }
 
+    /// The frames to come are one camera's stream (in flight): how colour
+    /// becomes grey is kept from frame to frame ([`ToGrey::keep_for_stream`]).
+    pub fn keep_for_stream(&mut self, on: bool) {
+        self.to_grey.keep_for_stream(on);
+    }
+
     /// Detect on any decoded image: 8-bit grey as it is, 16-bit grey
     /// (radiometric thermal) stretched to 8 bits, colour through
     /// [`ToGrey`] (a thermal palette inverted, or the colours' principal
