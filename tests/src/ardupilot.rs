@@ -128,6 +128,12 @@ pub struct ApScore {
     /// run-out included: the SITL bench's definition, which also counts a
     /// wait at the entry ([`rowpilot_agent::guidance::GuidanceConfig::entry_settle_m`]).
     pub xtrack_rms_settled_m: f64,
+    /// Cross-track over the true rows: samples with the vehicle truly
+    /// between the ends of the true row nearest it, from the row's start
+    /// (what the camera images, whatever the agent believes; a wait or a
+    /// look at the entry before the true row starts does not count, a move
+    /// across over its first panels does).
+    pub xtrack_rms_true_rows_m: f64,
     /// Per row, the median |cross-track| over the row, metres: a row flown
     /// at about the pitch was flown one row over (the truth scores the
     /// nearest true row, so rows flown one over before the plant's edge
@@ -590,6 +596,8 @@ pub struct Station {
     /// Scoring is paused while this is set (a fault being injected).
     pub scoring: bool,
     row_since: Option<(usize, f64)>,
+    /// The plant's true rows, for [`Scored::over_true_row`].
+    pub true_rows: Vec<rowpilot_core::Row>,
 }
 
 /// One truth sample on a row.
@@ -604,6 +612,8 @@ pub struct Scored {
     pub along_m: Option<f64>,
     pub xtrack_m: f64,
     pub heading_error_deg: f64,
+    /// The vehicle truly between the ends of the true row nearest it.
+    pub over_true_row: bool,
 }
 
 type Sub = rowpilot_bus::zenoh::pubsub::Subscriber<
@@ -648,6 +658,7 @@ impl Station {
             scored: Vec::new(),
             scoring: true,
             row_since: None,
+            true_rows: Vec::new(),
         })
     }
 
@@ -700,7 +711,14 @@ impl Station {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             if let (true, Some((row, since))) = (self.scoring, self.row_since) {
                 if let (Some(x), Some(h)) = (t.cross_track_m, t.heading_error_deg) {
+                    let over_true_row = (self.true_rows.iter())
+                        .find(|r| t.nearest_row.as_deref() == Some(r.id.as_str()))
+                        .is_some_and(|r| {
+                            let a = r.along_m(t.true_ned[0], t.true_ned[1]);
+                            (0.0..=r.length_m()).contains(&a)
+                        });
                     self.scored.push(Scored {
+                        over_true_row,
                         time_s: t.time_s,
                         row,
                         on_row_s: t.time_s - since,
@@ -826,6 +844,10 @@ impl Station {
             let len = mission.rows.get(s.row).map_or(0.0, |r| r.row.length_m());
             s.along_m.is_some_and(|a| (0.0..=len).contains(&a))
         };
+        let true_rows: Vec<f64> = (self.scored.iter())
+            .filter(|s| s.over_true_row)
+            .map(|s| s.xtrack_m)
+            .collect();
         let x: Vec<f64> = self
             .scored
             .iter()
@@ -857,6 +879,7 @@ impl Station {
             row_median_m,
             xtrack_rms_m: rms(&x),
             xtrack_rms_settled_m: rms(&settled),
+            xtrack_rms_true_rows_m: rms(&true_rows),
             xtrack_p95_m: p95,
             xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
             heading_rms_deg: rms(&h),
@@ -907,6 +930,7 @@ impl Rig {
         let agent = AgentProcess::start(agent_binary, dir.path(), &toml, 0)?;
         let mut station = Station::connect(&camera.endpoint, &vehicle)?;
         station.verbose = o.verbose;
+        station.true_rows = scenario.true_plant().rows;
         Ok(Self {
             scenario,
             mission,

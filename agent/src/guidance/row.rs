@@ -1338,7 +1338,8 @@ impl RowGuidance {
     /// `entry_settle_m` of the corrected line (`lateral_error_m`), or once
     /// it has waited `entry_hold_s` (from reaching the entry, or from
     /// seeing the row when it did during the wait). Until the row is seen
-    /// the wait's stop creeps forward.
+    /// the wait's stop creeps forward; a [`Hint`] draws it across; an
+    /// [`EdgeLook`] asked for holds the entry until it is done.
     fn update_entry(&mut self, time_s: f64, along_m: f64, lateral_error_m: f64) {
         let Entry::Waiting {
             reached_s,
@@ -1439,11 +1440,10 @@ impl RowGuidance {
         let nothing_seen = !self.seen_s.is_some_and(fresh) && hinted.is_none();
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
         *crept_s = Some(time_s);
-        // Towards a row seen too weakly to be taken, across only (it may lie
-        // beside the view, not ahead); back to the line once it is no longer
-        // seen, or once the row is acquired (the correction then holds where
-        // it is).
-        // Over the edge look's place while it lasts.
+        // The waiting point moves across: over the edge look's place while
+        // it lasts; else towards a row seen too weakly to be taken (it may
+        // lie beside the view, not ahead); else back to the line (once the
+        // row is acquired, the correction holds where it is).
         let max = self.cfg.pi.max_correction_m;
         let (goal, speed) = match (*edge, hinted) {
             (EdgeLook::Looking { beyond_m, .. }, _) => (beyond_m - correction_m, EDGE_LOOK_M_S),
@@ -1621,36 +1621,43 @@ mod tests {
         run_in: f64,
         row_start: f64,
     ) -> Trace {
-        fly_seen(cfg, length, bias, run_in, row_start, f64::INFINITY)
+        let view = View {
+            row_start,
+            across: f64::INFINITY,
+            edge: 0.0,
+        };
+        fly_seen(cfg, length, bias, run_in, view)
     }
 
-    /// [`fly_case`] with a camera that sees a row only within
-    /// `view_across` metres either side of the vehicle.
-    fn fly_seen(
-        cfg: &GuidanceConfig,
-        length: f64,
-        bias: [f64; 2],
-        run_in: f64,
+    /// What the camera of [`fly_seen`] sees.
+    #[derive(Clone, Copy)]
+    struct View {
+        /// The true row starts this far along the map row: no sighting
+        /// before the camera sees that far ([`VIEW_AHEAD_M`]).
         row_start: f64,
-        view_across: f64,
-    ) -> Trace {
-        fly_seen_edge(cfg, length, bias, run_in, row_start, view_across, 0.0)
+        /// A row is seen within this distance either side of the vehicle ...
+        across: f64,
+        /// ... and, half cut by the image's edge, this much further at
+        /// [`EDGE_CONFIDENCE`].
+        edge: f64,
     }
 
     /// The detector's confidence in a row cut by the image's edge.
     const EDGE_CONFIDENCE: f64 = 0.35;
 
-    /// [`fly_seen`] with the row also seen `edge` metres beyond
-    /// `view_across`, at [`EDGE_CONFIDENCE`]: half in view.
-    fn fly_seen_edge(
+    /// [`fly_case`] with a camera that sees what `view` says.
+    fn fly_seen(
         cfg: &GuidanceConfig,
         length: f64,
         bias: [f64; 2],
         run_in: f64,
-        row_start: f64,
-        view_across: f64,
-        edge: f64,
+        view: View,
     ) -> Trace {
+        let View {
+            row_start,
+            across: view_across,
+            edge,
+        } = view;
         let psi = 30f64.to_radians();
         let (u, r) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
         let exit = [u[0] * length, u[1] * length];
@@ -2193,7 +2200,12 @@ mod tests {
         // camera seeing 3 m either side: out of view at the entry.
         let bias = [0.0, 1.0];
         let worst_over_row = |cfg: &GuidanceConfig| {
-            let trace = fly_seen(cfg, 60.0, bias, 2.0, 0.0, 3.0);
+            let view = View {
+                row_start: 0.0,
+                across: 3.0,
+                edge: 0.0,
+            };
+            let trace = fly_seen(cfg, 60.0, bias, 2.0, view);
             assert!(trace.finished_at.is_some(), "the row was never finished");
             (trace.samples.iter())
                 .filter(|s| s.2 >= 0.0)
@@ -2225,7 +2237,12 @@ mod tests {
         // image's edge, weakly out to 4.5 m.
         let bias = [0.0, 1.0];
         let fly = |edge: f64| {
-            let trace = fly_seen_edge(&GuidanceConfig::default(), 60.0, bias, 2.0, 0.0, 3.0, edge);
+            let view = View {
+                row_start: 0.0,
+                across: 3.0,
+                edge,
+            };
+            let trace = fly_seen(&GuidanceConfig::default(), 60.0, bias, 2.0, view);
             assert!(trace.finished_at.is_some(), "the row was never finished");
             (trace.samples.iter())
                 .filter(|s| s.2 >= 0.0)
