@@ -27,8 +27,8 @@ use rowpilot_core::{EndAction, GeoPoint, Mission};
 
 use crate::config::{AgentConfig, CorrectionMode};
 use crate::guidance::{
-    EdgeLook, Entry, ExpectedRow, GuidanceConfig, MapCorrection, MapFit, MapObservation,
-    RowGuidance, RowPattern, RowSighting, SightingUse,
+    edge_look_climb_m, EdgeLook, Entry, ExpectedRow, GuidanceConfig, MapCorrection, MapFit,
+    MapObservation, RowGuidance, RowPattern, RowSighting, SightingUse,
 };
 use crate::link::{FlightMode, PositionTarget};
 
@@ -738,9 +738,16 @@ impl Runner {
         if let Some(p) = RowPattern::new(&beside).filter(|_| complete) {
             g = g.with_row_pattern(p);
             // With nothing learnt yet the row taken may be one over: an
-            // edge row is checked by looking past the plant's edge.
+            // edge row is checked by looking past the plant's edge, from as
+            // high as the camera needs to see a pitch away.
             if self.carry_ne == [0.0, 0.0] && self.applied.is_none() {
-                g = g.with_edge_look();
+                let half_width_per_m = self.cfg.camera_model().footprint_m(1.0).0 / 2.0;
+                let pitch = p.pitch_m();
+                // Below the fence's ceiling (heights above home and above
+                // the panels differ by the panels' height: a metre or two).
+                let room = (self.cfg.safety.max_height_m - m.height_m - 2.0).max(0.0);
+                let climb = edge_look_climb_m(pitch, m.height_m, half_width_per_m).min(room);
+                g = g.with_edge_look(climb);
             }
         }
         self.guidance = Some(g);
@@ -962,21 +969,14 @@ impl Runner {
             .as_ref()
             .map(|m| m.id.clone())
             .unwrap_or_default();
-        let proposal = Proposal {
-            v: Proposal::VERSION,
-            id: format!("{mission_id}-p{}", self.proposals_made),
-            time_s: self.now.time_s,
+        let proposal = Proposal::of(
+            format!("{mission_id}-p{}", self.proposals_made),
+            self.now.time_s,
             mission_id,
-            north_m: est.north_m,
-            east_m: est.east_m,
-            rotation_deg: est.rotation_deg,
-            sigma_north_m: est.sigma_north_m,
-            sigma_east_m: est.sigma_east_m,
-            sigma_rotation_deg: est.sigma_rotation_deg,
-            rows_used: est.rows_used,
-            magnitude_m: magnitude,
+            &est,
+            magnitude,
             needs_approval,
-        };
+        );
         self.last_proposed = Some(est);
         if needs_approval {
             self.pending = Some(Pending {
@@ -1155,24 +1155,22 @@ impl Runner {
                 self.last_along = Some(s.along_m);
                 if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
                     let id = self.rows[row].id.clone();
-                    if let EdgeLook::Done { moved } | EdgeLook::Unneeded { moved } = edge {
-                        let message = if moved == 0 {
-                            match edge {
-                                EdgeLook::Done { .. } => format!(
-                                    "row {id}: no row past the plant's edge; the row taken is the edge row"
-                                ),
-                                _ => format!(
-                                    "row {id}: the row taken lies where the map puts the plant's \
-                                     edge row or outwards of it; not looked past the edge"
-                                ),
-                            }
-                        } else {
-                            format!(
-                                "row {id}: a row past the one taken, where the plant has none: \
-                                 following the row {moved} over (the map is off by more than half \
-                                 the row pitch)"
-                            )
-                        };
+                    let looked = match edge {
+                        EdgeLook::Done { moved: false } => Some(format!(
+                            "row {id}: no row past the plant's edge seen from higher up; \
+                             the row taken is the edge row"
+                        )),
+                        EdgeLook::Done { moved: true } => Some(format!(
+                            "row {id}: a row past the one taken, where the plant has none: \
+                             following it (the map is off by more than half the row pitch)"
+                        )),
+                        EdgeLook::Unneeded => Some(format!(
+                            "row {id}: the row taken lies where the map puts the plant's edge \
+                             row or outwards of it; not looked past the edge"
+                        )),
+                        _ => None,
+                    };
+                    if let Some(message) = looked {
                         self.event(EventKind::Info, message, Some(id.clone()));
                     }
                     let message = if timed_out {

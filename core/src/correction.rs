@@ -6,7 +6,7 @@
 //! the same to the plant when an operator approves it.
 
 use crate::plant::Row;
-use crate::protocol::Proposal;
+use crate::protocol::{Payload, Proposal};
 
 /// A correction of the map, with its one-sigma uncertainties.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,6 +56,37 @@ impl MapCorrection {
     }
 }
 
+impl Proposal {
+    /// The proposal of correction `c` (the one place a correction is
+    /// written into the wire form, as [`MapCorrection::from`] is the one it
+    /// is read back from); `magnitude_m`: the largest displacement it makes
+    /// at a row point.
+    pub fn of(
+        id: String,
+        time_s: f64,
+        mission_id: String,
+        c: &MapCorrection,
+        magnitude_m: f64,
+        needs_approval: bool,
+    ) -> Proposal {
+        Proposal {
+            v: Proposal::VERSION,
+            id,
+            time_s,
+            mission_id,
+            north_m: c.north_m,
+            east_m: c.east_m,
+            rotation_deg: c.rotation_deg,
+            sigma_north_m: c.sigma_north_m,
+            sigma_east_m: c.sigma_east_m,
+            sigma_rotation_deg: c.sigma_rotation_deg,
+            rows_used: c.rows_used,
+            magnitude_m,
+            needs_approval,
+        }
+    }
+}
+
 impl From<&Proposal> for MapCorrection {
     fn from(p: &Proposal) -> Self {
         Self {
@@ -92,5 +123,24 @@ mod tests {
             "{q:?}"
         );
         assert!((c.magnitude_m(&[[0.0, 0.0]]) - 5f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_correction_reads_back_from_its_proposal() {
+        let c = MapCorrection {
+            north_m: 1.5,
+            east_m: -2.5,
+            rotation_deg: 0.7,
+            sigma_north_m: 0.1,
+            sigma_east_m: 0.2,
+            sigma_rotation_deg: 0.03,
+            rows_used: 3,
+        };
+        let p = Proposal::of("m1-p0".into(), 12.0, "m1".into(), &c, 4.2, true);
+        assert_eq!(MapCorrection::from(&p), c);
+        assert_eq!(
+            (p.magnitude_m, p.needs_approval, p.v),
+            (4.2, true, Proposal::VERSION)
+        );
     }
 }

@@ -29,8 +29,8 @@ pub use drift::{DriftConfig, OffsetFilter};
 pub use map_fit::{MapCorrection, MapFit, MapObservation};
 pub use observe::{sight_row, sight_row_small_angle, Attitude, RowSighting};
 pub use row::{
-    EdgeLook, Entry, ExpectedRow, GuidanceConfig, Law, RejectReason, RowGuidance, RowPattern,
-    RowSetpoint, SightingUse,
+    edge_look_climb_m, EdgeLook, Entry, ExpectedRow, GuidanceConfig, Law, RejectReason,
+    RowGuidance, RowPattern, RowSetpoint, SightingUse,
 };
 
 use thiserror::Error;

@@ -371,70 +371,74 @@ pub enum Entry {
 /// no correction learnt yet (the flight's first row). With the map off by
 /// about half the pitch the row taken may be the edge row or its inner
 /// neighbour, and with one row in view nothing tells them apart. Past the
-/// edge the plant has no row: the vehicle moves one pitch outwards from the
-/// row taken and looks. A row there is the edge row, and is taken instead;
-/// none, and the row taken was right.
+/// edge the plant has no row: the vehicle climbs over the row taken until
+/// the camera sees one pitch past it, and looks. A row there is the edge
+/// row, and is taken instead; none, and the row taken was right. Climbing,
+/// not moving across, keeps the camera over the row: the images taken
+/// meanwhile are of the row, only coarser.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum EdgeLook {
     /// Not asked (a row with rows on both sides, or a correction learnt).
     Off,
     /// To be done once the row is acquired. `outward`: +1 when the plant's
-    /// edge is right of the flight direction, -1 left; `looks` done so far,
-    /// `moved`: of them, those that found a row beyond and took it.
-    Pending {
-        outward: f64,
-        looks: u32,
-        moved: u32,
-    },
-    /// The waiting point is over `beyond_m` (offset from the row line,
-    /// right positive), where a row beyond the one taken would be. `over_s`:
-    /// since when the vehicle is over it; `seen`: sightings of a row there.
-    /// The line-lost clock stands meanwhile: the row taken leaves the view
-    /// on purpose.
+    /// edge is right of the flight direction, -1 left; `climb_m`: how much
+    /// higher the camera sees a pitch past the row ([`edge_look_climb_m`]).
+    Pending { outward: f64, climb_m: f64 },
+    /// Up by `climb_m` over the row taken, looking at `beyond_m` (offset
+    /// from the row line, right positive), where a row past it would be.
+    /// `from_s`: when the climb started; `seen`: sightings of a row there.
+    /// The line-lost clock stands meanwhile.
     Looking {
-        outward: f64,
-        looks: u32,
-        moved: u32,
+        climb_m: f64,
         beyond_m: f64,
-        /// When the look started (message time): it gives up after
-        /// [`GuidanceConfig::entry_hold_s`] without getting there.
         from_s: f64,
-        over_s: Option<f64>,
         seen: u32,
     },
-    /// Looked: `moved` rows outwards from the one first taken (0: it was
-    /// the edge row).
-    Done { moved: u32 },
+    /// Back down to the row's height, until `until_s`; `moved`: a row was
+    /// found past the one first taken and is followed instead.
+    Returning { moved: bool, until_s: f64 },
+    /// Looked.
+    Done { moved: bool },
     /// Not looked: the row taken lies where the map puts the edge row, or
     /// outwards of it. Its inner neighbour would lie further from the map
     /// than the row taken by more than half the pitch; such a map error is
-    /// far less likely than the one seen, and the look would cost imaging
-    /// time over the row's first panels for nothing.
-    Unneeded { moved: u32 },
+    /// far less likely than the one seen, and the look would cost time.
+    Unneeded,
 }
 
-/// The vehicle moves across for the edge look at this speed, m/s.
-pub const EDGE_LOOK_M_S: f64 = 2.0;
+/// The climb's vertical speed assumed for its timing, m/s: below what PX4
+/// (MPC_Z_VEL_MAX_UP 3 m/s) and ArduPilot (WPNAV_SPEED_UP 2.5 m/s) climb and
+/// descend at by default.
+pub const EDGE_CLIMB_M_S: f64 = 1.5;
 
-/// The vehicle is over the place looked at within this distance, metres ...
-pub const EDGE_OVER_M: f64 = 0.5;
-
-/// ... and looks this long there (message time) before it concludes that
-/// no row lies there, seconds: 10 frames or more at the cameras' rates.
+/// The camera looks this long at the top of the climb (message time)
+/// before it concludes that no row lies past the edge, seconds: 10 frames
+/// or more at the cameras' rates.
 pub const EDGE_LOOK_S: f64 = 1.0;
 
-/// Sightings of a row beyond the one taken that make it the row to follow.
+/// Sightings of a row past the one taken that make it the row to follow.
 pub const EDGE_SIGHTINGS: u32 = 3;
 
 /// The look is made when the row taken lies inwards of the map's edge row
 /// by more than this share of the pitch: the edge row itself would then be
 /// outwards by at most `1 - share` of the pitch, a map error about as
-/// likely as the one the row taken implies (from a quarter of a pitch
-/// inwards, the edge row's error is within half a pitch of the taken one's).
+/// likely as the one the row taken implies.
 pub const EDGE_LOOK_MIN_INWARD: f64 = 0.2;
 
-/// Most looks at one entry: a map off by two pitches needs two.
-pub const EDGE_MAX_LOOKS: u32 = 3;
+/// Highest climb for the look, metres.
+pub const EDGE_MAX_CLIMB_M: f64 = 30.0;
+
+/// How much higher than `height_m` (above the panels) a camera that sees
+/// `half_width_per_m` metres either side per metre of height must fly to
+/// see a row `pitch_m` away with its whole width (`ROW_MARGIN_M` more) in
+/// view; at most [`EDGE_MAX_CLIMB_M`], 0 when it already does.
+pub fn edge_look_climb_m(pitch_m: f64, height_m: f64, half_width_per_m: f64) -> f64 {
+    const ROW_MARGIN_M: f64 = 1.5;
+    if !(half_width_per_m > 0.0 && pitch_m.is_finite() && height_m.is_finite()) {
+        return 0.0;
+    }
+    ((pitch_m + ROW_MARGIN_M) / half_width_per_m - height_m).clamp(0.0, EDGE_MAX_CLIMB_M)
+}
 
 /// A row seen at the entry with too little confidence to be taken.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -656,6 +660,11 @@ impl RowPattern {
             pitch_m: nearest.abs(),
             tolerance_m: nearest.abs() / 4.0,
         })
+    }
+
+    /// The nearest row's distance, metres.
+    pub fn pitch_m(&self) -> f64 {
+        self.pitch_m
     }
 
     /// A row of the plant lies `offset_m` from this one (0: this one).
@@ -1030,7 +1039,7 @@ impl RowGuidance {
     /// row's entry, when the pattern ([`Self::with_row_pattern`]) shows the
     /// row is at the plant's edge. For the first row of a flight: later
     /// rows start from the correction the rows flown have learnt.
-    pub fn with_edge_look(mut self) -> Self {
+    pub fn with_edge_look(mut self, climb_m: f64) -> Self {
         let Some(p) = self.pattern else {
             return self;
         };
@@ -1045,8 +1054,11 @@ impl RowGuidance {
         if let Entry::Waiting { edge, .. } = &mut self.entry {
             *edge = EdgeLook::Pending {
                 outward,
-                looks: 0,
-                moved: 0,
+                climb_m: if climb_m.is_finite() {
+                    climb_m.clamp(0.0, EDGE_MAX_CLIMB_M)
+                } else {
+                    0.0
+                },
             };
         }
         self
@@ -1208,16 +1220,14 @@ impl RowGuidance {
 
     /// During the edge look, a sighting near the place looked at counts;
     /// with [`EDGE_SIGHTINGS`] of them that row is taken instead (the map
-    /// is off by more than half the pitch), and one more look is asked
-    /// for, past it. True when this sighting made the change.
+    /// is off by more than half the pitch) and the vehicle goes back down.
+    /// True when this sighting made the change.
     fn edge_row_seen(&mut self, time_s: f64, offset: f64, confidence: f64) -> bool {
         let Entry::Waiting { edge, .. } = &mut self.entry else {
             return false;
         };
         let EdgeLook::Looking {
-            outward,
-            looks,
-            moved,
+            climb_m,
             beyond_m,
             ref mut seen,
             ..
@@ -1235,15 +1245,9 @@ impl RowGuidance {
         if *seen < EDGE_SIGHTINGS {
             return false;
         }
-        let moved = moved + 1;
-        *edge = if looks < EDGE_MAX_LOOKS {
-            EdgeLook::Pending {
-                outward,
-                looks,
-                moved,
-            }
-        } else {
-            EdgeLook::Done { moved }
+        *edge = EdgeLook::Returning {
+            moved: true,
+            until_s: time_s + climb_m / EDGE_CLIMB_M_S,
         };
         self.take_row(time_s, offset);
         self.observed_offset = Some(offset);
@@ -1319,9 +1323,13 @@ impl RowGuidance {
         let stop = stop_at.unwrap_or(end);
         let ramp = ((stop - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
+        let climb = match self.edge_look() {
+            EdgeLook::Looking { climb_m, .. } => climb_m,
+            _ => 0.0,
+        };
         RowSetpoint {
             ne,
-            down_m: self.down_m,
+            down_m: self.down_m - climb,
             yaw_rad: yaw,
             along_m: sv,
             finished: sv >= end - FINISH_TOLERANCE_M,
@@ -1358,7 +1366,7 @@ impl RowGuidance {
         let acquired = self.offset_filtered.is_some();
         let looked = matches!(
             edge,
-            EdgeLook::Off | EdgeLook::Done { .. } | EdgeLook::Unneeded { .. }
+            EdgeLook::Off | EdgeLook::Done { .. } | EdgeLook::Unneeded
         );
         let on_line = acquired
             && looked
@@ -1386,45 +1394,39 @@ impl RowGuidance {
         if acquired && acquired_s.is_none() {
             *acquired_s = Some(time_s);
         }
-        // The look past the plant's edge, once a row is taken: out one
-        // pitch from it, a while there, and back.
+        // The look past the plant's edge, once a row is taken: up until the
+        // camera sees a pitch past it, a while there, and back down.
         let pitch = self.row_pitch_m.unwrap_or(0.0);
         match *edge {
-            EdgeLook::Pending {
-                outward,
-                looks,
-                moved,
-            } if acquired && pitch > 0.0 => {
+            EdgeLook::Pending { outward, climb_m } if acquired && pitch > 0.0 => {
                 let taken = self.offset_filtered.unwrap_or(correction_m);
                 *edge = if -outward * taken > EDGE_LOOK_MIN_INWARD * pitch {
                     EdgeLook::Looking {
-                        outward,
-                        looks: looks + 1,
-                        moved,
+                        climb_m,
                         beyond_m: taken + outward * pitch,
                         from_s: time_s,
-                        over_s: None,
                         seen: 0,
                     }
                 } else {
-                    EdgeLook::Unneeded { moved }
+                    EdgeLook::Unneeded
                 };
             }
             EdgeLook::Looking {
-                beyond_m,
-                from_s,
-                moved,
-                ref mut over_s,
-                ..
+                climb_m, from_s, ..
             } => {
-                // The row taken leaves the view on purpose: not a lost line.
+                // The row may leave the view while climbing: not a lost line.
                 self.clock_from = Some(time_s);
-                let over = (lateral_error_m - (beyond_m - correction_m)).abs() <= EDGE_OVER_M;
-                if over && over_s.is_none() {
-                    *over_s = Some(time_s);
+                let up_s = climb_m / EDGE_CLIMB_M_S;
+                if time_s - from_s >= up_s + EDGE_LOOK_S {
+                    *edge = EdgeLook::Returning {
+                        moved: false,
+                        until_s: time_s + up_s,
+                    };
                 }
-                let looked_long = over_s.is_some_and(|o| time_s - o >= EDGE_LOOK_S);
-                if looked_long || time_s - from_s >= self.cfg.entry_hold_s {
+            }
+            EdgeLook::Returning { moved, until_s } => {
+                self.clock_from = Some(time_s);
+                if time_s >= until_s {
                     *edge = EdgeLook::Done { moved };
                     // The hold starts again: the look took its time.
                     *acquired_s = Some(time_s);
@@ -1440,18 +1442,12 @@ impl RowGuidance {
         let nothing_seen = !self.seen_s.is_some_and(fresh) && hinted.is_none();
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
         *crept_s = Some(time_s);
-        // The waiting point moves across: over the edge look's place while
-        // it lasts; else towards a row seen too weakly to be taken (it may
-        // lie beside the view, not ahead); else back to the line (once the
-        // row is acquired, the correction holds where it is).
+        // The waiting point moves across towards a row seen too weakly to
+        // be taken (it may lie beside the view, not ahead), else back to the
+        // line (once the row is acquired, the correction holds where it is).
         let max = self.cfg.pi.max_correction_m;
-        let (goal, speed) = match (*edge, hinted) {
-            (EdgeLook::Looking { beyond_m, .. }, _) => (beyond_m - correction_m, EDGE_LOOK_M_S),
-            (_, Some(h)) => (h.offset_m - correction_m, ENTRY_HINT_M_S),
-            _ if acquired => (0.0, EDGE_LOOK_M_S),
-            _ => (0.0, ENTRY_HINT_M_S),
-        };
-        let step = speed * dt;
+        let goal = hinted.map_or(0.0, |h| h.offset_m - correction_m);
+        let step = ENTRY_HINT_M_S * dt;
         *toward_m += (goal.clamp(-max, max) - *toward_m).clamp(-step, step);
         // First one sweep across at the entry, then on along the row on the
         // line: searching forward first would carry the vehicle over the
@@ -2316,12 +2312,12 @@ mod tests {
     }
 
     /// The flight's first row at the plant's edge, the other rows `pitch`
-    /// apart to its right, and a camera seeing `view` m either side: the
-    /// vehicle flies the map line north from (0, 0), the planned (edge) row
-    /// lies `edge_at` m right of it. Each frame the vision side chooses
-    /// among the rows in view as the agent does ([`ExpectedRow::choose`]).
-    /// Returns the median cross-track to the planned row over the row and
-    /// the entry's edge look.
+    /// apart to its right, and a camera seeing `view` m either side at the
+    /// row's height (16 m, more when higher): the vehicle flies the map line
+    /// north from (0, 0), the planned (edge) row lies `edge_at` m right of
+    /// it. Each frame the vision side chooses among the rows in view as the
+    /// agent does ([`ExpectedRow::choose`]). Returns the median cross-track
+    /// to the planned row over the row and the entry's edge look.
     fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) {
         let cfg = GuidanceConfig::default();
         let length = 60.0;
@@ -2329,18 +2325,21 @@ mod tests {
         let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [length, 0.0], -16.0, 3.0, 5.0, 5.0, 0.0)
             .with_row_pitch(pitch)
             .with_row_pattern(pattern);
+        let per_m = view / 16.0;
         if look {
-            g = g.with_edge_look();
+            g = g.with_edge_look(edge_look_climb_m(pitch, 16.0, per_m));
         }
         let rows = [edge_at, edge_at + pitch, edge_at + 2.0 * pitch];
         let (mut v, mut sp) = ([-5.0, 0.0], [-5.0, 0.0]);
+        let (mut height, mut height_sp) = (16.0, 16.0);
+        let mut highest: f64 = 16.0;
         let (h, mut t, mut next_frame, mut next_sp) = (0.005, 0.0, 0.0, 0.0);
         let mut over_row = Vec::new();
         let mut edge = g.edge_look();
         while t < 120.0 {
             if t >= next_frame - 1e-9 {
                 let seen: Vec<(RowSighting, f64)> = (rows.iter())
-                    .filter(|&&r| (r - v[1]).abs() <= view)
+                    .filter(|&&r| (r - v[1]).abs() <= per_m * height)
                     .map(|&r| (sighting(v, [0.0, r], 0.0), 0.9))
                     .collect();
                 if let Some(k) = g.expected().choose(v, &seen) {
@@ -2351,6 +2350,7 @@ mod tests {
             if t >= next_sp - 1e-9 {
                 let out = g.setpoint(t, v);
                 sp = out.ne;
+                height_sp = -out.down_m;
                 edge = g.edge_look();
                 assert!(
                     !(out.line_lost && matches!(edge, EdgeLook::Looking { .. })),
@@ -2365,10 +2365,26 @@ mod tests {
                 next_sp += 0.05;
             }
             v = [v[0] + K * (sp[0] - v[0]) * h, v[1] + K * (sp[1] - v[1]) * h];
+            // Up and down at the speed the look assumes.
+            let dz = EDGE_CLIMB_M_S * h;
+            height += (height_sp - height).clamp(-dz, dz);
+            highest = highest.max(height);
             t += h;
         }
         over_row.sort_by(f64::total_cmp);
         assert!(!over_row.is_empty(), "the row was never flown");
+        // Nothing found: it climbed all the way (a row found stops it early).
+        if edge == (EdgeLook::Done { moved: false }) {
+            let need = (pitch + 1.5) / per_m;
+            assert!(
+                highest >= need - 0.5,
+                "climbed to {highest:.1} m of {need:.1}"
+            );
+        }
+        assert!(
+            (height - 16.0).abs() < 0.5,
+            "the row flown at {height:.1} m"
+        );
         (over_row[over_row.len() / 2], edge)
     }
 
@@ -2384,28 +2400,25 @@ mod tests {
         assert_eq!(edge, EdgeLook::Off);
         let (off, edge) = fly_edge(-3.9, 7.5, 3.75, true);
         assert!(off < 0.2, "with the look: {off:.2} m off the edge row");
-        // Once on the edge row, which lies outwards of the map's, no
-        // second look.
-        assert_eq!(edge, EdgeLook::Unneeded { moved: 1 });
+        assert_eq!(edge, EdgeLook::Done { moved: true });
         // The row taken is the edge row: nothing past it, flown as taken.
         let (off, edge) = fly_edge(3.6, 7.5, 3.75, true);
         assert!(off < 0.2, "{off:.2} m off the edge row");
-        assert_eq!(edge, EdgeLook::Done { moved: 0 });
+        assert_eq!(edge, EdgeLook::Done { moved: false });
         // The row taken lies outwards of the map's edge row, or on it: its
         // neighbour would need a map error larger by more than half a
         // pitch, and no look is made.
         for at in [-2.0, 1.0] {
             let (off, edge) = fly_edge(at, 7.5, 3.75, true);
             assert!(off < 0.2, "{off:.2} m off the edge row");
-            assert_eq!(edge, EdgeLook::Unneeded { moved: 0 });
+            assert_eq!(edge, EdgeLook::Unneeded);
         }
-        // The map more than a pitch off outwards: the first look finds the
-        // row past the one taken, which lies outwards of the map's edge row,
-        // and no second look is made (such an error is taken as unlikely):
-        // the row flown is one over.
+        // The map more than a pitch off outwards: the look finds the row
+        // past the one taken and follows it; one look only (such an error is
+        // taken as unlikely), so the row flown is still one over.
         let (off, edge) = fly_edge(-11.4, 7.5, 3.75, true);
         assert!((off - 7.5).abs() < 0.3, "{off:.2} m off the edge row");
-        assert_eq!(edge, EdgeLook::Unneeded { moved: 1 });
+        assert_eq!(edge, EdgeLook::Done { moved: true });
         // Rows on both sides: no look is asked.
         let both = RowPattern::new(&[7.5, -7.5]).expect("a pattern");
         let g = RowGuidance::new(
@@ -2420,8 +2433,13 @@ mod tests {
         )
         .with_row_pitch(7.5)
         .with_row_pattern(both)
-        .with_edge_look();
+        .with_edge_look(10.0);
         assert_eq!(g.edge_look(), EdgeLook::Off);
+        // The climb: what the camera needs to see a pitch away, capped.
+        assert!((edge_look_climb_m(7.5, 8.0, 0.5) - 10.0).abs() < 1e-9);
+        assert_eq!(edge_look_climb_m(7.5, 30.0, 0.5), 0.0);
+        assert_eq!(edge_look_climb_m(100.0, 8.0, 0.5), EDGE_MAX_CLIMB_M);
+        assert_eq!(edge_look_climb_m(f64::NAN, 8.0, 0.5), 0.0);
     }
 
     #[test]
