@@ -371,6 +371,8 @@ impl ToGrey {
         choice: GreyChoice,
     ) -> GreyMethod {
         self.choice = choice;
+        // A factor of 0 means none (and would divide by zero).
+        let f = f.max(1);
         let (px, stride) = match img {
             DynamicImage::ImageRgb8(rgb) if f > 1 => (rgb.as_raw(), 3),
             DynamicImage::ImageRgba8(rgba) if f > 1 => (rgba.as_raw(), 4),
@@ -797,6 +799,14 @@ mod tests {
         });
         let grey = RgbImage::from_fn(97, 61, |x, y| Rgb([((x * 5 + y) % 256) as u8; 3]));
         let palette = palette_frame(KnownPalette::Plasma);
+        // No reduction asked (0 or 1): the full-size conversion.
+        let mut tg = ToGrey::new();
+        let (mut full, mut out) = (GrayImage::new(1, 1), GrayImage::new(1, 1));
+        for f in [0, 1] {
+            let img = DynamicImage::ImageRgb8(field.clone());
+            tg.convert_reduced(&img, f, &mut out, &mut full, GreyChoice::Auto);
+            assert_eq!(out.dimensions(), (97, 61), "factor {f}");
+        }
         for img in [field, grey, palette].map(DynamicImage::ImageRgb8) {
             for f in [2, 3, 4] {
                 let mut tg = ToGrey::new();
