@@ -1150,13 +1150,15 @@ impl RowGuidance {
                 self.cfg.max_sighting_jump_m.min(p / 2.0)
             });
             if jump.abs() > gate {
-                if self.edge_row_seen(time_s, offset, confidence) {
-                    return SightingUse::Accepted;
+                // The edge look's row beyond takes the row's place (taken
+                // there); the sighting is then used as any other.
+                if !self.edge_row_seen(time_s, offset, confidence) {
+                    return SightingUse::Rejected(Jump { jump_m: jump });
                 }
-                return SightingUse::Rejected(Jump { jump_m: jump });
+            } else {
+                let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
+                self.offset_filtered = Some(f + a * jump);
             }
-            let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
-            self.offset_filtered = Some(f + a * jump);
         } else {
             // The first sighting acquires the row: the correction starts at
             // the offset seen, so the loop only has to follow what changes
@@ -1221,7 +1223,8 @@ impl RowGuidance {
     /// During the edge look, a sighting near the place looked at counts;
     /// with [`EDGE_SIGHTINGS`] of them that row is taken instead (the map
     /// is off by more than half the pitch) and the vehicle goes back down.
-    /// True when this sighting made the change.
+    /// True when this sighting made the change (the row is then acquired
+    /// at `offset`).
     fn edge_row_seen(&mut self, time_s: f64, offset: f64, confidence: f64) -> bool {
         let Entry::Waiting { edge, .. } = &mut self.entry else {
             return false;
@@ -1250,9 +1253,6 @@ impl RowGuidance {
             until_s: time_s + climb_m / EDGE_CLIMB_M_S,
         };
         self.take_row(time_s, offset);
-        self.observed_offset = Some(offset);
-        self.last_accepted = Some(time_s);
-        self.clock_from = Some(time_s);
         true
     }
 

@@ -446,11 +446,6 @@ impl ToGrey {
         best.map(|(_, p)| p)
     }
 
-    /// The sampled colours lie on `p` (see [`Self::on_palette`]).
-    fn fits_palette(&self, p: KnownPalette) -> bool {
-        self.on_palette(p).is_some()
-    }
-
     /// When the sampled colours lie on `p`, how many lie close to its ramp.
     fn on_palette(&self, p: KnownPalette) -> Option<usize> {
         let n = self.samples.len();
@@ -528,7 +523,7 @@ impl ToGrey {
             .stream
             .and_then(|k| k.kind.filter(|_| k.frames < STREAM_KEEP_FRAMES));
         let kind = match kept {
-            Some(Kind::Palette(p)) if self.fits_palette(p) => Kind::Palette(p),
+            Some(Kind::Palette(p)) if self.on_palette(p).is_some() => Kind::Palette(p),
             Some(Kind::Grey) if self.looks_grey() => Kind::Grey,
             Some(Kind::Colour) if !self.looks_grey() => Kind::Colour,
             _ => {
