@@ -258,6 +258,12 @@ export function createMap(el: HTMLElement): RowPilotMap {
     defaultView(map, info, hint);
     el.dataset.ready = "true";
   };
+  // Leaflet finishes an animated zoom 250 ms after it starts, on a timer
+  // that its `remove` does not cancel: a map removed meanwhile would then
+  // move panes it no longer has. So a map is removed once its zoom is done.
+  let zooming = false;
+  map.on("zoomanim", () => (zooming = true));
+  map.on("zoomend", () => (zooming = false));
   L.control.zoom({ position: "topright" }).addTo(map);
   L.control.scale({ metric: true, imperial: false, position: "bottomright" }).addTo(map);
   const off = onImageryChange(() => void load());
@@ -274,7 +280,8 @@ export function createMap(el: HTMLElement): RowPilotMap {
     destroy() {
       alive = false;
       off();
-      map.remove();
+      if (zooming) map.once("zoomend", () => map.remove());
+      else map.remove();
     },
   };
   showGrid(!local);

@@ -228,6 +228,22 @@ describe("operator", () => {
     await page.setViewportSize({ width: 1280, height: 800 });
   });
 
+  test("leaving a page while its map zooms: no error", async () => {
+    // The map animates a zoom for 250 ms; a page left within that time must
+    // not have its removed map finish the animation.
+    const page = op.page;
+    const before = op.errors.length;
+    for (const [from, to] of [["plan", "fly"], ["fly", "flights"], ["flights", "corrections"], ["corrections", "plan"]]) {
+      await page.goto(gcs.url + `/#/${from}`);
+      await page.locator('#page .map[data-ready="true"]').waitFor();
+      await page.locator("#page .leaflet-control-zoom-in").click();
+      await page.evaluate((p) => (location.hash = `#/${p}`), to);
+      await page.locator(`#page[data-page="${to}"]`).waitFor();
+      await page.waitForTimeout(400);
+    }
+    assert.deepEqual(op.errors.slice(before), []);
+  });
+
   test("no console error on the operator's pages", () => {
     assert.deepEqual(op.errors, []);
   });

@@ -70,6 +70,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
       } catch {
         /* the path alone */
       }
+      if (!alive) return;
     }
     const path = track.filter((p) => p.lat_deg !== null && p.lon_deg !== null).map((p) => [p.lat_deg, p.lon_deg] as [number, number]);
     if (path.length > 1) L.polyline(path, { color: COLORS.track, weight: 2.5 }).addTo(g);

@@ -172,6 +172,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
       missionInfo.textContent = `Flight #${flight.id} (${flight.state}): mission #${mission.id} “${mission.name}”.`;
       const g = L.featureGroup();
       const rows = await rowsOfMission(mission);
+      if (!alive) return;
       if (rows) {
         rowsLayer(rows.origin, rows.rows).addTo(g);
         m.setReference(rows.origin);
@@ -184,6 +185,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
       }
       // The stored (1 Hz) track of that flight, then what comes live.
       const t = await api.track(flight.id);
+      if (!alive) return;
       storedTrack = t.filter((p) => p.lat_deg !== null && p.lon_deg !== null).map((p) => [p.lat_deg as number, p.lon_deg as number]);
       missionSelect.value = String(mission.id);
     } catch (e) {

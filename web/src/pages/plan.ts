@@ -461,6 +461,7 @@ export function mount(root: HTMLElement): () => void {
       showStatus(missionStatus, (e as Error).message, "error");
       return;
     }
+    if (!alive) return;
     if (selectedMission.plan.kind === "planned") showPlan(selectedMission.plan.plan, `Mission #${id} “${selectedMission.name}”`);
     renderMissions();
   }
