@@ -11,6 +11,7 @@
 //! - [`compensator`]: the PI in the set-point path, with saturation,
 //!   back-calculation anti-windup and a rate limit (thesis 3.3, 4.4; the
 //!   other law).
+//! - [`config`]: the loop's tuning, as the `[guidance]` table has it.
 //! - [`row`]: following one row: gating of sightings, the compensator on
 //!   the vision cross-track, the carrot set-point and line-lost handling.
 //! - [`map_fit`]: the plant-level map correction (translation + rotation)
@@ -19,18 +20,20 @@
 //! The theory, the frames and the tuning are in docs/guidance.md.
 
 pub mod compensator;
+pub mod config;
 pub mod drift;
 pub mod map_fit;
 pub mod observe;
 pub mod row;
 
 pub use compensator::{Pi, PiConfig};
+pub use config::{GuidanceConfig, Law};
 pub use drift::{DriftConfig, OffsetFilter};
 pub use map_fit::{MapCorrection, MapFit, MapObservation};
 pub use observe::{sight_row, sight_row_small_angle, Attitude, RowSighting};
 pub use row::{
-    edge_look_climb_m, EdgeLook, Entry, ExpectedRow, GuidanceConfig, Law, RejectReason,
-    RowGuidance, RowPattern, RowSetpoint, SightingUse,
+    edge_look_climb_m, EdgeLook, Entry, ExpectedRow, RejectReason, RowGuidance, RowPattern,
+    RowSetpoint, SightingUse,
 };
 
 use thiserror::Error;

@@ -1,0 +1,256 @@
+//! Edge lines beside a row: their dominant directions, an edge put in the
+//! row's direction, the edge parallel to one at a given distance, the
+//! strongest brightness step beside a line, and trimming a line to where
+//! the row's pattern runs along it.
+
+use super::*;
+
+/// Where the module pattern stops inside the band between `a` and `b`, for a
+/// row whose edge on one side was not found because the shadow beside it is
+/// as dark as the panels: then the band found runs from the row's far edge
+/// to the shadow's, and only part of it carries the pattern. `from_a` says
+/// the pattern fills the side of `a`. Returns the new edge as a line
+/// parallel to the coherent edge, located on the grey-level ridge nearest
+/// where the pattern ends, or `None` when no such end is seen.
+pub(super) fn trim_to_pattern(
+    a: &EdgeLine,
+    b: &EdgeLine,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+    from_a: bool,
+) -> Option<EdgeLine> {
+    const N: usize = 256;
+    const LAG: usize = 4;
+    let (keep, other) = if from_a { (a, b) } else { (b, a) };
+    let (s, c) = keep.theta.sin_cos();
+    let n = (c, s);
+    // Distance of `other` from `keep` along n at the middle of the span.
+    let tm = 0.5 * (t0 + t1);
+    let m0 = (keep.rho * c - tm * s, keep.rho * s + tm * c);
+    let width = cross_at(other, m0, n);
+    let dir = width.signum();
+    let width = width.abs();
+    if width < 12.0 {
+        return None;
+    }
+    let count = ((t1 - t0) as usize).clamp(16, N);
+    let step = (t1 - t0) / count as f32;
+    let profile = |d: f32, out: &mut [f32; N]| {
+        for (i, o) in out.iter_mut().enumerate().take(count) {
+            let t = t0 + (i as f32 + 0.5) * step;
+            let p = (
+                keep.rho * c - t * s + dir * d * n.0,
+                keep.rho * s + t * c + dir * d * n.1,
+            );
+            *o = g.at_bilinear(p.0, p.1).unwrap_or(f32::NAN);
+        }
+    };
+    let highpass = |p: &[f32; N], out: &mut [f32; N]| {
+        for i in 0..count {
+            out[i] = if i >= LAG && i + LAG < count {
+                p[i] - 0.5 * (p[i - LAG] + p[i + LAG])
+            } else {
+                f32::NAN
+            };
+        }
+    };
+    let corr = |x: &[f32; N], y: &[f32; N]| {
+        let (mut sxy, mut sxx, mut syy) = (0f32, 0f32, 0f32);
+        for i in 0..count {
+            if x[i].is_nan() || y[i].is_nan() {
+                continue;
+            }
+            sxy += x[i] * y[i];
+            sxx += x[i] * x[i];
+            syy += y[i] * y[i];
+        }
+        if sxx < 1e-3 || syy < 1e-3 {
+            0.0
+        } else {
+            sxy / (sxx * syy).sqrt()
+        }
+    };
+    let (mut raw, mut reference, mut probe) = ([0f32; N], [0f32; N], [0f32; N]);
+    profile(0.15 * width, &mut raw);
+    highpass(&raw, &mut reference);
+    // Walk away from the coherent edge until the pattern stops following.
+    let mut end = None;
+    let mut d = 0.3 * width;
+    while d < 0.97 * width {
+        profile(d, &mut raw);
+        highpass(&raw, &mut probe);
+        if corr(&reference, &probe) < 0.3 {
+            end = Some(d);
+            break;
+        }
+        d += 1.0;
+    }
+    let end = end?;
+    // The edge: the strongest grey-level step within a few pixels of where
+    // the pattern stopped.
+    // Not within 2.5 px of the band's own far edge: that step is the
+    // shadow's outer edge, the one being cut away.
+    let hi = (end + 1.0).min(width - 2.5);
+    let (edge, strength) = strongest_step(keep, dir, end - 5.0, hi, t0, t1, g)?;
+    if strength < 1.0 || edge >= width - 1.0 {
+        return None;
+    }
+    parallel_edge(keep, dir, edge, t0, t1, g)
+}
+
+/// Mean grey level along the line parallel to `keep` at distance `d` on the
+/// `dir` side of it (its normal times `dir`), over `t0..t1` of its length.
+pub(super) fn mean_along(
+    keep: &EdgeLine,
+    dir: f32,
+    d: f32,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+) -> Option<f32> {
+    const SAMPLES: usize = 96;
+    let (s, c) = keep.theta.sin_cos();
+    let (mut sum, mut n) = (0f32, 0usize);
+    for i in 0..SAMPLES {
+        let t = t0 + (t1 - t0) * (i as f32 + 0.5) / SAMPLES as f32;
+        let r = keep.rho + dir * d;
+        if let Some(v) = g.at_bilinear(r * c - t * s, r * s + t * c) {
+            sum += v;
+            n += 1;
+        }
+    }
+    (n >= SAMPLES / 4).then(|| sum / n as f32)
+}
+
+/// The strongest mean grey-level step across lines parallel to `keep`, at
+/// distances `lo..=hi` on its `dir` side, placed below the pixel by a
+/// parabola: (distance, step in grey levels).
+pub(super) fn strongest_step(
+    keep: &EdgeLine,
+    dir: f32,
+    lo: f32,
+    hi: f32,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+) -> Option<(f32, f32)> {
+    const MAX: usize = 64;
+    let n = ((hi - lo).max(0.0) as usize + 1).min(MAX);
+    let mut steps = [0f32; MAX];
+    for (k, st) in steps.iter_mut().enumerate().take(n) {
+        let d = lo + k as f32;
+        *st = (mean_along(keep, dir, d + 1.0, t0, t1, g)?
+            - mean_along(keep, dir, d - 1.0, t0, t1, g)?)
+        .abs();
+    }
+    let (k, &v) = steps[..n]
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))?;
+    let mut d = lo + k as f32;
+    if k > 0 && k + 1 < n {
+        let (m0, m1, m2) = (steps[k - 1], steps[k], steps[k + 1]);
+        let den = m0 - 2.0 * m1 + m2;
+        if den < 0.0 {
+            d += (0.5 * (m0 - m2) / den).clamp(-0.5, 0.5);
+        }
+    }
+    Some((d, v))
+}
+
+/// An edge line parallel to `keep` at distance `d` on its `dir` side,
+/// seen over `t0..t1`, its polarity from the grey level either side of it.
+pub(super) fn parallel_edge(
+    keep: &EdgeLine,
+    dir: f32,
+    d: f32,
+    t0: f32,
+    t1: f32,
+    g: &Gray,
+) -> Option<EdgeLine> {
+    let near = mean_along(keep, dir, d - 2.0, t0, t1, g)?;
+    let far = mean_along(keep, dir, d + 2.0, t0, t1, g)?;
+    // Along `keep`'s normal the grey level rises across the new edge when it
+    // rises going away from `keep` on the + side, or towards it on the -.
+    let polarity = if (far > near) == (dir > 0.0) { 1 } else { -1 };
+    Some(EdgeLine {
+        theta: keep.theta,
+        rho: keep.rho + dir * d,
+        polarity,
+        support: 0,
+        t_min: t0,
+        t_max: t1,
+        coverage: 0.5,
+    })
+}
+
+/// Up to two orientations (theta in [0, pi)) around which the long edges
+/// lie, strongest first: a circular vote over the lines, each weighted by
+/// its support times its length, so that the many short module frames
+/// across a row weigh less than the two long edges along it. The second
+/// candidate lies well away from the first (a road, a fence, or the frames).
+pub fn dominant_thetas(lines: &[EdgeLine], tol: f32) -> [Option<f32>; 2] {
+    let vote = |centre: f32| {
+        let (mut w, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
+        for b in lines {
+            if angle_diff(centre, b.theta).abs() <= tol {
+                let wt = b.support as f32 * b.length();
+                w += wt;
+                // Average on the doubled angle so 0 and pi agree.
+                sx += wt * (2.0 * b.theta).cos();
+                sy += wt * (2.0 * b.theta).sin();
+            }
+        }
+        (w, (0.5 * sy.atan2(sx)).rem_euclid(PI))
+    };
+    let mut first: Option<(f32, f32)> = None;
+    for a in lines {
+        let v = vote(a.theta);
+        if first.is_none_or(|(bw, _)| v.0 > bw) {
+            first = Some(v);
+        }
+    }
+    let Some((_, t1)) = first else {
+        return [None, None];
+    };
+    let mut second: Option<(f32, f32)> = None;
+    for a in lines {
+        if angle_diff(a.theta, t1).abs() <= 3.0 * tol {
+            continue;
+        }
+        let v = vote(a.theta);
+        if second.is_none_or(|(bw, _)| v.0 > bw) {
+            second = Some(v);
+        }
+    }
+    [Some(t1), second.map(|(_, t)| t)]
+}
+
+/// Signed difference a - b of two line orientations, in (-pi/2, pi/2].
+pub fn angle_diff(a: f32, b: f32) -> f32 {
+    let mut d = (a - b).rem_euclid(PI);
+    if d > PI / 2.0 {
+        d -= PI;
+    }
+    d
+}
+
+/// A line re-expressed with its normal on the side of `theta_ref`, so that
+/// parallel lines can be ordered by rho.
+pub(super) fn aligned(l: &EdgeLine, theta_ref: f32) -> EdgeLine {
+    let d = l.theta - theta_ref;
+    if d.abs() > PI / 2.0 {
+        let shift = if d > 0.0 { -PI } else { PI };
+        EdgeLine {
+            theta: l.theta + shift,
+            rho: -l.rho,
+            polarity: -l.polarity,
+            t_min: -l.t_max,
+            t_max: -l.t_min,
+            ..*l
+        }
+    } else {
+        *l
+    }
+}
