@@ -95,6 +95,15 @@ impl Outbox {
         });
     }
 
+    /// `payload` on `key`, a state that the next one supersedes, as it is
+    /// (not numbered). Never waits.
+    pub fn state<P: Payload>(&self, key: &str, payload: &P) {
+        let _ = self.tx.send(Outgoing::Latest {
+            key: key.to_string(),
+            body: Body::of(payload),
+        });
+    }
+
     /// `payload` on `key`, a state that the next one supersedes, numbered
     /// in the order put on `key` (a superseded one takes no number). Never
     /// waits.

@@ -5,9 +5,10 @@
 //! command and decision subscriptions, every publication of the agent), the
 //! MAVLink [`Link`], the camera [`source`](crate::source), and three
 //! threads:
-//! - vision: frame -> detector -> tracker -> [`sight_row`] with the
-//!   autopilot's attitude interpolated to the frame's time -> `detection`
-//!   and overlay `frame` publications, and the sighting to the control loop;
+//! - vision: each frame with the autopilot's attitude interpolated to its
+//!   exposure and the position moved to it, through the
+//!   [`VisionPipeline`] -> the `detection` (through the outbox) and overlay
+//!   `frame` publications, and the sighting to the control loop;
 //! - actions: the autopilot commands the runner asks for, issued in order,
 //!   so that waiting for an acknowledgement never stalls the set-point
 //!   stream;
@@ -31,18 +32,18 @@ use rowpilot_bus::zenoh::pubsub::Subscriber;
 use rowpilot_bus::zenoh::sample::Sample;
 use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_core::protocol::{
-    self, Command, Decision, DetectionMsg, Event, EventKind, ImageLine, LinkHealth, MissionMsg,
-    MissionState, OverlayMeta, Payload, Progress, Telemetry, Topic, VehicleId,
+    Command, Decision, Event, EventKind, LinkHealth, MissionMsg, MissionState, OverlayMeta,
+    Payload, Progress, Telemetry, Topic, VehicleId,
 };
-use rowpilot_core::{CameraModel, GeoPoint, MidLine};
+use rowpilot_core::GeoPoint;
 
 use crate::config::AgentConfig;
-use crate::guidance::{sight_row, Attitude as GAttitude, ExpectedRow, RowSighting};
+use crate::guidance::{Attitude as GAttitude, ExpectedRow};
 use crate::link::{Answer, Link, VehicleView};
 use crate::outbox::{Outbox, OutboxStats};
+use crate::pipeline::{FrameContext, Seen, VisionPipeline};
 use crate::runner::{Action, Runner, VehicleNow};
 use crate::source::{self, FrameSource, SourceError};
-use crate::vision::{AnglePrior, Detection, Detector, RowTracker, TrackerConfig};
 
 /// What a run did, for the caller's summary.
 #[derive(Debug, Clone, Default)]
@@ -65,19 +66,6 @@ struct ToVision {
     /// The course of the row being flown or flown to [rad]: the detector
     /// looks for rows near that direction only.
     row_course_rad: Option<f64>,
-}
-
-/// How far from the expected direction a row in view may lie [deg]: the
-/// vehicle's yaw follows the row within a few degrees on it; in transit,
-/// turning towards it, more.
-const ROW_ANGLE_TOLERANCE_DEG: f64 = 20.0;
-
-/// A sighting from the vision thread.
-struct Seen {
-    time_s: f64,
-    vehicle_ne: [f64; 2],
-    sighting: RowSighting,
-    confidence: f64,
 }
 
 /// Runs the agent until `stop` is set.
@@ -486,30 +474,6 @@ fn spawn_actions(
     })
 }
 
-/// The target row's two edges in the frame's pixels, by their ends.
-fn edges_of(d: &Detection) -> Vec<ImageLine> {
-    let Some(row) = d.target_row() else {
-        return Vec::new();
-    };
-    let s = d.scale.max(1) as f64;
-    let (cx, cy) = (d.width as f64 / s / 2.0, d.height as f64 / s / 2.0);
-    [&row.left, &row.right]
-        .iter()
-        .map(|l| {
-            let (c, sn) = ((l.theta as f64).cos(), (l.theta as f64).sin());
-            let (r, t0, t1) = (l.rho as f64, l.t_min as f64, l.t_max as f64);
-            let at = |t: f64| (cx + r * c - t * sn, cy + r * sn + t * c);
-            let (a, b) = (at(t0), at(t1));
-            ImageLine {
-                x0: a.0 * s,
-                y0: a.1 * s,
-                x1: b.0 * s,
-                y1: b.1 * s,
-            }
-        })
-        .collect()
-}
-
 #[allow(clippy::too_many_arguments)]
 fn spawn_vision(
     cfg: &AgentConfig,
@@ -522,11 +486,7 @@ fn spawn_vision(
     seen: SyncSender<Seen>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<JoinHandle<u64>> {
-    let mut detector = Detector::new(cfg.detector)?;
-    detector.keep_for_stream(true);
-    let mut tracker = RowTracker::new(TrackerConfig::default());
-    let camera = cfg.camera_model();
-    let flipped = cfg.camera.yaw_offset_deg == 180.0;
+    let mut pipeline = VisionPipeline::new(cfg)?;
     let publish = cfg.publish.clone();
     let session = session.clone();
     let outbox = outbox.clone();
@@ -568,94 +528,30 @@ fn spawn_vision(
                 view.time_boot_s.unwrap_or(frame.time_s)
             };
             let told = *to_vision.lock().expect("vision lock");
-            // The row's direction in the image: its course less the
-            // camera's heading (image-up is the body's forward, or its
-            // back for a camera mounted turned; a line's angle is the same
-            // modulo 180). Without a row to fly, every orientation.
-            let prior = told
-                .row_course_rad
-                .zip(link.attitude_at(time_s))
-                .and_then(|(c, a)| {
-                    let deg = (c - a.yaw_rad).to_degrees();
-                    AnglePrior::new(deg, ROW_ANGLE_TOLERANCE_DEG).ok()
-                });
-            // A prior that is refused leaves every orientation searched.
-            let _ = detector.set_prior(prior);
-            let d = detector.detect_image(&frame.image);
-            let (w, h) = (d.width, d.height);
-            let oriented = |m: MidLine| {
-                if flipped {
-                    MidLine {
-                        x_px: w as f64 - m.x_px,
-                        angle_deg: m.angle_deg,
-                    }
-                } else {
-                    m
-                }
-            };
-            let pose = pose_at(&link, &view, time_s);
-            let height = pose.as_ref().and_then(|(_, ned)| {
+            let attitude = link.attitude_at(time_s).map(|a| GAttitude {
+                roll_rad: a.roll_rad,
+                pitch_rad: a.pitch_rad,
+                yaw_rad: a.yaw_rad,
+            });
+            let ned = ned_at(&view, time_s);
+            let height_m = ned.and_then(|ned| {
                 let panel = told.panel_down?;
                 rangefinder_height(&view, time_s).or(Some(panel - ned[2]))
             });
-            let cam = scaled(&camera, w, h);
-            let sightings: Vec<Option<RowSighting>> = (d.rows.iter())
-                .map(|r| match (&pose, height) {
-                    (Some((att, _)), Some(hgt)) if hgt > 0.5 => {
-                        sight_row(&oriented(r.midline), w, h, &cam, hgt, att)
-                    }
-                    _ => None,
-                })
-                .collect();
-            // On a row, the row to follow is the one guidance expects, not
-            // the tracker's (guidance/row.rs explains why); elsewhere, and
-            // when guidance would take none of them, the tracker's.
-            let expected = match (told.expected, &pose) {
-                (Some(x), Some((_, ned))) => {
-                    let seen: Vec<(usize, (RowSighting, f64))> = (sightings.iter().enumerate())
-                        .filter_map(|(i, s)| Some((i, ((*s)?, d.rows[i].confidence as f64))))
-                        .collect();
-                    let candidates: Vec<_> = seen.iter().map(|(_, c)| *c).collect();
-                    x.choose([ned[0], ned[1]], &candidates).map(|k| seen[k].0)
-                }
-                _ => None,
-            };
-            let target_index = match expected {
-                Some(i) => {
-                    tracker.follow(&d.rows[i]);
-                    Some(i)
-                }
-                None => tracker.update(d),
-            };
-            let target = target_index.and_then(|i| d.rows.get(i));
-            let mid = target.map(|r| oriented(r.midline));
-            let confidence = target.map_or(0.0, |r| r.confidence as f64);
-            let sighting = target_index.and_then(|i| sightings.get(i).copied().flatten());
-            let msg = DetectionMsg {
-                v: DetectionMsg::VERSION,
-                time_s,
+            let out = pipeline.process(&FrameContext {
+                image: &frame.image,
                 seq: frame.seq,
-                width: w,
-                height: h,
-                found: mid.is_some(),
-                x_px: mid.map(|m| m.x_px),
-                angle_deg: mid.map(|m| m.angle_deg),
-                confidence,
-                edges: edges_of(d),
-                rows_seen: d.rows.len() as u32,
-                latency_ms: view
-                    .time_boot_s
-                    .map_or(0.0, |t| ((t - time_s) * 1e3).max(0.0)),
-                offset_m: sighting.as_ref().map(|s| s.right_m),
-            };
-            let _ = session.put(&det_key, protocol::encode(&msg)).wait();
-            if let (Some(s), Some((_, ned))) = (sighting, pose) {
-                let _ = seen.try_send(Seen {
-                    time_s,
-                    vehicle_ne: [ned[0], ned[1]],
-                    sighting: s,
-                    confidence,
-                });
+                time_s,
+                now_s: view.time_boot_s,
+                attitude,
+                ned,
+                height_m,
+                expected: told.expected,
+                row_course_rad: told.row_course_rad,
+            });
+            outbox.state(&det_key, &out.detection);
+            if let Some(s) = out.seen {
+                let _ = seen.try_send(s);
             }
             let due = publish.overlay_hz > 0.0
                 && last_overlay
@@ -671,8 +567,8 @@ fn spawn_vision(
                         seq: frame.seq,
                         width: ow,
                         height: oh,
-                        scale: w as f64 / ow as f64,
-                        detection: msg,
+                        scale: out.detection.width as f64 / ow as f64,
+                        detection: out.detection,
                     };
                     let _ = rowpilot_bus::put_frame(p, &meta, jpeg);
                 }
@@ -682,33 +578,16 @@ fn spawn_vision(
     }))
 }
 
-fn scaled(camera: &CameraModel, w: u32, h: u32) -> CameraModel {
-    if (camera.width, camera.height) == (w, h) {
-        *camera
-    } else {
-        camera.scaled_to(w, h)
-    }
-}
-
-/// Attitude and estimated position at `time_s`: ATTITUDE interpolated,
-/// LOCAL_POSITION_NED moved along its velocity to the frame's time.
-fn pose_at(link: &Link, view: &VehicleView, time_s: f64) -> Option<(GAttitude, [f64; 3])> {
-    let a = link.attitude_at(time_s)?;
+/// The autopilot's estimated position at `time_s`: LOCAL_POSITION_NED
+/// moved along its velocity to the frame's time.
+fn ned_at(view: &VehicleView, time_s: f64) -> Option<[f64; 3]> {
     let lp = view.local_position.as_ref()?;
     let dt = (time_s - lp.time_s).clamp(-0.5, 0.5);
-    let ned = [
+    Some([
         lp.ned[0] + lp.vel[0] * dt,
         lp.ned[1] + lp.vel[1] * dt,
         lp.ned[2] + lp.vel[2] * dt,
-    ];
-    Some((
-        GAttitude {
-            roll_rad: a.roll_rad,
-            pitch_rad: a.pitch_rad,
-            yaw_rad: a.yaw_rad,
-        },
-        ned,
-    ))
+    ])
 }
 
 /// Height above what is under the vehicle from a downward rangefinder

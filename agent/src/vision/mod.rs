@@ -544,7 +544,7 @@ pub fn downsample(src: &GrayImage, f: u32, out: &mut GrayImage) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use image::Luma;
 
