@@ -61,6 +61,61 @@ struct RawRow {
     panel_height_m: Option<f64>,
 }
 
+/// What a file gave so far: its rows, and notes on what it held that is
+/// not a row.
+#[derive(Default)]
+struct Reading {
+    raws: Vec<RawRow>,
+    warnings: Vec<String>,
+}
+
+impl Reading {
+    fn row(
+        &mut self,
+        index: usize,
+        id: Option<String>,
+        geometry: RawGeometry,
+        width_m: Option<f64>,
+        panel_height_m: Option<f64>,
+    ) {
+        self.raws.push(RawRow {
+            index,
+            id,
+            geometry,
+            width_m,
+            panel_height_m,
+        });
+    }
+
+    /// Notes what the file held that is not a row, and why it was left out.
+    fn skip(&mut self, warning: String) {
+        self.warnings.push(warning);
+    }
+
+    /// The plant the rows make, placed and checked.
+    fn finish(self, name: Option<String>, opts: &ImportOptions) -> Result<Imported, ImportError> {
+        Ok(Imported {
+            name,
+            content: build(self.raws, opts)?,
+            warnings: self.warnings,
+        })
+    }
+}
+
+/// A fault of the file's feature `index`, named by its id when it has one.
+fn feature_fault(index: usize, id: Option<&str>, what: String) -> ImportError {
+    ImportError::Feature {
+        index,
+        id: id_label(id),
+        what,
+    }
+}
+
+/// " (<id>)" after a feature's index in a message, nothing without an id.
+fn id_label(id: Option<&str>) -> String {
+    id.map(|i| format!(" ({i})")).unwrap_or_default()
+}
+
 enum RawGeometry {
     /// (lon, lat) points of a centre line.
     Line(Vec<[f64; 2]>),
@@ -121,8 +176,7 @@ pub fn import_geojson(text: &str, opts: &ImportOptions) -> Result<Imported, Impo
         None => return Err(ImportError::Format("GeoJSON has no \"type\"".into())),
     };
     let name = v.get("name").and_then(Value::as_str).map(str::to_string);
-    let mut raws = Vec::new();
-    let mut warnings = Vec::new();
+    let mut read = Reading::default();
     for (index, f) in features.iter().enumerate() {
         let props = f.get("properties").cloned().unwrap_or(Value::Null);
         let id = ["id", "name"]
@@ -137,11 +191,7 @@ pub fn import_geojson(text: &str, opts: &ImportOptions) -> Result<Imported, Impo
                 Some(Value::Number(n)) => Some(n.to_string()),
                 _ => None,
             });
-        let bad = |what: String| ImportError::Feature {
-            index,
-            id: id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default(),
-            what,
-        };
+        let bad = |what: String| feature_fault(index, id.as_deref(), what);
         let number = |key: &str| -> Result<Option<f64>, ImportError> {
             match props.get(key) {
                 None | Some(Value::Null) => Ok(None),
@@ -172,7 +222,7 @@ pub fn import_geojson(text: &str, opts: &ImportOptions) -> Result<Imported, Impo
                 RawGeometry::Polygon(positions(Some(&rings[0]), "coordinates[0]").map_err(bad)?)
             }
             "Point" | "MultiPoint" => {
-                warnings.push(format!("feature {index}: {gtype} skipped (not a row)"));
+                read.skip(format!("feature {index}: {gtype} skipped (not a row)"));
                 continue;
             }
             "" => return Err(bad("geometry has no type".into())),
@@ -182,20 +232,9 @@ pub fn import_geojson(text: &str, opts: &ImportOptions) -> Result<Imported, Impo
                 )))
             }
         };
-        raws.push(RawRow {
-            index,
-            id,
-            geometry,
-            width_m,
-            panel_height_m,
-        });
+        read.row(index, id, geometry, width_m, panel_height_m);
     }
-    let content = build(raws, opts)?;
-    Ok(Imported {
-        name,
-        content,
-        warnings,
-    })
+    read.finish(name, opts)
 }
 
 /// (lon, lat) positions of a GeoJSON coordinate array.
@@ -250,8 +289,7 @@ pub fn import_kml(text: &str, opts: &ImportOptions) -> Result<Imported, ImportEr
         .and_then(|d| child(d, "name"))
         .and_then(|n| n.text())
         .map(|s| s.trim().to_string());
-    let mut raws = Vec::new();
-    let mut warnings = Vec::new();
+    let mut read = Reading::default();
     let placemarks = doc
         .descendants()
         .filter(|n| n.is_element() && n.tag_name().name() == "Placemark");
@@ -260,11 +298,7 @@ pub fn import_kml(text: &str, opts: &ImportOptions) -> Result<Imported, ImportEr
             .and_then(|n| n.text())
             .map(|s| s.trim().to_string())
             .filter(|s| !s.is_empty());
-        let bad = |what: String| ImportError::Feature {
-            index,
-            id: id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default(),
-            what,
-        };
+        let bad = |what: String| feature_fault(index, id.as_deref(), what);
         let data = |key: &str| -> Result<Option<f64>, ImportError> {
             let node = pm
                 .descendants()
@@ -299,26 +333,15 @@ pub fn import_kml(text: &str, opts: &ImportOptions) -> Result<Imported, ImportEr
                 .ok_or_else(|| bad("Polygon has no <outerBoundaryIs>".into()))?;
             RawGeometry::Polygon(coords_of(outer)?)
         } else {
-            warnings.push(format!(
+            read.skip(format!(
                 "placemark {index}{}: no LineString or Polygon, skipped",
-                id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default()
+                id_label(id.as_deref())
             ));
             continue;
         };
-        raws.push(RawRow {
-            index,
-            id,
-            geometry,
-            width_m,
-            panel_height_m,
-        });
+        read.row(index, id, geometry, width_m, panel_height_m);
     }
-    let content = build(raws, opts)?;
-    Ok(Imported {
-        name,
-        content,
-        warnings,
-    })
+    read.finish(name, opts)
 }
 
 /// Refuses XML nested deeper than [`MAX_XML_DEPTH`] before the (recursive)
@@ -408,11 +431,7 @@ fn build(raws: Vec<RawRow>, opts: &ImportOptions) -> Result<PlantContent, Import
     };
     let mut rows = Vec::new();
     for (k, r) in raws.into_iter().enumerate() {
-        let bad = |what: String| ImportError::Feature {
-            index: r.index,
-            id: r.id.as_ref().map(|i| format!(" ({i})")).unwrap_or_default(),
-            what,
-        };
+        let bad = |what: String| feature_fault(r.index, r.id.as_deref(), what);
         let (start, end, width) = match &r.geometry {
             RawGeometry::Line(pts) => {
                 if pts.len() < 2 {
