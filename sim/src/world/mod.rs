@@ -583,7 +583,7 @@ impl ModuleCoords {
 /// Fraction of [x0, x1] covered by the bands [k period - half, k period +
 /// half] (all integers k): the exact box filter of a periodic line pattern.
 #[inline]
-fn band_cover(x0: f64, x1: f64, period: f64, half: f64) -> f64 {
+pub(crate) fn band_cover(x0: f64, x1: f64, period: f64, half: f64) -> f64 {
     if x1 - x0 < 1e-12 {
         // A sample exactly on the edge of the row: point-sample.
         let r = x0.rem_euclid(period);
