@@ -39,7 +39,8 @@
 //!
 //! The stored mission and the transfers are [`MissionProtocol`]
 //! (`protocol`); what one item must be, and how it is converted to the
-//! local frame, is [`validate`] (`item`).
+//! local frame, is [`validate`] (`item`); the answers they send are built
+//! in `reply`.
 
 // MISSION_ITEM, MISSION_REQUEST, MISSION_SET_CURRENT and the `_INT` frames
 // are deprecated in MAVLink but still sent by ground stations, and PX4
@@ -48,6 +49,7 @@
 
 mod item;
 mod protocol;
+mod reply;
 
 use mavlink::dialects::ardupilotmega::{MavMessage, MavMissionResult};
 

@@ -1,14 +1,16 @@
 //! The mission transfers, message by message: the stored mission, the
-//! upload or download in progress with its timeouts, and the replies they
-//! send (see the `mission` module documentation for the protocol).
+//! upload or download in progress with its timeouts, and what each message
+//! is answered with (see the `mission` module documentation for the
+//! protocol).
 
 use mavlink::dialects::ardupilotmega::{
-    MavMessage, MavMissionResult, MavSeverity, MISSION_ACK_DATA, MISSION_COUNT_DATA,
-    MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, STATUSTEXT_DATA,
+    MavMessage, MavMissionResult, MavSeverity, MISSION_COUNT_DATA, MISSION_CURRENT_DATA,
+    MISSION_ITEM_INT_DATA,
 };
 use rowpilot_core::LocalFrame;
 
 use super::item::{item_float_of_int, item_int_of_float, validate};
+use super::reply::{ack, request, send, text};
 use super::{
     NavItem, Outgoing, Peer, DOWNLOAD_TIMEOUT_S, MAX_ITEMS, MAX_RETRIES, MISSION_TYPE_ALL,
     MISSION_TYPE_MISSION, RETRY_TIMEOUT_S,
@@ -189,11 +191,9 @@ impl MissionProtocol {
             MavMessage::MISSION_REQUEST(r) if is_mission => {
                 self.on_request(from, r.seq, true, now_s, &mut out);
             }
-            MavMessage::MISSION_ACK(_) => {
-                // The peer ends a download, or cancels its upload.
-                if self.transfer_peer() == Some(from) && is_mission {
-                    self.transfer = Transfer::Idle;
-                }
+            // The peer ends a download, or cancels its upload.
+            MavMessage::MISSION_ACK(_) if is_mission && self.transfer_peer() == Some(from) => {
+                self.transfer = Transfer::Idle;
             }
             MavMessage::MISSION_CLEAR_ALL(_) => {
                 if !(is_mission || mission_type == MISSION_TYPE_ALL) {
@@ -450,61 +450,9 @@ impl MissionProtocol {
     }
 }
 
-fn send(to: Peer, msg: MavMessage) -> Outgoing {
-    Outgoing {
-        to,
-        msg,
-        mission_type: 0,
-    }
-}
-
-fn ack(to: Peer, result: MavMissionResult, mission_type: u8) -> Outgoing {
-    Outgoing {
-        to,
-        msg: MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-            target_system: to.system_id,
-            target_component: to.component_id,
-            mavtype: result,
-        }),
-        mission_type,
-    }
-}
-
-fn request(to: Peer, seq: u16, float: bool) -> Outgoing {
-    let msg = if float {
-        MavMessage::MISSION_REQUEST(mavlink::dialects::ardupilotmega::MISSION_REQUEST_DATA {
-            seq,
-            target_system: to.system_id,
-            target_component: to.component_id,
-        })
-    } else {
-        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-            seq,
-            target_system: to.system_id,
-            target_component: to.component_id,
-        })
-    };
-    send(to, msg)
-}
-
-fn text(to: Peer, severity: MavSeverity, text: String) -> Outgoing {
-    // STATUSTEXT holds 50 bytes; cut on a character boundary.
-    let mut end = text.len().min(50);
-    while !text.is_char_boundary(end) {
-        end -= 1;
-    }
-    send(
-        to,
-        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity,
-            text: text[..end].into(),
-        }),
-    )
-}
-
 #[cfg(test)]
 mod tests {
-    use mavlink::dialects::ardupilotmega::{MavCmd, MavFrame};
+    use mavlink::dialects::ardupilotmega::{MavCmd, MavFrame, MISSION_REQUEST_INT_DATA};
     use rowpilot_core::GeoPoint;
 
     use super::*;
