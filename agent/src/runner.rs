@@ -41,7 +41,8 @@ mod geometry;
 mod row;
 
 use correction::Pending;
-use geometry::{carrot_3d, Frames, Geofence, PreparedRow};
+use geometry::{carrot_3d, Placement, PreparedRow};
+use row::RowRun;
 
 /// An autopilot command the runner asks the run loop to issue (on a worker
 /// thread, so that the set-point stream never waits for an acknowledgement).
@@ -101,9 +102,8 @@ enum Phase {
     Transit {
         row: usize,
     },
-    OnRow {
-        row: usize,
-    },
+    /// The row being flown, with its loop.
+    OnRow(Box<RowRun>),
     Paused {
         resume_to: Box<Phase>,
         hold: [f64; 3],
@@ -126,7 +126,7 @@ impl Phase {
             Phase::Arming { .. } => MissionState::Arming,
             Phase::TakingOff => MissionState::TakingOff,
             Phase::Transit { .. } => MissionState::Transit,
-            Phase::OnRow { .. } => MissionState::OnRow,
+            Phase::OnRow(_) => MissionState::OnRow,
             Phase::Paused { .. } => MissionState::Paused,
             Phase::Suspended { .. } => MissionState::Suspended,
             Phase::Returning => MissionState::Returning,
@@ -139,7 +139,7 @@ impl Phase {
     fn commands(&self) -> bool {
         matches!(
             self,
-            Phase::TakingOff | Phase::Transit { .. } | Phase::OnRow { .. } | Phase::Paused { .. }
+            Phase::TakingOff | Phase::Transit { .. } | Phase::OnRow(_) | Phase::Paused { .. }
         )
     }
 }
@@ -173,40 +173,26 @@ pub struct Runner {
     phase: Phase,
     mission: Option<Mission>,
     rows: Vec<PreparedRow>,
-    frames: Option<Frames>,
-    fence: Option<Geofence>,
-    guidance: Option<RowGuidance>,
+    /// Where `start` placed the mission in the autopilot's frame; kept
+    /// until the next start.
+    placed: Option<Placement>,
     rows_done: usize,
-    /// Height of the panel surface in local NED down (negative): the
-    /// vision's height reference.
-    panel_down: Option<f64>,
-    /// Down of the row set-points and of the transit.
-    row_down: f64,
-    transit_down: f64,
     /// The last physical lateral shift (true minus map, NED) the in-row
     /// loop found, carried to the next row.
     carry_ne: [f64; 2],
     /// The plant-level correction in force, and the proposal waiting.
     applied: Option<MapCorrection>,
-    /// The correction in force when the current row's loop was started:
-    /// its line is the map moved by this, whatever was applied since.
-    row_correction: Option<MapCorrection>,
     pending: Option<Pending>,
     last_proposed: Option<MapCorrection>,
     proposals_made: u64,
     fit: MapFit,
-    last_obs_along: Option<f64>,
     offboard_asked_s: Option<f64>,
     /// The autopilot's boot the mission was started on.
     boot: u64,
-    /// On a row: the along-track reference and the vehicle time it is for.
-    row_ref: Option<(f64, f64)>,
-    line_lost: bool,
     events: Vec<Event>,
     now: VehicleNow,
     /// Set-point in force (for pause and telemetry).
     last_setpoint: Option<[f64; 3]>,
-    last_along: Option<f64>,
     progress_dirty: bool,
     queued: Vec<Action>,
     new_proposal: Option<Proposal>,
@@ -226,29 +212,19 @@ impl Runner {
             phase: Phase::Idle,
             mission: None,
             rows: Vec::new(),
-            frames: None,
-            fence: None,
-            guidance: None,
+            placed: None,
             rows_done: 0,
-            panel_down: None,
-            row_down: 0.0,
-            transit_down: 0.0,
             carry_ne: [0.0; 2],
             applied: None,
-            row_correction: None,
             pending: None,
             last_proposed: None,
             proposals_made: 0,
             fit: MapFit::new(10.0, 5.0),
-            last_obs_along: None,
             offboard_asked_s: None,
             boot: 0,
-            row_ref: None,
-            line_lost: false,
             events: Vec::new(),
             now: VehicleNow::default(),
             last_setpoint: None,
-            last_along: None,
             progress_dirty: true,
             queued: Vec::new(),
             new_proposal: None,
@@ -266,10 +242,12 @@ impl Runner {
     /// Index and id of the row being flown or flown to.
     pub fn current_row(&self) -> Option<(usize, String)> {
         let i = match &self.phase {
-            Phase::Transit { row } | Phase::OnRow { row } => *row,
+            Phase::Transit { row } => *row,
+            Phase::OnRow(run) => run.row,
             Phase::Paused { resume_to, .. } | Phase::Suspended { resume_to, .. } => {
-                match **resume_to {
-                    Phase::Transit { row } | Phase::OnRow { row } => row,
+                match &**resume_to {
+                    Phase::Transit { row } => *row,
+                    Phase::OnRow(run) => run.row,
                     _ => return None,
                 }
             }
@@ -283,38 +261,52 @@ impl Runner {
     }
 
     pub fn panel_down(&self) -> Option<f64> {
-        self.panel_down
+        self.placed.as_ref().map(|p| p.panel_down)
     }
 
+    /// The row loop of the row being flown, paused or suspended on it too.
     pub fn guidance(&self) -> Option<&RowGuidance> {
-        self.guidance.as_ref()
+        self.row_run().map(|r| &r.guidance)
+    }
+
+    /// The row being flown, paused or suspended on it too.
+    fn row_run(&self) -> Option<&RowRun> {
+        match &self.phase {
+            Phase::OnRow(run) => Some(run),
+            Phase::Paused { resume_to, .. } | Phase::Suspended { resume_to, .. } => {
+                match &**resume_to {
+                    Phase::OnRow(run) => Some(run),
+                    _ => None,
+                }
+            }
+            _ => None,
+        }
     }
 
     /// The course of the row being flown or flown to, in the autopilot's
     /// frame [rad from North]; `None` when no row is.
     pub fn row_course_rad(&self) -> Option<f64> {
         let (i, _) = self.current_row()?;
-        self.frames.as_ref()?;
+        self.placed.as_ref()?;
         let (a, b) = self.row_line(i);
         Some((b[1] - a[1]).atan2(b[0] - a[0]))
     }
 
     /// Where guidance expects the row being flown; `None` off a row.
     pub fn expected_row(&self) -> Option<ExpectedRow> {
-        matches!(self.phase, Phase::OnRow { .. })
-            .then(|| self.guidance.as_ref().map(RowGuidance::expected))
-            .flatten()
+        match &self.phase {
+            Phase::OnRow(run) => Some(run.guidance.expected()),
+            _ => None,
+        }
     }
 
     pub fn compensator(&self) -> CompensatorState {
-        self.guidance
-            .as_ref()
-            .map(|g| g.compensator())
-            .unwrap_or_default()
+        self.guidance().map(|g| g.compensator()).unwrap_or_default()
     }
 
+    /// On a row, no row seen for longer than the line-lost time.
     pub fn line_lost(&self) -> bool {
-        self.line_lost
+        self.row_run().is_some_and(|r| r.line_lost)
     }
 
     /// The plant-level correction in force.
@@ -339,7 +331,7 @@ impl Runner {
 
     /// Along-row distance on the current row.
     pub fn along_m(&self) -> Option<f64> {
-        self.guidance.as_ref().and(self.last_along)
+        self.row_run().and_then(|r| r.along_m)
     }
 
     fn event(&mut self, kind: EventKind, message: impl Into<String>, ref_id: Option<String>) {
@@ -569,7 +561,36 @@ impl Runner {
 
         let hold = [ned[0], ned[1], ned[2]];
         let mut velocity = None;
-        let sp: Option<([f64; 3], f64)> = match self.phase.clone() {
+        let sp: Option<([f64; 3], f64)> = if matches!(self.phase, Phase::OnRow(_)) {
+            self.fly_row(t, ned, &mut out, &mut velocity)
+        } else {
+            self.off_row(t, hold, &mut out)
+        };
+        if let Some((p, yaw)) = sp {
+            let (p, clamped) = match &self.placed {
+                Some(placed) => placed.fence.clamp(p),
+                None => (p, false),
+            };
+            if clamped && self.phase.commands() {
+                self.event(EventKind::Info, "set-point clamped to the geofence", None);
+            }
+            self.last_setpoint = Some(p);
+            out.setpoint = Some(PositionTarget {
+                ned: p,
+                yaw_rad: Some(yaw),
+                // A clamped set-point holds at the fence, not beyond it.
+                velocity_ned: velocity.filter(|_| !clamped),
+            });
+        }
+        out
+    }
+
+    /// The set-point and actions of every phase but on a row.
+    fn off_row(&mut self, t: f64, hold: [f64; 3], out: &mut Tick) -> Option<([f64; 3], f64)> {
+        let ned = hold;
+        // Set by `start`, before any phase that climbs.
+        let transit_down = self.placed.as_ref().map_or(hold[2], |p| p.transit_down);
+        match self.phase.clone() {
             Phase::Idle | Phase::Ready | Phase::Done => None,
             Phase::Returning | Phase::Landing => {
                 if !self.now.armed {
@@ -587,7 +608,7 @@ impl Runner {
                     out.actions.push(Action::Arm);
                     if self.now.ardupilot {
                         out.actions
-                            .push(Action::Takeoff(-(self.transit_down - hold[2])));
+                            .push(Action::Takeoff(-(transit_down - hold[2])));
                     }
                     self.phase = Phase::Arming {
                         since_s,
@@ -598,7 +619,7 @@ impl Runner {
                     self.set_phase(Phase::TakingOff);
                 }
                 let down = if self.now.armed {
-                    self.transit_down
+                    transit_down
                 } else {
                     hold[2]
                 };
@@ -608,7 +629,7 @@ impl Runner {
             }
             Phase::TakingOff => {
                 let (home, _) = self.home_xy();
-                let target = [home[0], home[1], self.transit_down];
+                let target = [home[0], home[1], transit_down];
                 if (ned[2] - target[2]).abs() < VERTICAL_ACCEPT_M {
                     self.set_phase(Phase::Transit { row: 0 });
                 }
@@ -622,110 +643,8 @@ impl Runner {
                 }
                 Some((carrot_3d(ned, p, self.cfg.safety.transit_speed_m_s), course))
             }
-            Phase::OnRow { row } => {
-                let g = self.guidance.as_mut().expect("on a row");
-                let was = g.entry();
-                let s = g.setpoint(t, [ned[0], ned[1]]);
-                let course = g.course_rad();
-                let entry = g.entry();
-                self.last_along = Some(s.along_m);
-                if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
-                    let id = self.rows[row].id.clone();
-                    let looked = match edge {
-                        EdgeLook::Done { moved: false } => Some(format!(
-                            "row {id}: no row past the plant's edge seen from higher up; \
-                             the row taken is the edge row"
-                        )),
-                        EdgeLook::Done { moved: true } => Some(format!(
-                            "row {id}: a row past the one taken, where the plant has none: \
-                             following it (the map is off by more than half the row pitch)"
-                        )),
-                        EdgeLook::Unneeded => Some(format!(
-                            "row {id}: the row taken lies where the map puts the plant's edge \
-                             row or outwards of it; not looked past the edge"
-                        )),
-                        _ => None,
-                    };
-                    if let Some(message) = looked {
-                        self.event(EventKind::Info, message, Some(id.clone()));
-                    }
-                    let message = if timed_out {
-                        format!(
-                            "row {id}: not on the corrected line after waiting at the entry; \
-                             flying the row on the correction in force"
-                        )
-                    } else {
-                        format!("row {id}: on the corrected line, flying the row")
-                    };
-                    self.event(EventKind::Info, message, Some(id));
-                }
-                if s.line_lost != self.line_lost {
-                    self.line_lost = s.line_lost;
-                    let id = self.rows[row].id.clone();
-                    if s.line_lost {
-                        self.event(
-                            EventKind::LineLost,
-                            format!("row {id}: no row seen; holding the correction"),
-                            Some(id),
-                        );
-                    } else {
-                        self.event(
-                            EventKind::LineFound,
-                            format!("row {id}: row seen again"),
-                            Some(id),
-                        );
-                    }
-                }
-                if s.finished {
-                    self.finish_guidance();
-                    self.rows_done += 1;
-                    let id = self.rows[row].id.clone();
-                    self.event(EventKind::RowDone, format!("row {id} flown"), Some(id));
-                    if let Some(p) = self.maybe_propose() {
-                        self.new_proposal = Some(p);
-                    }
-                    if row + 1 < self.rows.len() {
-                        self.set_phase(Phase::Transit { row: row + 1 });
-                    } else {
-                        let end = self
-                            .mission
-                            .as_ref()
-                            .map_or(EndAction::Rtl, |m| m.end_action);
-                        match end {
-                            EndAction::Rtl => {
-                                self.set_phase(Phase::Returning);
-                                out.actions.push(Action::ReturnToLaunch);
-                            }
-                            EndAction::Land => {
-                                self.set_phase(Phase::Landing);
-                                out.actions.push(Action::Land);
-                            }
-                        }
-                    }
-                }
-                // Flown at the row's speed by feed-forward, the position
-                // on the corrected line where the vehicle should be now:
-                // the autopilot's position gain holds the line and the
-                // place along it, the speed is not left to a carrot.
-                let v = (s.velocity_ne[0]).hypot(s.velocity_ne[1]);
-                let along_ref = match self.row_ref {
-                    Some((t0, a0)) if t >= t0 => a0 + v * (t - t0),
-                    _ => s.along_m,
-                }
-                .clamp(
-                    s.along_m - ROW_REF_BEHIND_M,
-                    s.along_m + v * ROW_REF_AHEAD_S,
-                )
-                .min(s.carrot_along_m);
-                self.row_ref = Some((t, along_ref));
-                let back = s.carrot_along_m - along_ref;
-                let (sn, cs) = course.sin_cos();
-                velocity = Some([s.velocity_ne[0], s.velocity_ne[1], 0.0]);
-                Some((
-                    [s.ne[0] - back * cs, s.ne[1] - back * sn, s.down_m],
-                    s.yaw_rad,
-                ))
-            }
+            // Flown by `fly_row`.
+            Phase::OnRow(_) => None,
             Phase::Paused { hold, .. } => Some((hold, self.now.yaw_rad)),
             Phase::Suspended {
                 resume_to,
@@ -744,24 +663,7 @@ impl Runner {
                     Some((hold, self.now.yaw_rad))
                 }
             },
-        };
-        if let Some((p, yaw)) = sp {
-            let (p, clamped) = match &self.fence {
-                Some(f) => f.clamp(p),
-                None => (p, false),
-            };
-            if clamped && self.phase.commands() {
-                self.event(EventKind::Info, "set-point clamped to the geofence", None);
-            }
-            self.last_setpoint = Some(p);
-            out.setpoint = Some(PositionTarget {
-                ned: p,
-                yaw_rad: Some(yaw),
-                // A clamped set-point holds at the fence, not beyond it.
-                velocity_ned: velocity.filter(|_| !clamped),
-            });
         }
-        out
     }
 
     /// Stops the mission: no set-point, nothing asked of the autopilot,

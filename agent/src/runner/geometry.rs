@@ -108,6 +108,20 @@ pub(super) fn carrot_3d(from: [f64; 3], to: [f64; 3], speed: f64) -> [f64; 3] {
     [from[0] + d[0] * k, from[1] + d[1] * k, from[2] + d[2] * k]
 }
 
+/// The mission placed in the autopilot's frame at `start`: the frames,
+/// the heights in local NED down, the geofence.
+#[derive(Debug, Clone)]
+pub(super) struct Placement {
+    pub(super) frames: Frames,
+    pub(super) fence: Geofence,
+    /// Down of the panel surface (negative up): the vision's height
+    /// reference.
+    pub(super) panel_down: f64,
+    /// Down of the row set-points and of the transit.
+    pub(super) row_down: f64,
+    pub(super) transit_down: f64,
+}
+
 impl Runner {
     /// Places the mission in the autopilot's frame: rows, heights, fence.
     pub(super) fn prepare(&mut self) -> Result<(), String> {
@@ -131,11 +145,11 @@ impl Runner {
             home_local,
         };
         let panel = m.panel_height_m();
-        self.panel_down = Some(frames.to_local([0.0, 0.0, -panel])[2]);
-        self.row_down = frames.to_local([0.0, 0.0, -(panel + m.height_m)])[2];
-        self.transit_down = frames.to_local([0.0, 0.0, -m.transit_height()])[2];
+        let panel_down = frames.to_local([0.0, 0.0, -panel])[2];
+        let row_down = frames.to_local([0.0, 0.0, -(panel + m.height_m)])[2];
+        let transit_down = frames.to_local([0.0, 0.0, -m.transit_height()])[2];
         let max_up = home_local[2] - self.cfg.safety.max_height_m;
-        if self.row_down < max_up || self.transit_down < max_up {
+        if row_down < max_up || transit_down < max_up {
             return Err(format!(
                 "the mission flies higher than safety.max_height_m = {} m above home",
                 self.cfg.safety.max_height_m
@@ -161,16 +175,21 @@ impl Runner {
             }
         }
         let heading = m.rows[0].course_rad();
-        self.fence = Some(Geofence::new(
+        let fence = Geofence::new(
             &pts,
             heading,
             self.cfg.safety.geofence_margin_m + reach + self.cfg.corrections.max_correction_m,
             max_up,
-        ));
-        self.frames = Some(frames);
+        );
+        self.placed = Some(Placement {
+            frames,
+            fence,
+            panel_down,
+            row_down,
+            transit_down,
+        });
         self.rows_done = 0;
         self.carry_ne = [0.0; 2];
-        self.guidance = None;
         self.offboard_asked_s = None;
         self.boot = self.now.boot;
         Ok(())
@@ -199,13 +218,19 @@ impl Runner {
         b: [f64; 2],
         k: Option<&MapCorrection>,
     ) -> ([f64; 2], [f64; 2]) {
-        let frames = self.frames.as_ref().expect("prepared");
+        let frames = &self.placement().frames;
         let place = |p: [f64; 2]| {
             let p = k.map_or(p, |c| c.apply(p));
             let l = frames.to_local([p[0], p[1], 0.0]);
             [l[0], l[1]]
         };
         (place(a), place(b))
+    }
+
+    /// The placement: rows are flown, and their lines asked for, only
+    /// after `start` made it (`row_course_rad` checks first).
+    pub(super) fn placement(&self) -> &Placement {
+        self.placed.as_ref().expect("placed by start")
     }
 
     /// The run-in point of row `i` and its course.
@@ -220,7 +245,7 @@ impl Runner {
             [
                 a[0] - run_in * c - carry * s,
                 a[1] - run_in * s + carry * c,
-                self.row_down,
+                self.placement().row_down,
             ],
             course,
         )

@@ -4,6 +4,24 @@
 
 use super::*;
 
+/// The row being flown: its loop and what lives for this row only, inside
+/// [`Phase::OnRow`] (and in the phase a pause or a suspension returns to).
+#[derive(Debug, Clone)]
+pub(super) struct RowRun {
+    pub(super) row: usize,
+    pub(super) guidance: RowGuidance,
+    /// The correction in force when the row's loop was started: its line is
+    /// the map moved by this, whatever was applied since.
+    pub(super) correction: Option<MapCorrection>,
+    /// Along-track position of the latest map observation.
+    pub(super) last_obs_along: Option<f64>,
+    /// The vehicle's along-track position at the latest tick.
+    pub(super) along_m: Option<f64>,
+    /// The along-track reference and the vehicle time it is for.
+    pub(super) reference: Option<(f64, f64)>,
+    pub(super) line_lost: bool,
+}
+
 impl Runner {
     pub(super) fn start_row(&mut self, i: usize) {
         let m = self.mission.as_ref().expect("mission");
@@ -13,7 +31,7 @@ impl Runner {
             &self.guidance_cfg,
             a,
             b,
-            self.row_down,
+            self.placement().row_down,
             m.speed_m_s,
             m.run_in_m,
             m.run_out_m,
@@ -40,34 +58,36 @@ impl Runner {
                 g = g.with_edge_look(climb);
             }
         }
-        self.guidance = Some(g);
-        self.row_correction = self.applied;
-        self.last_obs_along = None;
-        // The last row's along-track position means nothing on this one.
-        self.last_along = None;
-        self.row_ref = None;
-        self.line_lost = false;
         let id = self.rows[i].id.clone();
         self.event(EventKind::RowStarted, format!("row {id}"), Some(id));
-        self.set_phase(Phase::OnRow { row: i });
+        self.set_phase(Phase::OnRow(Box::new(RowRun {
+            row: i,
+            guidance: g,
+            correction: self.applied,
+            last_obs_along: None,
+            along_m: None,
+            reference: None,
+            line_lost: false,
+        })));
     }
 
     /// Keeps what the finished row's loop learnt and drops it.
     pub(super) fn finish_guidance(&mut self) {
-        if let (Some(g), Some((i, _))) = (self.guidance.take(), self.current_row()) {
-            // The loop's correction is across the line it was started on;
-            // a correction applied since moved the row line: carry the
-            // physical shift, measured from the line now in force.
-            let mid = |l: ([f64; 2], [f64; 2])| [(l.0[0] + l.1[0]) / 2.0, (l.0[1] + l.1[1]) / 2.0];
-            let flown = mid(self.row_line_with(i, self.row_correction.as_ref()));
-            let now = mid(self.row_line(i));
-            let course = g.course_rad();
-            let c = g.correction_m();
-            self.carry_ne = [
-                -c * course.sin() + flown[0] - now[0],
-                c * course.cos() + flown[1] - now[1],
-            ];
-        }
+        let Some(run) = self.row_run() else {
+            return;
+        };
+        // The loop's correction is across the line it was started on; a
+        // correction applied since moved the row line: carry the physical
+        // shift, measured from the line now in force.
+        let mid = |l: ([f64; 2], [f64; 2])| [(l.0[0] + l.1[0]) / 2.0, (l.0[1] + l.1[1]) / 2.0];
+        let flown = mid(self.row_line_with(run.row, run.correction.as_ref()));
+        let now = mid(self.row_line(run.row));
+        let course = run.guidance.course_rad();
+        let c = run.guidance.correction_m();
+        self.carry_ne = [
+            -c * course.sin() + flown[0] - now[0],
+            c * course.cos() + flown[1] - now[1],
+        ];
     }
 
     /// A sighting of the row at frame time `time_s`, the vehicle then at
@@ -79,32 +99,42 @@ impl Runner {
         s: &RowSighting,
         confidence: f64,
     ) -> Option<SightingUse> {
-        let Phase::OnRow { row } = self.phase else {
+        let Phase::OnRow(run) = &mut self.phase else {
             return None;
         };
-        let g = self.guidance.as_mut()?;
-        let used = g.on_sighting(time_s, vehicle_ne, s, confidence);
-        if matches!(used, SightingUse::Accepted) {
-            if let Some(offset) = g.observed_offset_m() {
+        let used = run.guidance.on_sighting(time_s, vehicle_ne, s, confidence);
+        let observed = match (used, run.guidance.observed_offset_m()) {
+            (SightingUse::Accepted, Some(offset)) => {
                 // Where the vehicle was when the frame was taken, not where
                 // the last tick found it.
-                let along = g.along_m(vehicle_ne);
-                let far_enough = self
+                let along = run.guidance.along_m(vehicle_ne);
+                let far_enough = run
                     .last_obs_along
                     .is_none_or(|l| (along - l).abs() >= MAP_OBS_SPACING_M);
-                if far_enough && along >= 0.0 {
-                    self.last_obs_along = Some(along);
-                    self.add_map_observation(row, along, offset);
-                }
+                (far_enough && along >= 0.0).then(|| {
+                    run.last_obs_along = Some(along);
+                    (run.row, along, offset, run.correction)
+                })
             }
+            _ => None,
+        };
+        if let Some((row, along, offset, correction)) = observed {
+            self.add_map_observation(row, along, offset, correction.as_ref());
         }
         Some(used)
     }
 
     /// `offset` (true row minus the row line flown, right of the flight
     /// direction) at `along` metres into row `row`, referred back to the
-    /// uncorrected map for the fit.
-    pub(super) fn add_map_observation(&mut self, row: usize, along: f64, offset: f64) {
+    /// uncorrected map for the fit; `correction`: the one the row's line
+    /// was moved by.
+    pub(super) fn add_map_observation(
+        &mut self,
+        row: usize,
+        along: f64,
+        offset: f64,
+        correction: Option<&MapCorrection>,
+    ) {
         let r = &self.rows[row];
         let (a, b) = (r.map_entry, r.map_exit);
         let course = (b[1] - a[1]).atan2(b[0] - a[0]);
@@ -112,7 +142,7 @@ impl Runner {
         let p = [a[0] + along * c, a[1] + along * s];
         // The line flown was the map corrected as when the row started:
         // add back what that correction moved it, across the row.
-        let shift = self.row_correction.as_ref().map_or(0.0, |k| {
+        let shift = correction.map_or(0.0, |k| {
             let q = k.apply(p);
             -(q[0] - p[0]) * s + (q[1] - p[1]) * c
         });
@@ -126,5 +156,135 @@ impl Runner {
                 sigma_m: MAP_OBS_SIGMA_M,
             },
         );
+    }
+
+    /// A tick on a row: the loop's set-point, held on the corrected line at
+    /// the row's speed, and the row's events; at the row's end, the next
+    /// phase.
+    pub(super) fn fly_row(
+        &mut self,
+        t: f64,
+        ned: [f64; 3],
+        out: &mut Tick,
+        velocity: &mut Option<[f64; 3]>,
+    ) -> Option<([f64; 3], f64)> {
+        let Phase::OnRow(run) = &mut self.phase else {
+            return None;
+        };
+        let row = run.row;
+        let g = &mut run.guidance;
+        let was = g.entry();
+        let s = g.setpoint(t, [ned[0], ned[1]]);
+        let course = g.course_rad();
+        let entry = g.entry();
+        run.along_m = Some(s.along_m);
+        let line_changed = s.line_lost != run.line_lost;
+        run.line_lost = s.line_lost;
+        // Flown at the row's speed by feed-forward, the position on the
+        // corrected line where the vehicle should be now: the autopilot's
+        // position gain holds the line and the place along it, the speed is
+        // not left to a carrot.
+        let v = (s.velocity_ne[0]).hypot(s.velocity_ne[1]);
+        let along_ref = match run.reference {
+            Some((t0, a0)) if t >= t0 => a0 + v * (t - t0),
+            _ => s.along_m,
+        }
+        .clamp(
+            s.along_m - ROW_REF_BEHIND_M,
+            s.along_m + v * ROW_REF_AHEAD_S,
+        )
+        .min(s.carrot_along_m);
+        run.reference = Some((t, along_ref));
+        let id = self.rows[row].id.clone();
+        if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
+            self.entry_events(&id, timed_out, edge);
+        }
+        if line_changed {
+            if s.line_lost {
+                self.event(
+                    EventKind::LineLost,
+                    format!("row {id}: no row seen; holding the correction"),
+                    Some(id.clone()),
+                );
+            } else {
+                self.event(
+                    EventKind::LineFound,
+                    format!("row {id}: row seen again"),
+                    Some(id.clone()),
+                );
+            }
+        }
+        if s.finished {
+            self.finish_row(row, out);
+        }
+        let back = s.carrot_along_m - along_ref;
+        let (sn, cs) = course.sin_cos();
+        *velocity = Some([s.velocity_ne[0], s.velocity_ne[1], 0.0]);
+        Some((
+            [s.ne[0] - back * cs, s.ne[1] - back * sn, s.down_m],
+            s.yaw_rad,
+        ))
+    }
+
+    /// The row's entry let through: how (and what the look past the
+    /// plant's edge found).
+    fn entry_events(&mut self, id: &str, timed_out: bool, edge: EdgeLook) {
+        let looked = match edge {
+            EdgeLook::Done { moved: false } => Some(format!(
+                "row {id}: no row past the plant's edge seen from higher up; \
+                 the row taken is the edge row"
+            )),
+            EdgeLook::Done { moved: true } => Some(format!(
+                "row {id}: a row past the one taken, where the plant has none: \
+                 following it (the map is off by more than half the row pitch)"
+            )),
+            EdgeLook::Unneeded => Some(format!(
+                "row {id}: the row taken lies where the map puts the plant's edge \
+                 row or outwards of it; not looked past the edge"
+            )),
+            _ => None,
+        };
+        if let Some(message) = looked {
+            self.event(EventKind::Info, message, Some(id.to_string()));
+        }
+        let message = if timed_out {
+            format!(
+                "row {id}: not on the corrected line after waiting at the entry; \
+                 flying the row on the correction in force"
+            )
+        } else {
+            format!("row {id}: on the corrected line, flying the row")
+        };
+        self.event(EventKind::Info, message, Some(id.to_string()));
+    }
+
+    /// Row `row` flown: what its loop learnt is kept, a map correction may
+    /// be proposed, and the next row, or the mission's end, follows.
+    fn finish_row(&mut self, row: usize, out: &mut Tick) {
+        self.finish_guidance();
+        self.rows_done += 1;
+        let id = self.rows[row].id.clone();
+        self.event(EventKind::RowDone, format!("row {id} flown"), Some(id));
+        if let Some(p) = self.maybe_propose() {
+            self.new_proposal = Some(p);
+        }
+        if row + 1 < self.rows.len() {
+            self.set_phase(Phase::Transit { row: row + 1 });
+            return;
+        }
+        let end = self
+            .mission
+            .as_ref()
+            .map_or(EndAction::Rtl, |m| m.end_action);
+        match end {
+            EndAction::Rtl => {
+                self.set_phase(Phase::Returning);
+                out.actions.push(Action::ReturnToLaunch);
+            }
+            EndAction::Land => {
+                self.set_phase(Phase::Landing);
+                out.actions.push(Action::Land);
+            }
+        }
     }
 }
