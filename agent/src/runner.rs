@@ -607,8 +607,7 @@ impl Runner {
                     out.actions.push(Action::SetMode(FlightMode::Offboard));
                     out.actions.push(Action::Arm);
                     if self.now.ardupilot {
-                        out.actions
-                            .push(Action::Takeoff(-(transit_down - hold[2])));
+                        out.actions.push(Action::Takeoff(-(transit_down - hold[2])));
                     }
                     self.phase = Phase::Arming {
                         since_s,

@@ -16,15 +16,13 @@ use nalgebra::{Matrix3, Point2, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::range::OutOfRange;
+
 /// Why a camera configuration was refused; each names the field at fault.
 #[derive(Debug, Error, PartialEq)]
 pub enum CameraError {
-    #[error("camera: {field} must be {what}, got {value}")]
-    OutOfRange {
-        field: &'static str,
-        what: &'static str,
-        value: f64,
-    },
+    #[error("camera: {0}")]
+    OutOfRange(#[from] OutOfRange),
     #[error("camera: give the focal length as exactly one of focal_px, focal_mm or hfov_deg")]
     FocalLength,
 }
@@ -105,11 +103,11 @@ impl CameraModel {
     pub fn from_config(c: &CameraConfig) -> Result<Self, CameraError> {
         let side = |field, v: u32| {
             if !(2..=MAX_SIDE).contains(&v) {
-                Err(CameraError::OutOfRange {
+                Err(CameraError::OutOfRange(OutOfRange::new(
                     field,
-                    what: "between 2 and 16384 pixels",
-                    value: v as f64,
-                })
+                    "between 2 and 16384 pixels",
+                    v as f64,
+                )))
             } else {
                 Ok(())
             }
@@ -117,11 +115,11 @@ impl CameraModel {
         side("width", c.width)?;
         side("height", c.height)?;
         if !(c.pixel_pitch_um.is_finite() && c.pixel_pitch_um > 0.0 && c.pixel_pitch_um < 1000.0) {
-            return Err(CameraError::OutOfRange {
-                field: "pixel_pitch_um",
-                what: "positive and below 1000",
-                value: c.pixel_pitch_um,
-            });
+            return Err(CameraError::OutOfRange(OutOfRange::new(
+                "pixel_pitch_um",
+                "positive and below 1000",
+                c.pixel_pitch_um,
+            )));
         }
         let pitch_m = c.pixel_pitch_um * 1e-6;
         let focal_px = match (c.focal_px, c.focal_mm, c.hfov_deg) {
@@ -129,11 +127,11 @@ impl CameraModel {
             (None, Some(mm), None) => positive("focal_mm", mm)? * 1e-3 / pitch_m,
             (None, None, Some(fov)) => {
                 if !(fov.is_finite() && fov > 1.0 && fov < 170.0) {
-                    return Err(CameraError::OutOfRange {
-                        field: "hfov_deg",
-                        what: "between 1 and 170 degrees",
-                        value: fov,
-                    });
+                    return Err(CameraError::OutOfRange(OutOfRange::new(
+                        "hfov_deg",
+                        "between 1 and 170 degrees",
+                        fov,
+                    )));
                 }
                 c.width as f64 / 2.0 / (fov.to_radians() / 2.0).tan()
             }
@@ -147,20 +145,20 @@ impl CameraModel {
             ("principal_px[1]", cy, c.height),
         ] {
             if !(v.is_finite() && v >= 0.0 && v <= max as f64) {
-                return Err(CameraError::OutOfRange {
+                return Err(CameraError::OutOfRange(OutOfRange::new(
                     field,
-                    what: "inside the image",
-                    value: v,
-                });
+                    "inside the image",
+                    v,
+                )));
             }
         }
         for (field, v) in [("k1", c.k1), ("k2", c.k2)] {
             if !(v.is_finite() && v.abs() < 10.0) {
-                return Err(CameraError::OutOfRange {
+                return Err(CameraError::OutOfRange(OutOfRange::new(
                     field,
-                    what: "finite and below 10 in magnitude",
-                    value: v,
-                });
+                    "finite and below 10 in magnitude",
+                    v,
+                )));
             }
         }
         Ok(Self {
@@ -278,11 +276,9 @@ fn positive(field: &'static str, v: f64) -> Result<f64, CameraError> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(CameraError::OutOfRange {
-            field,
-            what: "positive",
-            value: v,
-        })
+        Err(CameraError::OutOfRange(OutOfRange::new(
+            field, "positive", v,
+        )))
     }
 }
 

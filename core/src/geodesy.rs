@@ -17,7 +17,6 @@
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 /// WGS84 semi-major axis, metres.
 pub const WGS84_A: f64 = 6_378_137.0;
@@ -31,15 +30,7 @@ pub const WGS84_E2: f64 = WGS84_F * (2.0 - WGS84_F);
 const MIN_ALT_M: f64 = -100_000.0;
 
 /// Why a geodetic point was refused; names the field at fault.
-#[derive(Debug, Error, PartialEq)]
-pub enum GeodesyError {
-    #[error("{field} must be {what}, got {value}")]
-    OutOfRange {
-        field: &'static str,
-        what: &'static str,
-        value: f64,
-    },
-}
+pub type GeodesyError = crate::range::OutOfRange;
 
 /// A point in WGS84 geodetic coordinates: degrees, and metres above the
 /// ellipsoid (not above mean sea level).
@@ -66,13 +57,8 @@ impl GeoPoint {
     /// Latitude in [-90, 90], longitude in [-180, 180], altitude finite and
     /// above -100 km.
     pub fn validate(&self) -> Result<(), GeodesyError> {
-        let check = |field, ok: bool, what, value| {
-            if ok {
-                Ok(())
-            } else {
-                Err(GeodesyError::OutOfRange { field, what, value })
-            }
-        };
+        let check =
+            |field: &'static str, ok, what, value| GeodesyError::check(field, ok, what, value);
         let lat = self.lat_deg;
         check(
             "lat_deg",

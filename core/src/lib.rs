@@ -18,6 +18,7 @@ pub mod midline;
 pub mod mission;
 pub mod plant;
 pub mod protocol;
+pub mod range;
 
 pub use camera::{CameraConfig, CameraError, CameraModel, Distortion};
 pub use correction::MapCorrection;
@@ -26,3 +27,4 @@ pub use midline::MidLine;
 pub use mission::{EndAction, Mission, MissionError, MissionRef, MissionRow};
 pub use plant::{Plant, PlantError, Row};
 pub use protocol::{Topic, VehicleId};
+pub use range::OutOfRange;

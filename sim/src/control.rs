@@ -166,27 +166,13 @@ impl Default for ControllerParams {
 }
 
 /// A controller parameter that cannot work.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("controller parameter `{field}` = {value}: {reason}")]
-pub struct ControllerParamsError {
-    /// The offending field.
-    pub field: &'static str,
-    /// The refused value.
-    pub value: f64,
-    /// What it must be.
-    pub reason: &'static str,
-}
+pub type ControllerParamsError = rowpilot_core::OutOfRange;
 
 impl ControllerParams {
     /// Checks signs and ranges; a zero gain is allowed (it turns a term off).
     pub fn validate(&self) -> Result<(), ControllerParamsError> {
-        let err = |field, value, reason| {
-            Err(ControllerParamsError {
-                field,
-                value,
-                reason,
-            })
-        };
+        let err =
+            |field: &'static str, value, what| Err(ControllerParamsError::new(field, what, value));
         let positive: [(&'static str, f64); 9] = [
             ("rate_hz", self.rate_hz),
             ("vel_d_cutoff_hz", self.vel_d_cutoff_hz),
@@ -200,7 +186,7 @@ impl ControllerParams {
         ];
         for (field, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return err(field, v, "must be finite and > 0");
+                return err(field, v, "finite and > 0");
             }
         }
         let gains = [
@@ -229,20 +215,20 @@ impl ControllerParams {
         );
         for (field, v) in all {
             if !(v.is_finite() && v >= 0.0) {
-                return err(field, v, "must be finite and >= 0");
+                return err(field, v, "finite and >= 0");
             }
         }
         if !(self.yaw_weight >= 0.0 && self.yaw_weight <= 1.0) {
-            return err("yaw_weight", self.yaw_weight, "must be in [0, 1]");
+            return err("yaw_weight", self.yaw_weight, "in [0, 1]");
         }
         if !(self.tilt_max_deg > 0.0 && self.tilt_max_deg < 90.0) {
-            return err("tilt_max_deg", self.tilt_max_deg, "must be in (0, 90)");
+            return err("tilt_max_deg", self.tilt_max_deg, "in (0, 90)");
         }
         if !(self.thr_min >= 0.0 && self.thr_min < 1.0) {
-            return err("thr_min", self.thr_min, "must be in [0, 1)");
+            return err("thr_min", self.thr_min, "in [0, 1)");
         }
         if !(self.thr_max > self.thr_min && self.thr_max <= 1.0) {
-            return err("thr_max", self.thr_max, "must be in (thr_min, 1]");
+            return err("thr_max", self.thr_max, "in (thr_min, 1]");
         }
         Ok(())
     }

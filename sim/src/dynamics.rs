@@ -63,16 +63,10 @@ pub enum AirframeError {
     /// message names the field.
     #[error("airframe TOML: {0}")]
     Parse(#[from] toml::de::Error),
-    /// A field parsed but is physically impossible.
-    #[error("airframe field `{field}` = {value}: {reason}")]
-    OutOfRange {
-        /// The offending field, as spelled in the TOML file.
-        field: &'static str,
-        /// The refused value (the first bad component for arrays).
-        value: f64,
-        /// What the value must be.
-        reason: &'static str,
-    },
+    /// A field parsed but is physically impossible (the field as spelled
+    /// in the TOML file; for arrays, the first bad component).
+    #[error("airframe: {0}")]
+    OutOfRange(#[from] rowpilot_core::OutOfRange),
 }
 
 impl Airframe {
@@ -100,24 +94,20 @@ impl Airframe {
     /// Checks that the parameters describe a vehicle that can exist and fly.
     pub fn validate(&self) -> Result<(), AirframeError> {
         fn bad(field: &'static str, value: f64, reason: &'static str) -> AirframeError {
-            AirframeError::OutOfRange {
-                field,
-                value,
-                reason,
-            }
+            AirframeError::OutOfRange(rowpilot_core::OutOfRange::new(field, reason, value))
         }
         let positive = |field: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(bad(field, v, "must be finite and > 0"))
+                Err(bad(field, v, "finite and > 0"))
             }
         };
         let non_negative = |field: &'static str, vs: &[f64]| match vs
             .iter()
             .find(|v| !(v.is_finite() && **v >= 0.0))
         {
-            Some(v) => Err(bad(field, *v, "must be finite and >= 0")),
+            Some(v) => Err(bad(field, *v, "finite and >= 0")),
             None => Ok(()),
         };
         positive("mass_kg", self.mass_kg)?;
@@ -131,7 +121,7 @@ impl Airframe {
             return Err(bad(
                 "inertia_kg_m2",
                 izz,
-                "principal moments must satisfy the triangle inequality",
+                "principal moments satisfying the triangle inequality",
             ));
         }
         positive("arm_length_m", self.arm_length_m)?;
@@ -140,7 +130,7 @@ impl Airframe {
             return Err(bad(
                 "max_thrust_per_motor_n",
                 self.max_thrust_per_motor_n,
-                "four motors must lift more than the weight",
+                "enough for four motors to lift more than the weight",
             ));
         }
         // Zero would make yaw uncontrollable and the mixer singular.

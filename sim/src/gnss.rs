@@ -24,7 +24,6 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 /// ChaCha stream of the GNSS draws, so that other users of the scenario
 /// seed (wind gusts, ...) get sequences independent of these.
@@ -35,15 +34,7 @@ const GNSS_STREAM: u64 = 0x6e55;
 pub const MAX_RATE_HZ: f64 = 100.0;
 
 /// Why a GNSS configuration was refused; names the field at fault.
-#[derive(Debug, Error, PartialEq)]
-pub enum GnssError {
-    #[error("{field} must be {what}, got {value}")]
-    OutOfRange {
-        field: &'static str,
-        what: &'static str,
-        value: f64,
-    },
-}
+pub type GnssError = rowpilot_core::OutOfRange;
 
 /// The GNSS error model, as the scenario file's `[gnss]` section writes it.
 /// The same parameters apply to north, east and down.
@@ -73,13 +64,7 @@ impl Default for GnssConfig {
 
 impl GnssConfig {
     pub fn validate(&self) -> Result<(), GnssError> {
-        let check = |field, ok: bool, what, value| {
-            if ok {
-                Ok(())
-            } else {
-                Err(GnssError::OutOfRange { field, what, value })
-            }
-        };
+        let check = |field: &'static str, ok, what, value| GnssError::check(field, ok, what, value);
         let sigma = self.random_walk_sigma_m;
         check(
             "random_walk_sigma_m",

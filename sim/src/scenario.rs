@@ -20,7 +20,7 @@ use rowpilot_core::{CameraModel, GeoPoint, GeodesyError, LocalFrame, Plant};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::gnss::{Gnss, GnssConfig, GnssError};
+use crate::gnss::{Gnss, GnssConfig};
 
 /// Most rows a scenario may have (a bound against typos, not a limit of the
 /// world).
@@ -329,15 +329,13 @@ impl Scenario {
     /// Check every value; the first fault found is named by its field.
     pub fn validate(&self) -> Result<(), ScenarioError> {
         let p = &self.plant;
-        let geo = |e: GeodesyError| match e {
-            GeodesyError::OutOfRange { field, what, value } => {
-                let field = match field {
-                    "lat_deg" => "plant.origin.lat",
-                    "lon_deg" => "plant.origin.lon",
-                    _ => "plant.origin.alt_m",
-                };
-                invalid(field, what, value)
-            }
+        let geo = |e: GeodesyError| {
+            let field = match &*e.field {
+                "lat_deg" => "plant.origin.lat",
+                "lon_deg" => "plant.origin.lon",
+                _ => "plant.origin.alt_m",
+            };
+            invalid(field, e.what, e.value)
         };
         p.origin.geo_point().validate().map_err(geo)?;
         if !(1..=MAX_ROWS).contains(&p.rows) {
@@ -370,10 +368,9 @@ impl Scenario {
             ));
         }
 
-        self.gnss.validate().map_err(|e| match e {
-            GnssError::OutOfRange { field, what, value } => {
-                invalid(format!("gnss.{field}"), what, value)
-            }
+        self.gnss.validate().map_err(|e| {
+            let e = e.within("gnss");
+            invalid(e.field.into_owned(), e.what, e.value)
         })?;
 
         let c = &self.camera;

@@ -79,10 +79,10 @@ pub enum SitlError {
         path: PathBuf,
         source: AirframeError,
     },
-    #[error(transparent)]
-    Controller(#[from] ControllerParamsError),
+    #[error("controller: {0}")]
+    Controller(ControllerParamsError),
     #[error("gnss: {0}")]
-    Gnss(#[from] GnssError),
+    Gnss(GnssError),
 }
 
 /// The wind over the plant: the scenario's mean plus horizontal gusts, each
@@ -191,8 +191,8 @@ impl Sitl {
         } else {
             VehicleState::on_ground(n, e, 0.0)
         };
-        let controller = Controller::new(params, &airframe)?;
-        let mut gnss = Gnss::new(scenario.gnss, scenario.seed)?;
+        let controller = Controller::new(params, &airframe).map_err(SitlError::Controller)?;
+        let mut gnss = Gnss::new(scenario.gnss, scenario.seed).map_err(SitlError::Gnss)?;
         let mut estimator = PositionEstimator::new(EstimatorConfig::default());
         // The receiver has a fix at boot: the estimate is never uninitialised
         // when the controller first reads it.

@@ -108,13 +108,7 @@ fn bad_airframe_toml_is_refused_naming_the_field() {
     let negative = DEFAULT_QUAD_TOML.replace("mass_kg = 1.5", "mass_kg = -1.5");
     let err = Airframe::from_toml_str(&negative).unwrap_err();
     assert!(
-        matches!(
-            err,
-            AirframeError::OutOfRange {
-                field: "mass_kg",
-                ..
-            }
-        ),
+        matches!(&err, AirframeError::OutOfRange(e) if e.field == "mass_kg"),
         "{err}"
     );
     assert!(err.to_string().contains("mass_kg"), "{err}");

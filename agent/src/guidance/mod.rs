@@ -36,19 +36,9 @@ pub use row::{
     RowSetpoint, SightingUse,
 };
 
-use thiserror::Error;
-
 /// A guidance configuration refused; the field is named as it is written in
 /// the configuration file, `guidance.<field>`.
-#[derive(Debug, Error, PartialEq)]
-pub enum GuidanceError {
-    #[error("{field} must be {what}, got {value}")]
-    OutOfRange {
-        field: String,
-        what: &'static str,
-        value: f64,
-    },
-}
+pub type GuidanceError = rowpilot_core::OutOfRange;
 
 /// `Ok` when `v` is finite and `ok` holds, else the error naming
 /// `guidance.<field>`: the one range check of every `[guidance]` field.
@@ -58,13 +48,5 @@ fn check_field(
     ok: bool,
     what: &'static str,
 ) -> Result<(), GuidanceError> {
-    if v.is_finite() && ok {
-        Ok(())
-    } else {
-        Err(GuidanceError::OutOfRange {
-            field: format!("guidance.{field}"),
-            what,
-            value: v,
-        })
-    }
+    GuidanceError::check(field, v.is_finite() && ok, what, v).map_err(|e| e.within("guidance"))
 }
