@@ -92,7 +92,6 @@ impl DetectorConfig {
             }
         };
         let h = &self.hough;
-        let r = &self.rows;
         check(
             "k_low",
             (0.1..=0.9).contains(&self.k_low),
@@ -142,54 +141,12 @@ impl DetectorConfig {
             self.fit_dir_tol_deg,
         )?;
         check(
-            "rows.orientation_tol_deg",
-            (0.1..=45.0).contains(&r.orientation_tol_deg),
-            "in [0.1, 45]",
-            r.orientation_tol_deg,
-        )?;
-        check(
-            "rows.min_width_frac",
-            r.min_width_frac >= 0.0 && r.min_width_frac < r.max_width_frac,
-            "at least 0 and below rows.max_width_frac",
-            r.min_width_frac,
-        )?;
-        check(
-            "rows.max_width_frac",
-            r.max_width_frac <= 1.0,
-            "at most 1",
-            r.max_width_frac,
-        )?;
-        check(
             "max_work_width",
             self.max_work_width == 0 || self.max_work_width >= 64,
             "0 (never reduce) or at least 64",
             self.max_work_width as f32,
         )?;
-        check(
-            "rows.second_half_min_frac",
-            r.second_half_min_frac > 0.0 && r.second_half_min_frac < r.second_half_max_frac,
-            "above 0 and below rows.second_half_max_frac",
-            r.second_half_min_frac,
-        )?;
-        check(
-            "rows.second_half_max_frac",
-            r.second_half_max_frac <= 3.0,
-            "at most 3",
-            r.second_half_max_frac,
-        )?;
-        check(
-            "rows.second_half_min_coherence",
-            (-1.0..=1.0).contains(&r.second_half_min_coherence),
-            "in [-1, 1]",
-            r.second_half_min_coherence,
-        )?;
-        check(
-            "rows.min_confidence",
-            (0.0..=1.0).contains(&r.min_confidence),
-            "in [0, 1]",
-            r.min_confidence,
-        )?;
-        Ok(())
+        self.rows.validate()
     }
 }
 

@@ -13,52 +13,23 @@ use rowpilot_core::MidLine;
 use std::f32::consts::PI;
 
 mod band;
+mod config;
 mod edges;
+#[cfg(test)]
+mod tests;
 
 use band::*;
+pub use config::RowConfig;
 use edges::*;
 pub use edges::{angle_diff, dominant_thetas};
 
-/// Parameters of the row grouping.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RowConfig {
-    /// Lines within this angle of the dominant orientation are row-edge
-    /// candidates, degrees (perspective from 6 degrees of tilt bends
-    /// parallel rows by up to ~3 degrees across the frame).
-    pub orientation_tol_deg: f32,
-    /// Row width bounds, as fractions of the image width.
-    pub min_width_frac: f32,
-    pub max_width_frac: f32,
-    /// Minimum row width in working pixels whatever the image size (18 px
-    /// of a 640 px frame, which is worked at half size). Narrower bands
-    /// cannot be told from the ruts of a track or a fence's shadow: the
-    /// texture test compares profiles a few tenths of the width apart, and
-    /// below this the 5x5 blur alone makes them agree (docs/perf.md:
-    /// measured).
-    pub min_width_px: f32,
-    /// Minimum grey-level difference between the row and the ground on
-    /// each side.
-    pub min_contrast: f32,
-    /// Minimum length both edges are seen together, fraction of the image
-    /// height.
-    pub min_overlap_frac: f32,
-    /// A detection below this confidence is reported as no row.
-    pub min_confidence: f32,
-    /// A row two modules across shows the frame line between them along its
-    /// middle, an edge as long and straight as the row's own: a band found
-    /// between one outer edge and that middle line is half a row. The other
-    /// half is looked for beyond the middle line, its far edge at this
-    /// fraction of the half's width at least (from the middle line) ...
-    pub second_half_min_frac: f32,
-    /// ... and at most this (perspective and a frame line a few pixels wide
-    /// move it).
-    pub second_half_max_frac: f32,
-    /// The other half must show the module pattern at least this coherent
-    /// ([`band_coherence`]): a half next to a strip of ground or shadow of
-    /// its own width is not one.
-    pub second_half_min_coherence: f32,
-}
+/// Two bands that share an edge do not overlap: fitted edges of neighbouring
+/// rows (or of a row and the strip beside it) agree within a pixel.
+const SHARED_EDGE_PX: f32 = 1.0;
+
+/// A line within this distance of a chosen row's edge is that edge, fitted
+/// again from the same pixels.
+const SAME_LINE_PX: f32 = 2.0;
 
 /// The expected orientation of the rows, as a line normal angle theta in
 /// [0, pi) and a tolerance, radians (from [`super::AnglePrior`]).
@@ -71,23 +42,6 @@ pub struct Prior {
 impl Prior {
     fn admits_theta(p: Option<Prior>, theta: f32, slack: f32) -> bool {
         p.is_none_or(|p| angle_diff(theta, p.theta).abs() <= p.tol + slack)
-    }
-}
-
-impl Default for RowConfig {
-    fn default() -> Self {
-        Self {
-            orientation_tol_deg: 4.0,
-            min_width_frac: 0.02,
-            max_width_frac: 0.7,
-            min_width_px: 9.0,
-            min_contrast: 8.0,
-            min_overlap_frac: 0.3,
-            min_confidence: 0.33,
-            second_half_min_frac: 0.75,
-            second_half_max_frac: 1.35,
-            second_half_min_coherence: 0.3,
-        }
     }
 }
 
@@ -195,7 +149,10 @@ impl RowGrouper {
                 .copied(),
         );
         let voters = std::mem::take(&mut self.near_prior);
-        for theta in dominant_thetas(&voters, tol).into_iter().flatten() {
+        for theta in dominant_thetas(&voters, tol, cfg.second_orientation_min_sep)
+            .into_iter()
+            .flatten()
+        {
             let score = self.group_at(theta, cfg, lines, gray);
             if score > best_score {
                 best_score = score;
@@ -259,7 +216,7 @@ impl RowGrouper {
             self.chosen[k].clear();
             for c in &self.pairs {
                 let row = &c.row;
-                if !fits_polarity(row, bright)
+                if !fits_polarity(row, bright, cfg)
                     || row.confidence < cfg.min_confidence
                     || !admits(self.prior, row)
                 {
@@ -273,18 +230,18 @@ impl RowGrouper {
                 }
             }
             // Rows of one plant are alike: once a row is sure, a weaker band
-            // of the same polarity and width (within 12%) is a row too, one
-            // whose pattern or contrast suffered (glare, shadow, a road).
+            // of the same polarity and width is a row too, one whose pattern
+            // or contrast suffered (glare, shadow, a road).
             let Some(w_ref) = self.chosen[k].first().map(|r| r.width_px) else {
                 continue;
             };
             for c in &self.pairs {
                 let row = &c.row;
-                if !fits_polarity(row, bright)
-                    || row.confidence < cfg.min_confidence * 0.4
+                if !fits_polarity(row, bright, cfg)
+                    || row.confidence < cfg.min_confidence * cfg.weak_confidence_factor
                     || row.confidence >= cfg.min_confidence
                     || !admits(self.prior, row)
-                    || !(0.88..=1.12).contains(&(row.width_px / w_ref))
+                    || !cfg.same_width().contains(&(row.width_px / w_ref))
                 {
                     continue;
                 }
@@ -298,10 +255,10 @@ impl RowGrouper {
             0
         } else if stats[0].2 == 0.0 {
             1
-        } else if coherence(0) > coherence(1) + 0.15 {
+        } else if coherence(0) > coherence(1) + cfg.polarity_coherence_margin {
             // PV rows carry module frames across them; ground does not.
             0
-        } else if coherence(1) > coherence(0) + 0.15 {
+        } else if coherence(1) > coherence(0) + cfg.polarity_coherence_margin {
             1
         } else if stats[0].0 >= stats[1].0 {
             0
@@ -312,7 +269,7 @@ impl RowGrouper {
         self.join_halves(cfg, gray);
         self.complete_by_width(cfg, gray, pick == 0);
         for r in &mut self.rows {
-            tighten(r, gray);
+            tighten(r, cfg, gray);
         }
         // Rows of one plant share a width (perspective changes it by a few
         // per cent across the frame): a band far from the width of the most
@@ -324,8 +281,8 @@ impl RowGrouper {
             .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
         {
             let w_ref = best.width_px;
-            self.rows
-                .retain(|r| (0.6..=1.67).contains(&(r.width_px / w_ref)));
+            let plant = cfg.plant_width_min_ratio..=cfg.plant_width_max_ratio;
+            self.rows.retain(|r| plant.contains(&(r.width_px / w_ref)));
         }
         self.rows
             .sort_by(|a, b| a.midline.x_px.total_cmp(&b.midline.x_px));
@@ -393,7 +350,10 @@ impl RowGrouper {
                     let ok_side = |s: Option<f32>| s.is_none_or(|v| v * sign >= cfg.min_contrast);
                     let n = steps.iter().flatten().count().max(1) as f32;
                     let contrast = steps.iter().flatten().sum::<f32>() / n;
-                    if !ok_side(st.left) || !ok_side(st.right) || st.halves > 0.5 * contrast.abs() {
+                    if !ok_side(st.left)
+                        || !ok_side(st.right)
+                        || st.halves > cfg.second_half_max_grey_diff * contrast.abs()
+                    {
                         continue;
                     }
                     let Some(midline) =
@@ -416,7 +376,7 @@ impl RowGrouper {
                     if !admits(self.prior, &whole) {
                         continue;
                     }
-                    let q = other * contrast.abs().min(60.0);
+                    let q = other * contrast.abs().min(cfg.score_max_contrast);
                     if best.is_none_or(|(bq, _)| q > bq) {
                         best = Some((q, whole));
                     }
@@ -425,8 +385,9 @@ impl RowGrouper {
             if let Some((_, whole)) = best {
                 let (lo, hi) = (whole.left.rho, whole.right.rho);
                 // The halves, and anything else the whole row covers.
-                self.rows
-                    .retain(|x| !(x.left.rho < hi - 1.0 && x.right.rho > lo + 1.0));
+                self.rows.retain(|x| {
+                    !(x.left.rho < hi - SHARED_EDGE_PX && x.right.rho > lo + SHARED_EDGE_PX)
+                });
                 self.rows.push(whole);
             }
         }
@@ -450,13 +411,13 @@ impl RowGrouper {
         let min_len = cfg.min_overlap_frac * gray.height as f32;
         for i in 0..self.aligned.len() {
             let l = self.aligned[i];
-            if l.coverage < 0.4 || l.length() < min_len {
+            if l.coverage < cfg.lone_edge_min_coverage || l.length() < min_len {
                 continue;
             }
-            let used = self
-                .rows
-                .iter()
-                .any(|r| (r.left.rho - l.rho).abs() < 2.0 || (r.right.rho - l.rho).abs() < 2.0);
+            let used = self.rows.iter().any(|r| {
+                (r.left.rho - l.rho).abs() < SAME_LINE_PX
+                    || (r.right.rho - l.rho).abs() < SAME_LINE_PX
+            });
             if used {
                 continue;
             }
@@ -469,15 +430,22 @@ impl RowGrouper {
                 if overlaps(&self.rows, lo, hi) {
                     continue;
                 }
-                let Some((d, step)) =
-                    strongest_step(&l, dir, 0.88 * w_ref, 1.12 * w_ref, l.t_min, l.t_max, gray)
-                else {
+                let same = cfg.same_width();
+                let Some((d, step)) = strongest_step(
+                    &l,
+                    dir,
+                    same.start() * w_ref,
+                    same.end() * w_ref,
+                    l.t_min,
+                    l.t_max,
+                    gray,
+                ) else {
                     continue;
                 };
-                if step < 2.0 {
+                if step < cfg.lone_edge_min_step {
                     continue;
                 }
-                let Some(other) = parallel_edge(&l, dir, d, l.t_min, l.t_max, gray) else {
+                let Some(other) = parallel_edge(&l, dir, d, l.t_min, l.t_max, cfg, gray) else {
                     continue;
                 };
                 let (a, b) = if dir > 0.0 { (l, other) } else { (other, l) };
@@ -485,11 +453,11 @@ impl RowGrouper {
                     continue;
                 };
                 let row = c.row;
-                if fits_polarity(&row, bright)
-                    && row.coherence >= 0.4
-                    && row.confidence >= 0.4 * cfg.min_confidence
+                if fits_polarity(&row, bright, cfg)
+                    && row.coherence >= cfg.lone_edge_min_coherence
+                    && row.confidence >= cfg.weak_confidence_factor * cfg.min_confidence
                     && admits(self.prior, &row)
-                    && (0.88..=1.12).contains(&(row.width_px / w_ref))
+                    && same.contains(&(row.width_px / w_ref))
                 {
                     self.rows.push(row);
                     break;

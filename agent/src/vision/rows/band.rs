@@ -4,6 +4,39 @@
 
 use super::*;
 
+/// Band-passed profiles are compared over at least this many samples: fewer
+/// give a correlation that is noise (and a quarter of the band's length
+/// shorter than this is not measured on its own).
+const MIN_PROFILE_SAMPLES: usize = 16;
+
+/// A band-passed profile whose mean square is below this (a quarter of a
+/// grey level squared) is flat: no structure at all, so it says nothing
+/// either way.
+const FLAT_MEAN_SQUARE: f32 = 0.25;
+
+/// The profiles beyond each edge are taken this fraction of the band's width
+/// past it, within `OUT_PROFILE_GAP_PX`: past the edge's blur, not yet at
+/// the next row.
+const OUT_PROFILE_GAP_FRAC: f32 = 0.15;
+const OUT_PROFILE_GAP_PX: (f32, f32) = (3.0, 12.0);
+
+/// The ground beside a band is sampled on two strips, this fraction of its
+/// width and twice that past each edge, the gap within `SIDE_STRIP_GAP_PX`:
+/// a guard of a few pixels past the edge blur, then a strip.
+const SIDE_STRIP_GAP_FRAC: f32 = 0.2;
+const SIDE_STRIP_GAP_PX: (f32, f32) = (2.5, 10.0);
+
+/// Where the band is narrower than this, its inside cannot be sampled apart
+/// from its edges.
+const MIN_SAMPLED_WIDTH_PX: f32 = 2.0;
+
+/// A band's grey levels need this many positions along it seen whole inside,
+/// and as many samples beyond its edges together ...
+const MIN_INSIDE_SAMPLES: f32 = 6.0;
+/// ... and a side is measured only with this many samples of its own (a
+/// row at the border has none on one side).
+const MIN_SIDE_SAMPLES: f32 = 3.0;
+
 /// A line's unit normal and offset, computed once for the many samples
 /// taken across it.
 #[derive(Clone, Copy)]
@@ -74,7 +107,7 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
     let n = (c, s);
     let rho = 0.5 * (a.rho + b.rho);
     let len = t1 - t0;
-    let count = (len as usize).clamp(16, N);
+    let count = (len as usize).clamp(MIN_PROFILE_SAMPLES, N);
     let step = len / count as f32;
     // Profiles: outside left, four inside (near each edge and either side
     // of the middle, where a frame between two modules across may run),
@@ -87,7 +120,7 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
         let sa = na.cross_at(m, n);
         let sb = nb.cross_at(m, n);
         let w = sb - sa;
-        let gap = (0.15 * w).clamp(3.0, 12.0);
+        let gap = (OUT_PROFILE_GAP_FRAC * w).clamp(OUT_PROFILE_GAP_PX.0, OUT_PROFILE_GAP_PX.1);
         let offsets = [
             sa - gap,
             sa + FR[0] * w,
@@ -119,11 +152,10 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
             syy += q * q;
             cnt += 1;
         }
-        if cnt < 16 {
+        if cnt < MIN_PROFILE_SAMPLES {
             return None;
         }
-        // A flat profile (no structure at all) says nothing either way.
-        if sxx < 0.25 * cnt as f32 || syy < 0.25 * cnt as f32 {
+        if sxx < FLAT_MEAN_SQUARE * cnt as f32 || syy < FLAT_MEAN_SQUARE * cnt as f32 {
             return Some(0.0);
         }
         Some(sxy / (sxx * syy).sqrt())
@@ -135,7 +167,7 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
     // crossings only.
     let spread = |x: &[f32; N], y: &[f32; N]| -> f32 {
         let q = count / 4;
-        if q < 16 {
+        if q < MIN_PROFILE_SAMPLES {
             return corr(x, y).unwrap_or(0.0);
         }
         let mut c = [0f32; 4];
@@ -186,7 +218,7 @@ pub(super) fn band_stats(
         let sa = na.cross_at(m, n);
         let sb = nb.cross_at(m, n);
         let w = sb - sa;
-        if w <= 2.0 {
+        if w <= MIN_SAMPLED_WIDTH_PX {
             continue;
         }
         let mut vals = [0f32; 6];
@@ -204,8 +236,7 @@ pub(super) fn band_stats(
             }
             inner_n += 1.0;
         }
-        // Outside: a guard of a few pixels past the edge blur, then a strip.
-        let gap = (0.2 * w).clamp(2.5, 10.0);
+        let gap = (SIDE_STRIP_GAP_FRAC * w).clamp(SIDE_STRIP_GAP_PX.0, SIDE_STRIP_GAP_PX.1);
         for k in [1.0f32, 2.0] {
             if let Some(v) = g.at(m.0 + (sa - gap * k) * n.0, m.1 + (sa - gap * k) * n.1) {
                 left += v;
@@ -217,7 +248,7 @@ pub(super) fn band_stats(
             }
         }
     }
-    if inner_n < 6.0 || ln + rn < 6.0 {
+    if inner_n < MIN_INSIDE_SAMPLES || ln + rn < MIN_INSIDE_SAMPLES {
         return None;
     }
     for v in &mut inner {
@@ -225,7 +256,7 @@ pub(super) fn band_stats(
     }
     let mean_in = inner.iter().sum::<f32>() / 6.0;
     let side = |sum: f32, cnt: f32| {
-        if cnt >= 3.0 {
+        if cnt >= MIN_SIDE_SAMPLES {
             Some(mean_in - sum / cnt)
         } else {
             None
@@ -249,14 +280,14 @@ pub(super) fn band_stats(
 /// Move an edge of a chosen row inwards where the module pattern stops short
 /// of it: a strip of shadow as dark as the panels, too narrow to spoil the
 /// band's coherence, still shifts the mid-line by half its width.
-pub(super) fn tighten(r: &mut RowInView, g: &Gray) {
+pub(super) fn tighten(r: &mut RowInView, cfg: &RowConfig, g: &Gray) {
     let (t0, t1) = (
         r.left.t_min.max(r.right.t_min),
         r.left.t_max.min(r.right.t_max),
     );
     let before = band_coherence(&r.left, &r.right, t0, t1, g).inside;
     for from_left in [true, false] {
-        let Some(cut) = trim_to_pattern(&r.left, &r.right, t0, t1, g, from_left) else {
+        let Some(cut) = trim_to_pattern(&r.left, &r.right, t0, t1, cfg, g, from_left) else {
             continue;
         };
         let (a, b) = if from_left {
@@ -265,12 +296,12 @@ pub(super) fn tighten(r: &mut RowInView, g: &Gray) {
             (cut, r.right)
         };
         let width = b.rho - a.rho;
-        // A strip of at least two pixels, at most a quarter of the band, and
-        // the row that is left at least as coherent as before.
-        if width > r.width_px - 2.0 || width < 0.75 * r.width_px {
+        if width > r.width_px - cfg.tighten_min_cut_px
+            || width < (1.0 - cfg.tighten_max_cut_frac) * r.width_px
+        {
             continue;
         }
-        if band_coherence(&a, &b, t0, t1, g).inside < before - 0.05 {
+        if band_coherence(&a, &b, t0, t1, g).inside < before - cfg.tighten_max_coherence_loss {
             continue;
         }
         let (w, h) = (g.width as u32, g.height as u32);
@@ -292,15 +323,17 @@ pub(super) fn tighten(r: &mut RowInView, g: &Gray) {
 /// row already taken; sharing an edge is not overlapping.
 pub(super) fn overlaps(rows: &[RowInView], lo: f32, hi: f32) -> bool {
     rows.iter()
-        .any(|r| lo < r.right.rho - 1.0 && hi > r.left.rho + 1.0)
+        .any(|r| lo < r.right.rho - SHARED_EDGE_PX && hi > r.left.rho + SHARED_EDGE_PX)
 }
 
 /// Whether a band belongs with the frame's bright rows (or dark ones). A row
 /// whose grey level is close to the ground's (blue panels on dark soil) but
 /// which shows the module pattern clearly goes with either: its polarity is
 /// noise, its texture is not.
-pub(super) fn fits_polarity(row: &RowInView, bright: bool) -> bool {
-    (row.contrast > 0.0) == bright || (row.contrast.abs() < 20.0 && row.coherence >= 0.5)
+pub(super) fn fits_polarity(row: &RowInView, bright: bool, cfg: &RowConfig) -> bool {
+    (row.contrast > 0.0) == bright
+        || (row.contrast.abs() < cfg.either_polarity_max_contrast
+            && row.coherence >= cfg.either_polarity_min_coherence)
 }
 
 /// Test the band between `a` and `b` (ordered along the shared normal) as a
@@ -320,7 +353,9 @@ pub(super) fn evaluate_band(
         // top of the frame and the other at the bottom: its band is seen
         // over the union of the two, the image clipping the rest.
         let (u0, u1) = (a.t_min.min(b.t_min), a.t_max.max(b.t_max));
-        if (b.rho - a.rho) < 0.25 * w || u1 - u0 < 2.0 * min_overlap {
+        if (b.rho - a.rho) < cfg.diagonal_min_width_frac * w
+            || u1 - u0 < cfg.diagonal_min_seen_factor * min_overlap
+        {
             return None;
         }
         (t0, t1) = (u0, u1);
@@ -341,13 +376,15 @@ pub(super) fn evaluate_band(
     // Half the band carries the module pattern, half not: the
     // row and the shadow beside it; cut the band where the
     // pattern stops.
-    if coh.inside < 0.3 && coh.a_span.max(coh.b_span) >= 0.5 {
+    if coh.inside < cfg.pattern_min_coherence
+        && coh.a_span.max(coh.b_span) >= cfg.shadow_cut_min_half_coherence
+    {
         let from_a = coh.a_span >= coh.b_span;
-        if let Some(cut) = trim_to_pattern(&a, &b, t0, t1, gray, from_a) {
+        if let Some(cut) = trim_to_pattern(&a, &b, t0, t1, cfg, gray, from_a) {
             let (na, nb) = if from_a { (a, cut) } else { (cut, b) };
             if let Some(nst) = band_stats(&na, &nb, t0, t1, gray) {
                 let ncoh = band_coherence(&na, &nb, t0, t1, gray);
-                if ncoh.inside >= 0.3 {
+                if ncoh.inside >= cfg.pattern_min_coherence {
                     (a, b, st, coh) = (na, nb, nst, ncoh);
                 }
             }
@@ -367,7 +404,9 @@ pub(super) fn evaluate_band(
     // where a shadow is as dark as the panels, in texture (the
     // module pattern stops at the edge).
     let texture = |out: Option<f32>| match out {
-        Some(o) if coh.inside >= 0.3 => 40.0 * (coh.inside - o.max(0.0)),
+        Some(o) if coh.inside >= cfg.pattern_min_coherence => {
+            cfg.texture_step_scale * (coh.inside - o.max(0.0))
+        }
         _ => 0.0,
     };
     let grey = |step: Option<f32>, edge: &EdgeLine, rising_into_row: i8| match step {
@@ -379,8 +418,8 @@ pub(super) fn evaluate_band(
     let side_min = match (st.left, st.right) {
         (Some(_), Some(_)) => side_l.min(side_r),
         // A row at the image border: only one side is seen.
-        (Some(_), None) => 0.75 * side_l,
-        _ => 0.75 * side_r,
+        (Some(_), None) => cfg.one_side_seen_factor * side_l,
+        _ => cfg.one_side_seen_factor * side_r,
     };
     let contrast = sum / steps.iter().flatten().count() as f32;
     if side_min < cfg.min_contrast {
@@ -388,14 +427,16 @@ pub(super) fn evaluate_band(
     }
     // Relative to the contrast, but not to a vanishing one: a row of blue
     // panels on soil of its own grey level has next to none.
-    let nonuniform = st.halves / contrast.abs().max(15.0);
-    let contrast_q = (side_min / 40.0).min(1.0);
-    let cover_q = (a.coverage * b.coverage).powf(0.25);
-    let overlap_q = ((t1 - t0) / (0.8 * h)).min(1.0);
-    let uniform_q = (1.0 - 0.5 * nonuniform).clamp(0.0, 1.0);
+    let nonuniform = st.halves / contrast.abs().max(cfg.uniformity_min_contrast);
+    let contrast_q = (side_min / cfg.full_confidence_contrast).min(1.0);
+    let cover_q = (a.coverage * b.coverage).powf(cfg.edge_coverage_exponent);
+    let overlap_q = ((t1 - t0) / (cfg.full_confidence_seen_frac * h)).min(1.0);
+    let uniform_q = (1.0 - cfg.halves_difference_weight * nonuniform).clamp(0.0, 1.0);
     // PV rows show their module pattern; ground, roads and the
     // strips between rows do not (docs/vision.md: measured).
-    let texture_q = ((coh.inside + 0.1) / 0.5).clamp(0.15, 1.0);
+    let texture_q = ((coh.inside - cfg.texture_zero_coherence)
+        / (cfg.texture_full_coherence - cfg.texture_zero_coherence))
+        .clamp(cfg.texture_min_factor, 1.0);
     let conf =
         (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q).clamp(0.0, 1.0);
     let th = 0.5 * (a.theta + b.theta);
@@ -414,7 +455,7 @@ pub(super) fn evaluate_band(
         confidence: conf,
     };
     Some(Candidate {
-        score: conf * side_min.min(60.0),
+        score: conf * side_min.min(cfg.score_max_contrast),
         coherence: coh.inside,
         row,
     })

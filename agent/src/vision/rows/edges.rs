@@ -5,6 +5,20 @@
 
 use super::*;
 
+/// The profile the pattern is followed from lies this fraction of the band's
+/// width inside its coherent edge: past the edge's blur, well inside the
+/// pattern.
+const REFERENCE_PROFILE_FRAC: f32 = 0.15;
+
+/// A step this close to the band's own far edge is that edge's blur (the
+/// 5x5 blur spreads an edge over two pixels either side): the shadow's
+/// outer edge, the one being cut away.
+const FAR_EDGE_BLUR_PX: f32 = 2.5;
+
+/// An edge found as a step has its polarity from the mean grey level this
+/// far either side of it: past the blur of the step itself.
+const POLARITY_PROBE_PX: f32 = 2.0;
+
 /// Where the module pattern stops inside the band between `a` and `b`, for a
 /// row whose edge on one side was not found because the shadow beside it is
 /// as dark as the panels: then the band found runs from the row's far edge
@@ -17,6 +31,7 @@ pub(super) fn trim_to_pattern(
     b: &EdgeLine,
     t0: f32,
     t1: f32,
+    cfg: &RowConfig,
     g: &Gray,
     from_a: bool,
 ) -> Option<EdgeLine> {
@@ -31,7 +46,7 @@ pub(super) fn trim_to_pattern(
     let width = cross_at(other, m0, n);
     let dir = width.signum();
     let width = width.abs();
-    if width < 12.0 {
+    if width < cfg.shadow_cut_min_width_px {
         return None;
     }
     let count = ((t1 - t0) as usize).clamp(16, N);
@@ -72,31 +87,38 @@ pub(super) fn trim_to_pattern(
         }
     };
     let (mut raw, mut reference, mut probe) = ([0f32; N], [0f32; N], [0f32; N]);
-    profile(0.15 * width, &mut raw);
+    profile(REFERENCE_PROFILE_FRAC * width, &mut raw);
     highpass(&raw, &mut reference);
     // Walk away from the coherent edge until the pattern stops following.
     let mut end = None;
-    let mut d = 0.3 * width;
-    while d < 0.97 * width {
+    let mut d = cfg.shadow_cut_search_from_frac * width;
+    while d < cfg.shadow_cut_search_to_frac * width {
         profile(d, &mut raw);
         highpass(&raw, &mut probe);
-        if corr(&reference, &probe) < 0.3 {
+        if corr(&reference, &probe) < cfg.shadow_cut_end_correlation {
             end = Some(d);
             break;
         }
         d += 1.0;
     }
     let end = end?;
-    // The edge: the strongest grey-level step within a few pixels of where
-    // the pattern stopped.
-    // Not within 2.5 px of the band's own far edge: that step is the
-    // shadow's outer edge, the one being cut away.
-    let hi = (end + 1.0).min(width - 2.5);
-    let (edge, strength) = strongest_step(keep, dir, end - 5.0, hi, t0, t1, g)?;
-    if strength < 1.0 || edge >= width - 1.0 {
+    // The edge: the strongest grey-level step within a few pixels short of
+    // where the pattern stopped (or a pixel past it, the profiles being a
+    // pixel apart), never on the far edge itself.
+    let hi = (end + 1.0).min(width - FAR_EDGE_BLUR_PX);
+    let (edge, strength) = strongest_step(
+        keep,
+        dir,
+        end - cfg.shadow_cut_edge_search_px,
+        hi,
+        t0,
+        t1,
+        g,
+    )?;
+    if strength < cfg.shadow_cut_min_step || edge >= width - 1.0 {
         return None;
     }
-    parallel_edge(keep, dir, edge, t0, t1, g)
+    parallel_edge(keep, dir, edge, t0, t1, cfg, g)
 }
 
 /// Mean grey level along the line parallel to `keep` at distance `d` on the
@@ -161,16 +183,18 @@ pub(super) fn strongest_step(
 
 /// An edge line parallel to `keep` at distance `d` on its `dir` side,
 /// seen over `t0..t1`, its polarity from the grey level either side of it.
+/// Its coverage is `stepped_edge_coverage`: no edge pixels were counted.
 pub(super) fn parallel_edge(
     keep: &EdgeLine,
     dir: f32,
     d: f32,
     t0: f32,
     t1: f32,
+    cfg: &RowConfig,
     g: &Gray,
 ) -> Option<EdgeLine> {
-    let near = mean_along(keep, dir, d - 2.0, t0, t1, g)?;
-    let far = mean_along(keep, dir, d + 2.0, t0, t1, g)?;
+    let near = mean_along(keep, dir, d - POLARITY_PROBE_PX, t0, t1, g)?;
+    let far = mean_along(keep, dir, d + POLARITY_PROBE_PX, t0, t1, g)?;
     // Along `keep`'s normal the grey level rises across the new edge when it
     // rises going away from `keep` on the + side, or towards it on the -.
     let polarity = if (far > near) == (dir > 0.0) { 1 } else { -1 };
@@ -181,7 +205,7 @@ pub(super) fn parallel_edge(
         support: 0,
         t_min: t0,
         t_max: t1,
-        coverage: 0.5,
+        coverage: cfg.stepped_edge_coverage,
     })
 }
 
@@ -189,8 +213,9 @@ pub(super) fn parallel_edge(
 /// lie, strongest first: a circular vote over the lines, each weighted by
 /// its support times its length, so that the many short module frames
 /// across a row weigh less than the two long edges along it. The second
-/// candidate lies well away from the first (a road, a fence, or the frames).
-pub fn dominant_thetas(lines: &[EdgeLine], tol: f32) -> [Option<f32>; 2] {
+/// candidate lies well away from the first (a road, a fence, or the frames):
+/// at least `min_sep` times `tol`.
+pub fn dominant_thetas(lines: &[EdgeLine], tol: f32, min_sep: f32) -> [Option<f32>; 2] {
     let vote = |centre: f32| {
         let (mut w, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
         for b in lines {
@@ -216,7 +241,7 @@ pub fn dominant_thetas(lines: &[EdgeLine], tol: f32) -> [Option<f32>; 2] {
     };
     let mut second: Option<(f32, f32)> = None;
     for a in lines {
-        if angle_diff(a.theta, t1).abs() <= 3.0 * tol {
+        if angle_diff(a.theta, t1).abs() <= min_sep * tol {
             continue;
         }
         let v = vote(a.theta);

@@ -1,0 +1,214 @@
+//! What the grouping's parameters decide, on synthetic frames small enough
+//! to be worked at their own size.
+
+use super::RowConfig;
+use crate::vision::tests::band_image;
+use crate::vision::{Detector, DetectorConfig};
+use image::{GrayImage, Luma};
+
+fn detector(rows: RowConfig) -> Detector {
+    Detector::new(DetectorConfig {
+        rows,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+/// Widths of the rows found, left to right.
+fn widths(rows: RowConfig, img: &GrayImage) -> Vec<f32> {
+    let mut det = detector(rows);
+    det.detect_gray(img)
+        .rows
+        .iter()
+        .map(|r| r.width_px)
+        .collect()
+}
+
+/// A bright band as [`band_image`] draws it, its grey levels scaled so that
+/// it differs from the ground by `contrast` levels.
+fn faint_band(contrast: f32) -> GrayImage {
+    let mut img = band_image(320, 240, 160.0, 3.0, 50.0, true);
+    for p in img.pixels_mut() {
+        let v = p[0] as f32;
+        // band_image's ground is 60, its panels 200.
+        p[0] = (100.0 + (v - 60.0) * contrast / 140.0).round() as u8;
+    }
+    img
+}
+
+/// A bright row `width` px wide whose two modules across are split by a dark
+/// 3 px line along its middle. The modules of one half are longer than the
+/// other's and differ in brightness from their neighbours across, so the two
+/// halves' patterns do not follow each other and the whole band is not
+/// coherent on its own.
+fn two_modules_across(x_mid: f32, width: f32) -> GrayImage {
+    GrayImage::from_fn(320, 240, |x, y| {
+        let (xf, yf) = (x as f32 + 0.5, y as f32 + 0.5);
+        let d = xf - x_mid;
+        let v = if d.abs() > width / 2.0 {
+            60.0 + ((x * 13 + y * 7) % 9) as f32
+        } else if d.abs() < 1.5 {
+            90.0
+        } else {
+            let len = if d > 0.0 { 27.0 } else { 20.0 };
+            let module = (yf / len) as u32 * 2 + (d > 0.0) as u32;
+            let var = (module.wrapping_mul(2_654_435_761) >> 28) as f32; // 0..15
+            if yf.rem_euclid(len) < 2.0 {
+                120.0
+            } else {
+                185.0 + var
+            }
+        };
+        Luma([v as u8])
+    })
+}
+
+#[test]
+fn a_band_narrower_than_min_width_px_is_no_row() {
+    let img = band_image(320, 240, 150.0, 2.0, 14.0, true);
+    let found = widths(RowConfig::default(), &img);
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert!((found[0] - 14.0).abs() < 1.5, "{found:?}");
+    let strict = RowConfig {
+        min_width_px: 16.0,
+        ..Default::default()
+    };
+    assert!(widths(strict, &img).is_empty());
+}
+
+#[test]
+fn a_band_wider_than_max_width_frac_is_no_row() {
+    // 110 px of a 320 px frame: 0.34 of its width.
+    let img = band_image(320, 240, 160.0, -4.0, 110.0, false);
+    let found = widths(RowConfig::default(), &img);
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert!((found[0] - 110.0).abs() < 2.0, "{found:?}");
+    let narrow = RowConfig {
+        max_width_frac: 0.3,
+        ..Default::default()
+    };
+    assert!(widths(narrow, &img).is_empty());
+}
+
+#[test]
+fn a_band_fainter_than_min_contrast_is_no_row() {
+    let img = faint_band(20.0);
+    assert_eq!(widths(RowConfig::default(), &img).len(), 1);
+    let strict = RowConfig {
+        min_contrast: 25.0,
+        ..Default::default()
+    };
+    assert!(widths(strict, &img).is_empty());
+}
+
+#[test]
+fn a_row_two_modules_across_is_one_row_within_the_second_half_bounds() {
+    let (x_mid, width) = (160.0f32, 80.0f32);
+    let img = two_modules_across(x_mid, width);
+    let mut det = detector(RowConfig::default());
+    let d = det.detect_gray(&img);
+    let row = d.target_row().expect("the row");
+    assert_eq!(d.rows.len(), 1, "{:?}", d.rows);
+    // Joined from its halves, not found whole.
+    assert!(row.coherence >= 0.3, "{row:?}");
+    assert!((row.width_px - width).abs() < 4.0, "{row:?}");
+    assert!((row.midline.x_px - x_mid as f64).abs() < 2.0, "{row:?}");
+    // The other half is as wide as the first: bounds that leave out a
+    // second half of the same width leave the half row.
+    let no_equal_half = RowConfig {
+        second_half_min_frac: 1.1,
+        second_half_max_frac: 1.35,
+        ..Default::default()
+    };
+    let mut det = detector(no_equal_half);
+    let d = det.detect_gray(&img);
+    assert!(
+        d.rows.iter().all(|r| r.width_px < 0.6 * width),
+        "{:?}",
+        d.rows
+    );
+}
+
+#[test]
+fn rows_far_from_the_plants_width_are_dropped() {
+    // Two bright rows, 70 and 30 px wide: 0.43 of each other.
+    let (a, b) = (
+        band_image(320, 240, 90.0, 0.0, 70.0, true),
+        band_image(320, 240, 240.0, 0.0, 30.0, true),
+    );
+    let img = GrayImage::from_fn(320, 240, |x, y| {
+        Luma([a.get_pixel(x, y)[0].max(b.get_pixel(x, y)[0])])
+    });
+    assert_eq!(widths(RowConfig::default(), &img).len(), 1);
+    let wide_plant = RowConfig {
+        plant_width_min_ratio: 0.4,
+        plant_width_max_ratio: 2.5,
+        ..Default::default()
+    };
+    let found = widths(wide_plant, &img);
+    assert_eq!(found.len(), 2, "{found:?}");
+    assert!((found[0] - 70.0).abs() < 2.0 && (found[1] - 30.0).abs() < 2.0);
+}
+
+#[test]
+fn a_band_below_min_confidence_is_no_row() {
+    let img = band_image(320, 240, 150.0, 2.0, 40.0, true);
+    let mut det = detector(RowConfig::default());
+    let conf = det
+        .detect_gray(&img)
+        .target_row()
+        .expect("the row")
+        .confidence;
+    let strict = RowConfig {
+        min_confidence: conf + 0.01,
+        ..Default::default()
+    };
+    assert!(widths(strict, &img).is_empty());
+}
+
+#[test]
+fn a_bad_row_parameter_is_refused_naming_it() {
+    assert_eq!(RowConfig::default().validate(), Ok(()));
+    for (rows, field) in [
+        (
+            RowConfig {
+                same_width_tolerance: 1.5,
+                ..Default::default()
+            },
+            "rows.same_width_tolerance",
+        ),
+        (
+            RowConfig {
+                texture_zero_coherence: 0.5,
+                ..Default::default()
+            },
+            "rows.texture_zero_coherence",
+        ),
+        (
+            RowConfig {
+                uniformity_min_contrast: 0.0,
+                ..Default::default()
+            },
+            "rows.uniformity_min_contrast",
+        ),
+        (
+            RowConfig {
+                weak_confidence_factor: f32::NAN,
+                ..Default::default()
+            },
+            "rows.weak_confidence_factor",
+        ),
+    ] {
+        let cfg = DetectorConfig {
+            rows,
+            ..Default::default()
+        };
+        assert_eq!(Detector::new(cfg).unwrap_err().field, field);
+    }
+    // As written in the `[detector]` table.
+    let cfg: DetectorConfig = toml::from_str("[rows]\nshadow_cut_search_to_frac = 1.2\n").unwrap();
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("rows.shadow_cut_search_to_frac"), "{err}");
+    let err = toml::from_str::<DetectorConfig>("[rows]\nsame_width_tol = 0.1\n").unwrap_err();
+    assert!(err.to_string().contains("same_width_tol"), "{err}");
+}
