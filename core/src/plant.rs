@@ -6,6 +6,8 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::geodesy::{GeoPoint, LocalFrame};
+
 #[derive(Debug, Error, PartialEq)]
 pub enum PlantError {
     #[error("row {row}: {what}")]
@@ -36,6 +38,45 @@ impl Row {
     /// Heading of start -> end, radians from North, clockwise.
     pub fn heading_rad(&self) -> f64 {
         (self.end[1] - self.start[1]).atan2(self.end[0] - self.start[0])
+    }
+
+    /// Heading of start -> end, degrees from North, clockwise, in [0, 360).
+    pub fn heading_deg(&self) -> f64 {
+        let h = self.heading_rad().to_degrees().rem_euclid(360.0);
+        // A heading a hair west of north rounds up to 360 itself.
+        if h >= 360.0 {
+            0.0
+        } else {
+            h
+        }
+    }
+
+    /// The footprint's corners, (north, east) metres: along the left edge
+    /// (looking from start to end) from start to end, then back along the
+    /// right edge.
+    pub fn corners(&self) -> [[f64; 2]; 4] {
+        let (s, e) = (self.start, self.end);
+        let len = self.length_m();
+        let k = if len > 0.0 {
+            self.width_m / 2.0 / len
+        } else {
+            0.0
+        };
+        // Half the width to the right, as `cross_track_m` counts it.
+        let r = [-(e[1] - s[1]) * k, (e[0] - s[0]) * k];
+        [
+            [s[0] - r[0], s[1] - r[1]],
+            [e[0] - r[0], e[1] - r[1]],
+            [e[0] + r[0], e[1] + r[1]],
+            [s[0] + r[0], s[1] + r[1]],
+        ]
+    }
+
+    /// The footprint's corners in WGS84, in the order of
+    /// [`Row::corners`], on the plane tangent to the ellipsoid at the
+    /// frame's origin (where the rows' north and east are measured).
+    pub fn outline(&self, frame: &LocalFrame) -> [GeoPoint; 4] {
+        self.corners().map(|[n, e]| frame.to_geo([n, e, 0.0]))
     }
 
     /// Distance, metres, of point (north, east) along the centre line from
@@ -140,6 +181,38 @@ mod tests {
         assert!((r.cross_track_m(10.0, -2.0) + 2.0).abs() < 1e-9);
         assert!((r.along_m(10.0, 1.5) - 10.0).abs() < 1e-9);
         assert!(r.along_m(-3.0, 0.0) < 0.0);
+    }
+
+    #[test]
+    fn corners_lie_half_the_width_either_side_in_order() {
+        let mut r = Plant::regular([10.0, -5.0], 30.0, 1, 40.0, 6.0, 3.0, 1.0).rows[0].clone();
+        let c = r.corners();
+        let (a, b) = (
+            r.along_m(c[0][0], c[0][1]),
+            r.cross_track_m(c[0][0], c[0][1]),
+        );
+        assert!(a.abs() < 1e-9 && (b + 1.5).abs() < 1e-9);
+        let (a, b) = (
+            r.along_m(c[1][0], c[1][1]),
+            r.cross_track_m(c[1][0], c[1][1]),
+        );
+        assert!((a - 40.0).abs() < 1e-9 && (b + 1.5).abs() < 1e-9);
+        let (a, b) = (
+            r.along_m(c[2][0], c[2][1]),
+            r.cross_track_m(c[2][0], c[2][1]),
+        );
+        assert!((a - 40.0).abs() < 1e-9 && (b - 1.5).abs() < 1e-9);
+        let (a, b) = (
+            r.along_m(c[3][0], c[3][1]),
+            r.cross_track_m(c[3][0], c[3][1]),
+        );
+        assert!(a.abs() < 1e-9 && (b - 1.5).abs() < 1e-9);
+        assert!((r.heading_deg() - 30.0).abs() < 1e-9);
+        // West of north is just under 360, never negative.
+        r.end = [r.start[0] + 10.0, r.start[1] - 10.0];
+        assert!((r.heading_deg() - 315.0).abs() < 1e-9);
+        r.end = [r.start[0] + 10.0, r.start[1] - 1e-300];
+        assert!((0.0..360.0).contains(&r.heading_deg()));
     }
 
     #[test]

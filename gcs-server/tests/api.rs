@@ -718,6 +718,172 @@ fn user_add_refuses_bad_flags_and_duplicates() {
     );
 }
 
+/// Where the footprint of the row from `start`, heading `heading_deg`,
+/// `length_m` long and `width_m` wide has its corners (north, east): the
+/// left edge from start to end, then the right edge back.
+fn footprint(start: [f64; 2], heading_deg: f64, length_m: f64, width_m: f64) -> [[f64; 2]; 4] {
+    let h = heading_deg.to_radians();
+    let (along, right) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
+    [(0.0, -0.5), (1.0, -0.5), (1.0, 0.5), (0.0, 0.5)].map(|(a, b)| {
+        [
+            start[0] + along[0] * a * length_m + right[0] * b * width_m,
+            start[1] + along[1] * a * length_m + right[1] * b * width_m,
+        ]
+    })
+}
+
+/// A served row's outline is `want`, in the frame about `origin`, to a
+/// centimetre (on the tangent plane: down within a centimetre of 0).
+fn assert_outline(frame: &rowpilot_core::LocalFrame, row: &Value, want: [[f64; 2]; 4]) {
+    let outline = row["outline"].as_array().unwrap();
+    assert_eq!(outline.len(), 4, "{row}");
+    for (k, (p, w)) in outline.iter().zip(want).enumerate() {
+        let p: rowpilot_core::GeoPoint = serde_json::from_value(p.clone()).unwrap();
+        let [n, e, d] = frame.to_ned(&p);
+        let off = (n - w[0]).hypot(e - w[1]).hypot(d);
+        assert!(
+            off < 0.01,
+            "row {} corner {k}: {off} m from {w:?}",
+            row["id"]
+        );
+    }
+}
+
+fn close(v: &Value, want: f64, what: &str) {
+    let got = v.as_f64().unwrap_or_else(|| panic!("{what}: {v}"));
+    assert!((got - want).abs() < 1e-6, "{what}: {got}, want {want}");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn served_rows_carry_their_wgs84_outline_length_and_heading() {
+    let s = Server::start().await;
+    let op = s.login("olga").await;
+    // Rows heading 30 degrees east of north, 6 m apart, to the right.
+    let mut plant = regular_plant();
+    plant["heading_deg"] = json!(30.0);
+    plant["rows"] = json!(3);
+    let (st, created) = s.json("POST", "/api/plants", &op, plant).await;
+    assert_eq!(st, StatusCode::CREATED, "{created}");
+    let origin = rowpilot_core::GeoPoint::new(45.0, 9.0, 120.0).unwrap();
+    let frame = rowpilot_core::LocalFrame::new(origin).unwrap();
+    let h = 30f64.to_radians();
+    let start = |i: usize| [-h.sin() * 6.0 * i as f64, h.cos() * 6.0 * i as f64];
+    let (_, v1) = s.get("/api/plants/1", &op).await;
+    assert_eq!(created, v1);
+    for (i, r) in v1["rows"].as_array().unwrap().iter().enumerate() {
+        assert_outline(&frame, r, footprint(start(i), 30.0, 80.0, 2.0));
+        close(&r["length_m"], 80.0, "length_m");
+        close(&r["heading_deg"], 30.0, "heading_deg");
+    }
+    // An edit turns R2 north-west and widens it: the answer and the
+    // version read back show it so.
+    let (st, v2) = s
+        .json(
+            "PUT",
+            "/api/plants/1/rows/R2",
+            &op,
+            json!({"start": [0.0, 20.0], "end": [30.0, 20.0 - 30.0 * 3f64.sqrt()], "width_m": 3.0}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v2}");
+    assert_eq!(s.get("/api/plants/1/versions/2", &op).await.1, v2);
+    let r2 = &v2["rows"][1];
+    assert_outline(&frame, r2, footprint([0.0, 20.0], 300.0, 60.0, 3.0));
+    close(&r2["length_m"], 60.0, "length_m");
+    close(&r2["heading_deg"], 300.0, "heading_deg");
+    // The row's own fields are there beside them.
+    assert_eq!(r2["id"], "R2");
+    assert_eq!(r2["width_m"], 3.0);
+    assert_eq!(r2["start"], json!([0.0, 20.0]));
+
+    // A mission's rows: its plant version's...
+    let (st, m) = s
+        .json(
+            "POST",
+            "/api/missions",
+            &op,
+            json!({"plant_id": 1, "params": plan_params()}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{m}");
+    let (st, rows) = s.get("/api/missions/1/rows", &op).await;
+    assert_eq!(st, StatusCode::OK, "{rows}");
+    assert_eq!(rows["plant_version_id"], v2["id"]);
+    assert_eq!(rows["origin"], v2["origin"]);
+    assert_eq!(rows["rows"], v2["rows"]);
+    // ...and, when the store has no version for it, the rows it flies.
+    let db = rusqlite::Connection::open(&s.db).unwrap();
+    db.busy_timeout(std::time::Duration::from_secs(5)).unwrap();
+    db.execute(
+        "UPDATE missions SET plant_version_id = NULL WHERE id = 1",
+        [],
+    )
+    .unwrap();
+    let (st, flown) = s.get("/api/missions/1/rows", &op).await;
+    assert_eq!(st, StatusCode::OK, "{flown}");
+    assert_eq!(flown["plant_version_id"], Value::Null);
+    let flown = flown["rows"].as_array().unwrap();
+    assert_eq!(flown.len(), 3);
+    for r in flown {
+        let want = v2["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|w| w["id"] == r["id"])
+            .unwrap();
+        assert_eq!(r, want);
+    }
+    // An imported mission has no rows to draw.
+    let (st, _) = s
+        .call(
+            "POST",
+            "/api/missions/import",
+            Some(&op),
+            Some(fixture("simple_square.plan")),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, e) = s.get("/api/missions/2/rows", &op).await;
+    assert_eq!(st, StatusCode::NOT_FOUND, "{e}");
+    assert!(e["error"].as_str().unwrap().contains("imported"), "{e}");
+
+    // A proposal's rows, as mapped and as corrected: rotated 90 degrees
+    // clockwise about the reference point, then 2 m north.
+    db.execute(
+        "UPDATE missions SET plant_version_id = ?1 WHERE id = 1",
+        [v2["id"].as_i64().unwrap()],
+    )
+    .unwrap();
+    let p = rowpilot_core::protocol::Proposal {
+        v: 1,
+        id: "p-1".into(),
+        time_s: 1.0,
+        mission_id: "m1".into(),
+        north_m: 2.0,
+        east_m: 0.0,
+        rotation_deg: 90.0,
+        sigma_north_m: 0.1,
+        sigma_east_m: 0.1,
+        sigma_rotation_deg: 0.1,
+        rows_used: 3,
+        magnitude_m: 2.0,
+        needs_approval: true,
+    };
+    let pid = Store::open(&s.db)
+        .unwrap()
+        .insert_proposal("uav-1", &p, None)
+        .unwrap();
+    let (st, pr) = s.get(&format!("/api/proposals/{pid}/rows"), &op).await;
+    assert_eq!(st, StatusCode::OK, "{pr}");
+    assert_eq!(pr["rows"], v2["rows"]);
+    let c = &pr["corrected"][0];
+    // R1 started at the origin heading 30: now at 2 m north, heading 120.
+    assert_outline(&frame, c, footprint([2.0, 0.0], 120.0, 80.0, 2.0));
+    close(&c["length_m"], 80.0, "length_m");
+    close(&c["heading_deg"], 120.0, "heading_deg");
+    s.task.abort();
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn the_openapi_document_lists_every_route_and_each_answers() {
     let s = Server::start().await;

@@ -885,6 +885,53 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/missions/{id}/rows": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /** the rows a mission was planned on, as the map draws them */
+        get: {
+            parameters: {
+                query?: never;
+                header?: never;
+                path: {
+                    id: string;
+                };
+                cookie?: never;
+            };
+            requestBody?: never;
+            responses: {
+                /** @description OK */
+                200: {
+                    headers: {
+                        [name: string]: unknown;
+                    };
+                    content: {
+                        "application/json": components["schemas"]["MissionRows"];
+                    };
+                };
+                /** @description error */
+                default: {
+                    headers: {
+                        [name: string]: unknown;
+                    };
+                    content: {
+                        "application/json": components["schemas"]["Error"];
+                    };
+                };
+            };
+        };
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/missions/{id}/{format}": {
         parameters: {
             query?: never;
@@ -2225,6 +2272,21 @@ export interface components {
             row: components["schemas"]["Row"];
         };
         /**
+         * @description The rows a mission was planned on, as the map draws them: its plant
+         *     version's while the store has it, else the rows its sorties fly.
+         */
+        MissionRows: {
+            /** @description The reference point: the origin of the rows' NED frame. */
+            origin: components["schemas"]["GeoPoint"];
+            /**
+             * Format: int64
+             * @description The plant version the rows are of; null when they are the rows the
+             *     sorties fly.
+             */
+            plant_version_id: number | null;
+            rows: components["schemas"]["RowOnMap"][];
+        };
+        /**
          * @description A sortie sent: the flight it opened and the mission id the vehicle
          *     flies it under.
          */
@@ -2579,8 +2641,8 @@ export interface components {
             rows: number;
         };
         /**
-         * @description A plant version's content: the reference point and the rows in the
-         *     local NED frame about it (core's model, what missions are planned on).
+         * @description A plant version as the API answers it: the store's version, its rows
+         *     as the map draws them.
          */
         PlantVersion: {
             /** Format: int64 */
@@ -2592,10 +2654,11 @@ export interface components {
              */
             id: number;
             note: string;
+            /** @description The reference point: the origin of the rows' NED frame. */
             origin: components["schemas"]["GeoPoint"];
             /** Format: int64 */
             plant_id: number;
-            rows: components["schemas"]["Row"][];
+            rows: components["schemas"]["RowOnMap"][];
             /**
              * Format: int64
              * @description 1, 2, ... per plant.
@@ -2663,11 +2726,11 @@ export interface components {
          *     plant's new version holds if it is approved).
          */
         ProposalRows: {
-            corrected: components["schemas"]["Row"][];
+            corrected: components["schemas"]["RowOnMap"][];
             origin: components["schemas"]["GeoPoint"];
             /** Format: int64 */
             plant_version_id: number;
-            rows: components["schemas"]["Row"][];
+            rows: components["schemas"]["RowOnMap"][];
         };
         /**
          * @description Where a proposal stands, as the `status` column holds it.
@@ -2766,6 +2829,52 @@ export interface components {
              * @default null
              */
             width_m?: number | null;
+        };
+        /** @description A row with what the map and the rows table show of it. */
+        RowOnMap: {
+            end: [
+                number,
+                number
+            ];
+            /**
+             * Format: double
+             * @description Heading of start -> end, degrees clockwise from North, in [0, 360).
+             */
+            heading_deg: number;
+            /** @default  */
+            id: string;
+            /**
+             * Format: double
+             * @description Centre line length, metres.
+             */
+            length_m: number;
+            /**
+             * @description The footprint's corners in WGS84: along the left edge (looking
+             *     from start to end) from start to end, then back along the right
+             *     edge.
+             */
+            outline: [
+                components["schemas"]["GeoPoint"],
+                components["schemas"]["GeoPoint"],
+                components["schemas"]["GeoPoint"],
+                components["schemas"]["GeoPoint"]
+            ];
+            /**
+             * Format: double
+             * @description Height of the panel surface above the ground, metres.
+             * @default 0
+             */
+            panel_height_m: number;
+            /** @description Centre line ends, (north, east) metres. */
+            start: [
+                number,
+                number
+            ];
+            /**
+             * Format: double
+             * @description Width across the row, metres.
+             */
+            width_m: number;
         };
         /** @description One row of an explicit order: its id, or its id and direction. */
         RowRef: string | {

@@ -3,7 +3,7 @@
 // caller. A failure is an ApiError with the server's message and field.
 
 import type {
-  FlightReport, FlightRow, ItemList, Me, MissionSummary, Plan, PlanParams, PlantSummary,
+  FlightReport, FlightRow, ItemList, Me, MissionRows, MissionSummary, Plan, PlanParams, PlantSummary,
   PlantVersion, PlantVersionSummary, ProposalRow, RegularPlant, RowEdit, StoredMission,
   TrackPoint, VehicleRow, LinkStats, Decided, ProposalRows,
 } from "./types";
@@ -96,6 +96,7 @@ export const api = {
   createMission: (r: PlanRequest) => post<StoredMission>("/api/missions", r),
   missions: () => get<MissionSummary[]>("/api/missions"),
   mission: (id: number) => get<StoredMission>(`/api/missions/${id}`),
+  missionRows: (id: number) => get<MissionRows>(`/api/missions/${id}/rows`),
   exportUrl: (id: number, format: "plan" | "kml" | "geojson" | "waypoints", sortie = 1) =>
     `/api/missions/${id}/${format}?sortie=${sortie}`,
 
@@ -119,36 +120,16 @@ export const api = {
     post<Decided>(`/api/proposals/${id}/decision`, { approved, comment }),
 };
 
-/** The rows and reference point a stored mission was planned on: the plant
- * version when it can be found, else the rows the mission flies. */
-export async function rowsOfMission(m: StoredMission): Promise<{ origin: PlantVersion["origin"]; rows: PlantVersion["rows"] } | null> {
-  if (m.plant_version_id !== null) {
-    const v = await findPlantVersion(m.plant_version_id);
-    if (v) return { origin: v.origin, rows: v.rows };
+/** The rows and reference point a stored mission was planned on (the
+ * server's answer: the plant version when it has it, else the rows the
+ * mission flies); null for a mission imported from a file. */
+export async function rowsOfMission(m: StoredMission): Promise<MissionRows | null> {
+  try {
+    return await api.missionRows(m.id);
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 404) return null;
+    throw e;
   }
-  if (m.plan.kind === "planned" && m.plan.plan.sorties.length > 0) {
-    const first = m.plan.plan.sorties[0].mission;
-    return { origin: first.origin, rows: m.plan.plan.sorties.flatMap((s) => s.mission.rows.map((r) => r.row)) };
-  }
-  return null;
-}
-
-const versionCache = new Map<number, PlantVersion>();
-
-/** A plant version by its own id (the API indexes versions by plant). */
-export async function findPlantVersion(versionId: number): Promise<PlantVersion | null> {
-  const hit = versionCache.get(versionId);
-  if (hit) return hit;
-  for (const p of await api.plants()) {
-    const vs = await api.plantVersions(p.id);
-    const v = vs.find((x) => x.id === versionId);
-    if (v) {
-      const full = await api.plantVersion(p.id, v.version);
-      versionCache.set(versionId, full);
-      return full;
-    }
-  }
-  return null;
 }
 
 /** Positions (lat, lon) of a mission's items, in order (items without a position skipped). */

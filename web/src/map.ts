@@ -8,11 +8,10 @@
 
 import L from "leaflet";
 import "leaflet/dist/leaflet.css";
-import { LocalFrame, rowPolygon } from "./geodesy";
 import { escapeHtml, imagery, onImageryChange, type ImageryInfo } from "./imagery";
 import { live } from "./live";
 import { loadSettings } from "./settings";
-import type { GeoPoint, Row } from "./types";
+import type { GeoPoint, RowOnMap } from "./types";
 
 /** Grid spacings, metres: the smallest that leaves >= 60 px between lines is used. */
 const SPACINGS = [1, 5, 10, 50, 100, 500, 1000, 5000, 10000, 50000];
@@ -304,18 +303,18 @@ export function vehicleColor(v: number): string {
   return palette[(((v - 1) % palette.length) + palette.length) % palette.length];
 }
 
-/** Draws Rows as footprints with their ids; returns the layer group. */
+/** Draws Rows as footprints (the outlines the server gives) with their ids;
+ * returns the layer group. Each footprint's path carries its row's id
+ * (`data-row`). */
 export function rowsLayer(
-  origin: GeoPoint,
-  rows: Row[],
+  rows: RowOnMap[],
   opts: { color?: string; dashed?: boolean; selected?: string | null; onSelect?: (id: string) => void; labels?: boolean } = {},
 ): L.FeatureGroup {
-  const frame = new LocalFrame(origin);
   const group = L.featureGroup();
   for (const r of rows) {
     const sel = opts.selected === r.id;
     const color = sel ? COLORS.rowSelected : opts.color ?? COLORS.row;
-    const poly = L.polygon(rowPolygon(frame, r), {
+    const poly = L.polygon(r.outline.map((p) => [p.lat_deg, p.lon_deg] as [number, number]), {
       color,
       weight: sel ? 3 : 1.5,
       fillOpacity: opts.dashed ? 0.05 : 0.25,
@@ -323,6 +322,7 @@ export function rowsLayer(
     });
     if (opts.labels !== false) poly.bindTooltip(r.id, { permanent: rows.length <= 40, direction: "center", className: "row-label" });
     if (opts.onSelect) poly.on("click", () => opts.onSelect?.(r.id));
+    poly.on("add", () => poly.getElement()?.setAttribute("data-row", r.id));
     poly.addTo(group);
   }
   return group;

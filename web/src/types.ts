@@ -13,6 +13,8 @@ export type Role = Schemas["Role"];
 export type Me = Schemas["Me"];
 export type GeoPoint = Schemas["GeoPoint"];
 export type Row = Schemas["Row"];
+/** A row with its footprint (WGS84), length and heading, as the server computes them. */
+export type RowOnMap = Schemas["RowOnMap"];
 export type PlantSummary = Schemas["PlantSummary"];
 export type PlantVersion = Schemas["PlantVersion"];
 export type PlantVersionSummary = Schemas["VersionSummary"];
@@ -33,6 +35,7 @@ export type Plan = Schemas["Plan"];
 export type PlanPreview = Schemas["PlanPreview"];
 export type MissionSummary = Schemas["MissionSummary"];
 export type StoredMission = Schemas["StoredMission"];
+export type MissionRows = Schemas["MissionRows"];
 export type VehicleRow = Schemas["VehicleRow"];
 export type LinkStats = Schemas["LinkStats"];
 export type FlightRow = Schemas["FlightRow"];

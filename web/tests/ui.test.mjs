@@ -10,16 +10,40 @@ import assert from "node:assert/strict";
 import fs from "node:fs";
 import path from "node:path";
 import { after, before, describe, test } from "node:test";
-import ts from "typescript";
-import { WEB, addUser, apiCall, browser, login, screenshot, sql, startGcs, tempDir, token } from "./harness.mjs";
+import { addUser, apiCall, browser, login, screenshot, sql, startGcs, tempDir, token } from "./harness.mjs";
 
-/** The UI's own geodesy module (src/geodesy.ts), transpiled for node. */
-async function geodesyModule() {
-  const src = fs.readFileSync(path.join(WEB, "src", "geodesy.ts"), "utf8");
-  const js = ts.transpileModule(src, { compilerOptions: { module: ts.ModuleKind.ESNext, target: ts.ScriptTarget.ES2022 } }).outputText;
-  const file = path.join(dir, "geodesy.mjs");
-  fs.writeFileSync(file, js);
-  return import(file);
+/** Web Mercator of a WGS84 point at zoom 0 (a 256-pixel world), as
+ * Leaflet projects it: pixels east and down. */
+function mercator({ lat_deg, lon_deg }) {
+  const phi = (lat_deg * Math.PI) / 180;
+  return [((lon_deg + 180) / 360) * 256, 128 * (1 - Math.log(Math.tan(Math.PI / 4 + phi / 2)) / Math.PI)];
+}
+
+/** The vertices (layer pixels) of an SVG path Leaflet drew. */
+function vertices(d) {
+  return [...d.matchAll(/[ML]\s*(-?[\d.]+)[ ,]+(-?[\d.]+)/g)].map((m) => [Number(m[1]), Number(m[2])]);
+}
+
+/** How far drawn vertices are from WGS84 points under the map's
+ * projection: the zoom (a quarter: Leaflet's zoom snap) that fits them
+ * best, how far the best fit is from it, and with that zoom and the best
+ * shift, the worst residual in pixels. */
+function fitProjection(pairs) {
+  const xs = pairs.map(([g]) => mercator(g));
+  const ps = pairs.map(([, p]) => p);
+  const mean = (a, k) => a.reduce((s, v) => s + v[k], 0) / a.length;
+  const [mx, my, mpx, mpy] = [mean(xs, 0), mean(xs, 1), mean(ps, 0), mean(ps, 1)];
+  let num = 0;
+  let den = 0;
+  xs.forEach(([x, y], i) => {
+    num += (x - mx) * (ps[i][0] - mpx) + (y - my) * (ps[i][1] - mpy);
+    den += (x - mx) ** 2 + (y - my) ** 2;
+  });
+  const best = Math.log2(num / den);
+  const zoom = Math.round(best * 4) / 4;
+  const k = 2 ** zoom;
+  const worst = Math.max(...xs.map(([x, y], i) => Math.hypot(k * (x - mx) - (ps[i][0] - mpx), k * (y - my) - (ps[i][1] - mpy))));
+  return { zoom, off: best - zoom, worst };
 }
 
 const LAT0 = 45.5;
@@ -163,26 +187,64 @@ describe("operator", () => {
   });
 
   test("the map preview's geodesy and correction are the server's", async () => {
-    const { LocalFrame } = await geodesyModule();
+    const page = op.page;
     const v2 = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/versions/2")).json;
     const v3 = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/versions/3")).json;
     const p = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/1")).json;
     assert.equal(p.decision.corrected_plant_version, v3.id);
-    // The preview draws what the server answers: the rows as mapped and as
-    // corrected, the latter what approving stored.
-    const preview = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/1/rows")).json;
-    assert.equal(preview.plant_version_id, v2.id);
-    assert.deepEqual(preview.rows, v2.rows);
+    // The preview of the approved proposal is what the server answers: the
+    // rows as mapped and as corrected, the latter what approving stored.
+    const approved = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/1/rows")).json;
+    assert.equal(approved.plant_version_id, v2.id);
+    assert.deepEqual(approved.rows, v2.rows);
     v3.rows.forEach((r, i) => {
-      for (const k of ["start", "end"]) for (const j of [0, 1]) assert.ok(Math.abs(r[k][j] - preview.corrected[i][k][j]) < 1e-9, `${r.id}.${k}[${j}]: stored ${r[k][j]}, preview ${preview.corrected[i][k][j]}`);
+      for (const k of ["start", "end"]) for (const j of [0, 1]) assert.ok(Math.abs(r[k][j] - approved.corrected[i][k][j]) < 1e-9, `${r.id}.${k}[${j}]: stored ${r[k][j]}, preview ${approved.corrected[i][k][j]}`);
     });
-    // NED -> WGS84 as the server's GeoJSON of the same rows.
-    const geo = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1/geojson")).json;
-    const frame = new LocalFrame(v3.origin);
-    geo.features.forEach((f, i) => {
-      const [lat, lon] = frame.toLatLng(v3.rows[i].start[0], v3.rows[i].start[1]);
-      assert.ok(Math.abs(lat - f.geometry.coordinates[0][1]) < 1e-10 && Math.abs(lon - f.geometry.coordinates[0][0]) < 1e-10, `row ${f.properties.id}`);
-    });
+    // The map now previews the pending proposal: its footprints are drawn
+    // where the server's outlines are, the mapped rows dashed, the
+    // corrected ones solid, under one Web Mercator view of the map.
+    const preview = (await apiCall(gcs.url, opToken, "GET", "/api/proposals/2/rows")).json;
+    const want = { dashed: preview.rows, solid: preview.corrected };
+    const n = preview.rows.length + preview.corrected.length;
+    let fit = null;
+    let why = "";
+    // The map settles on the preview after it is drawn (fit, then zoom).
+    for (let tries = 0; tries < 20; tries++) {
+      if (tries > 0) await page.waitForTimeout(250);
+      const drawn = await page.locator(".leaflet-overlay-pane path[data-row]").evaluateAll((ps) =>
+        ps.map((el) => ({ row: el.getAttribute("data-row"), dashed: el.hasAttribute("stroke-dasharray"), d: el.getAttribute("d") ?? "" })));
+      if (drawn.length !== n) {
+        why = `${drawn.length} footprints drawn, ${n} rows served`;
+        continue;
+      }
+      const pairs = [];
+      for (const d of drawn) {
+        const r = want[d.dashed ? "dashed" : "solid"].find((x) => x.id === d.row);
+        assert.ok(r, `footprint of ${d.row} drawn, not served`);
+        const vs = vertices(d.d);
+        if (vs.length !== r.outline.length) {
+          why = `${d.row}: ${vs.length} vertices drawn (${d.d}), ${r.outline.length} served`;
+          pairs.length = 0;
+          break;
+        }
+        r.outline.forEach((g, i) => pairs.push([g, vs[i]]));
+      }
+      if (pairs.length === 0) continue;
+      fit = fitProjection(pairs);
+      why = `at zoom ${fit.zoom} (best fit ${fit.off.toFixed(4)} from it), a vertex ${fit.worst.toFixed(2)} px off`;
+      // Leaflet rounds each vertex to the pixel.
+      if (fit.worst < 1.5 && Math.abs(fit.off) < 0.01) break;
+      fit = null;
+    }
+    assert.ok(fit, `the drawn footprints are not the server's outlines: ${why}`);
+    // The rows table shows the server's length and heading of each row.
+    await page.goto(gcs.url + "/#/plan");
+    await page.locator(`table.rows tbody tr[data-row="${v3.rows[0].id}"]`).waitFor();
+    const latest = (await apiCall(gcs.url, opToken, "GET", "/api/plants/1")).json;
+    for (const r of latest.rows) {
+      const cells = await page.locator(`table.rows tbody tr[data-row="${r.id}"] td`).allInnerTexts();
+      assert.deepEqual(cells.slice(0, 2), [`${r.length_m.toFixed(1)} m`, `${r.heading_deg.toFixed(1)} °`], r.id);
+    }
   });
 
   test("flight report: rows, corrections, events, downloads", async () => {

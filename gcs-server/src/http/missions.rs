@@ -12,15 +12,17 @@ use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::Json;
+use rowpilot_core::GeoPoint;
 use serde::{Deserialize, Serialize};
 
 use super::extract::{body, parse, text};
+use super::rows::{on_map, RowOnMap};
 use super::Access::At;
 use super::{ApiError, ApiResult, AppState, Caller, JsonBody, RouteDoc};
 use crate::auth::Role::{Operator, Viewer};
 use crate::interchange::{self, ItemList};
 use crate::planner::{self, Plan, PlanParams};
-use crate::store::{MissionSummary, Store, StoredMission};
+use crate::store::{MissionSummary, Store, StoreError, StoredMission};
 
 pub(super) fn routes() -> Vec<RouteDoc> {
     vec![
@@ -67,6 +69,14 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             get(get_mission),
         )
         .returns::<MissionReply>(),
+        RouteDoc::new(
+            "get",
+            "/api/missions/{id}/rows",
+            At(Viewer),
+            "the rows a mission was planned on, as the map draws them",
+            get(mission_rows),
+        )
+        .returns::<MissionRows>(),
         RouteDoc::new(
             "get",
             "/api/missions/{id}/{format}",
@@ -350,6 +360,72 @@ async fn get_mission(
     Path(id): Path<i64>,
 ) -> ApiResult<Json<MissionReply>> {
     Ok(Json(load_mission(&st, id).await?))
+}
+
+/// The rows a mission was planned on, as the map draws them: its plant
+/// version's while the store has it, else the rows its sorties fly.
+#[derive(Serialize, schemars::JsonSchema)]
+pub struct MissionRows {
+    /// The plant version the rows are of; null when they are the rows the
+    /// sorties fly.
+    pub plant_version_id: Option<i64>,
+    /// The reference point: the origin of the rows' NED frame.
+    pub origin: GeoPoint,
+    pub rows: Vec<RowOnMap>,
+}
+
+async fn mission_rows(
+    State(st): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<MissionRows>> {
+    let (raw, version) = {
+        let db = st.db()?;
+        let raw = db.mission_raw(id)?;
+        let version = match raw.plant_version_id.map(|v| db.plant_version_raw(v)) {
+            Some(Ok(v)) => Some(v),
+            None | Some(Err(StoreError::NotFound { .. })) => None,
+            Some(Err(e)) => return Err(e.into()),
+        };
+        (raw, version)
+    };
+    let no_rows = move || {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("mission {id} was imported from a file: it has no rows"),
+        )
+    };
+    // Parsing and the geodesy are linear in rows: off the async workers.
+    let rows = st
+        .work
+        .cpu
+        .run(move || -> ApiResult<MissionRows> {
+            if let Some(v) = version {
+                let v = v.parse()?;
+                let origin = v.content.origin;
+                return Ok(MissionRows {
+                    plant_version_id: Some(v.id),
+                    origin,
+                    rows: on_map(origin, v.content.rows)?,
+                });
+            }
+            let StoredPlan::Planned { plan } = MissionReply::try_from(raw.parse()?)?.plan else {
+                return Err(no_rows());
+            };
+            let origin = plan.sorties.first().ok_or_else(no_rows)?.mission.origin;
+            let rows = plan
+                .sorties
+                .into_iter()
+                .flat_map(|s| s.mission.rows)
+                .map(|r| r.row)
+                .collect();
+            Ok(MissionRows {
+                plant_version_id: None,
+                origin,
+                rows: on_map(origin, rows)?,
+            })
+        })
+        .await??;
+    Ok(Json(rows))
 }
 
 #[derive(Deserialize)]

@@ -18,6 +18,7 @@ pub mod flights;
 pub mod missions;
 mod plants;
 mod proposals;
+mod rows;
 mod session;
 mod socket;
 mod vehicles;

@@ -12,6 +12,7 @@ use rowpilot_core::Row;
 use serde::{Deserialize, Serialize};
 
 use super::extract::{body, parse, text};
+use super::rows::PlantVersionReply;
 use super::Access::At;
 use super::{ApiError, ApiResult, AppState, Caller, JsonBody, RouteDoc};
 use crate::auth::Role::{Operator, Viewer};
@@ -36,7 +37,7 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             post(create_plant),
         )
         .json::<RegularParams>()
-        .creates::<PlantVersion>(),
+        .creates::<PlantVersionReply>(),
         RouteDoc::new(
             "post",
             "/api/plants/import",
@@ -56,7 +57,7 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             "a plant's latest version",
             get(get_plant),
         )
-        .returns::<PlantVersion>(),
+        .returns::<PlantVersionReply>(),
         RouteDoc::new(
             "get",
             "/api/plants/{id}/versions",
@@ -72,7 +73,7 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             "one version of a plant",
             get(plant_version),
         )
-        .returns::<PlantVersion>(),
+        .returns::<PlantVersionReply>(),
         RouteDoc::new(
             "get",
             "/api/plants/{id}/geojson",
@@ -89,7 +90,7 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             put(edit_row),
         )
         .json::<RowEdit>()
-        .returns::<PlantVersion>(),
+        .returns::<PlantVersionReply>(),
     ]
 }
 
@@ -97,7 +98,7 @@ pub(super) fn routes() -> Vec<RouteDoc> {
 /// assumed or left out.
 #[derive(Serialize, schemars::JsonSchema)]
 pub struct ImportedPlant {
-    pub version: PlantVersion,
+    pub version: PlantVersionReply,
     pub warnings: Vec<String>,
 }
 
@@ -120,6 +121,15 @@ pub struct VersionSummary {
 #[serde(transparent)]
 pub struct GeoJson(pub serde_json::Value);
 
+/// A version as the API answers it, its rows put on the map off the async
+/// workers (a plant may have tens of thousands).
+async fn reply(st: &AppState, v: PlantVersion) -> ApiResult<PlantVersionReply> {
+    st.work
+        .cpu
+        .run(move || PlantVersionReply::try_from(v))
+        .await?
+}
+
 async fn list_plants(State(st): State<AppState>) -> ApiResult<Json<Vec<PlantSummary>>> {
     Ok(Json(st.db()?.list_plants()?))
 }
@@ -128,7 +138,7 @@ async fn create_plant(
     c: Caller,
     State(st): State<AppState>,
     JsonBody(b): JsonBody,
-) -> ApiResult<(StatusCode, Json<PlantVersion>)> {
+) -> ApiResult<(StatusCode, Json<PlantVersionReply>)> {
     let p: RegularParams = parse(&b)?;
     let content = plants::regular(&p)?;
     let v = st.db()?.create_plant(
@@ -137,7 +147,7 @@ async fn create_plant(
         &format!("regular: {} rows, heading {} deg", p.rows, p.heading_deg),
         &c.user.name,
     )?;
-    Ok((StatusCode::CREATED, Json(v)))
+    Ok((StatusCode::CREATED, Json(reply(&st, v).await?)))
 }
 
 #[derive(Deserialize)]
@@ -192,15 +202,17 @@ async fn import_plant(
         .name
         .or(imported.name.clone())
         .unwrap_or_else(|| "imported plant".into());
-    let mut db = st.db()?;
-    let v = match q.plant_id {
-        Some(pid) => db.add_plant_version(pid, &imported.content, "import", &c.user.name)?,
-        None => db.create_plant(&name, &imported.content, "import", &c.user.name)?,
+    let v = {
+        let mut db = st.db()?;
+        match q.plant_id {
+            Some(pid) => db.add_plant_version(pid, &imported.content, "import", &c.user.name)?,
+            None => db.create_plant(&name, &imported.content, "import", &c.user.name)?,
+        }
     };
     Ok((
         StatusCode::CREATED,
         Json(ImportedPlant {
-            version: v,
+            version: reply(&st, v).await?,
             warnings: imported.warnings,
         }),
     ))
@@ -209,8 +221,14 @@ async fn import_plant(
 async fn get_plant(
     State(st): State<AppState>,
     Path(id): Path<i64>,
-) -> ApiResult<Json<PlantVersion>> {
-    Ok(Json(st.db()?.latest_plant_version(id)?))
+) -> ApiResult<Json<PlantVersionReply>> {
+    let raw = st.db()?.latest_plant_version_raw(id)?;
+    let v = st
+        .work
+        .cpu
+        .run(move || PlantVersionReply::try_from(raw.parse()?))
+        .await??;
+    Ok(Json(v))
 }
 
 async fn plant_versions(
@@ -235,7 +253,7 @@ async fn plant_versions(
 async fn plant_version(
     State(st): State<AppState>,
     Path((id, version)): Path<(i64, i64)>,
-) -> ApiResult<Json<PlantVersion>> {
+) -> ApiResult<Json<PlantVersionReply>> {
     let vs = st.db()?.plant_versions(id)?;
     let v = vs
         .into_iter()
@@ -246,7 +264,7 @@ async fn plant_version(
                 format!("plant {id} has no version {version}"),
             )
         })?;
-    Ok(Json(v))
+    Ok(Json(reply(&st, v).await?))
 }
 
 async fn plant_geojson(
@@ -281,8 +299,14 @@ async fn edit_row(
     State(st): State<AppState>,
     Path((id, row_id)): Path<(i64, String)>,
     JsonBody(b): JsonBody,
-) -> ApiResult<Json<PlantVersion>> {
+) -> ApiResult<Json<PlantVersionReply>> {
     let e: RowEdit = parse(&b)?;
+    let v = edit(&c, &st, id, &row_id, e)?;
+    Ok(Json(reply(&st, v).await?))
+}
+
+/// The new version a row edit makes, stored.
+fn edit(c: &Caller, st: &AppState, id: i64, row_id: &str, e: RowEdit) -> ApiResult<PlantVersion> {
     let mut db = st.db()?;
     let latest = db.latest_plant_version(id)?;
     let mut content = latest.content.clone();
@@ -315,6 +339,5 @@ async fn edit_row(
     }
     plants::check(&content)?;
     let note = e.note.unwrap_or_else(|| format!("edit of row {row_id}"));
-    let v = db.add_plant_version(id, &content, &note, &c.user.name)?;
-    Ok(Json(v))
+    Ok(db.add_plant_version(id, &content, &note, &c.user.name)?)
 }

@@ -8,10 +8,11 @@ use axum::http::StatusCode;
 use axum::routing::{get, post};
 use axum::Json;
 use rowpilot_core::protocol::Proposal;
-use rowpilot_core::{GeoPoint, MapCorrection, MissionRef, Row};
+use rowpilot_core::{GeoPoint, MapCorrection, MissionRef};
 use serde::{Deserialize, Serialize};
 
 use super::extract::parse;
+use super::rows::{on_map, RowOnMap};
 use super::Access::At;
 use super::{ApiError, ApiResult, AppState, Caller, JsonBody, RouteDoc};
 use crate::auth::Role::{Operator, Viewer};
@@ -123,19 +124,23 @@ fn corrected_plant(db: &Store, proposal: &Proposal) -> Option<(i64, PlantContent
 pub struct ProposalRows {
     pub plant_version_id: i64,
     pub origin: GeoPoint,
-    pub rows: Vec<Row>,
-    pub corrected: Vec<Row>,
+    pub rows: Vec<RowOnMap>,
+    pub corrected: Vec<RowOnMap>,
 }
 
 async fn proposal_rows(
     State(st): State<AppState>,
     Path(id): Path<i64>,
 ) -> ApiResult<Json<ProposalRows>> {
-    let db = st.db()?;
-    let p = db.proposal(id)?;
-    let proposal: Proposal = serde_json::from_value(p.proposal)
-        .map_err(|e| ApiError::internal(format!("stored proposal: {e}")))?;
-    let v = planned_on(&db, &proposal).ok_or_else(|| {
+    let (proposal, v) = {
+        let db = st.db()?;
+        let p = db.proposal(id)?;
+        let proposal: Proposal = serde_json::from_value(p.proposal)
+            .map_err(|e| ApiError::internal(format!("stored proposal: {e}")))?;
+        let v = planned_on(&db, &proposal);
+        (proposal, v)
+    };
+    let v = v.ok_or_else(|| {
         ApiError::new(
             StatusCode::NOT_FOUND,
             format!(
@@ -144,13 +149,22 @@ async fn proposal_rows(
             ),
         )
     })?;
-    let corrected = apply_correction(&v.content, &proposal).rows;
-    Ok(Json(ProposalRows {
-        plant_version_id: v.id,
-        origin: v.content.origin,
-        rows: v.content.rows,
-        corrected,
-    }))
+    // Linear in the plant's rows: off the async workers.
+    let rows = st
+        .work
+        .cpu
+        .run(move || -> ApiResult<ProposalRows> {
+            let corrected = apply_correction(&v.content, &proposal).rows;
+            let origin = v.content.origin;
+            Ok(ProposalRows {
+                plant_version_id: v.id,
+                origin,
+                rows: on_map(origin, v.content.rows)?,
+                corrected: on_map(origin, corrected)?,
+            })
+        })
+        .await??;
+    Ok(Json(rows))
 }
 
 /// The plant content moved by the proposal's correction (core's

@@ -27,7 +27,7 @@ pub struct PlantSummary {
     pub rows: usize,
 }
 
-#[derive(Debug, Clone, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Serialize)]
 pub struct PlantVersion {
     /// The version's own id (what missions refer to).
     pub id: i64,

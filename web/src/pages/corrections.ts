@@ -64,8 +64,8 @@ export function mount(root: HTMLElement): () => void {
       return;
     }
     m.setReference(r.origin);
-    const g = rowsLayer(r.origin, r.rows, { dashed: true, labels: false });
-    rowsLayer(r.origin, r.corrected, { color: COLORS.corrected }).addTo(g);
+    const g = rowsLayer(r.rows, { dashed: true, labels: false });
+    rowsLayer(r.corrected, { color: COLORS.corrected }).addTo(g);
     preview = g.addTo(m.map);
     fit(m.map, g);
   }

@@ -64,7 +64,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
       try {
         const rows = await rowsOfMission(await api.mission(f.mission_id));
         if (rows) {
-          rowsLayer(rows.origin, rows.rows).addTo(g);
+          rowsLayer(rows.rows).addTo(g);
           m.setReference(rows.origin);
         }
       } catch {

@@ -174,7 +174,7 @@ export function mount(root: HTMLElement, arg?: string): () => void {
       const rows = await rowsOfMission(mission);
       if (!alive) return;
       if (rows) {
-        rowsLayer(rows.origin, rows.rows).addTo(g);
+        rowsLayer(rows.rows).addTo(g);
         m.setReference(rows.origin);
       }
       if (mission.plan.kind === "planned") pathLayer(mission.plan.plan.sorties.flatMap((s) => itemPath(s.items))).addTo(g);

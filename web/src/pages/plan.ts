@@ -8,7 +8,6 @@
 import L from "leaflet";
 import { api, ApiError, itemPath, type PlanRequest } from "../api";
 import { append, duration, el, field, fill, num, showStatus, statusLine, when } from "../dom";
-import { rowHeading, rowLength } from "../geodesy";
 import { live } from "../live";
 import { imageryPanel } from "../imageryPanel";
 import { COLORS, createMap, fit, pathLayer, rowsLayer, vehicleColor } from "../map";
@@ -218,7 +217,7 @@ export function mount(root: HTMLElement): () => void {
   function drawRows(refit = false): void {
     if (!plant) return;
     rowLayer?.remove();
-    rowLayer = rowsLayer(plant.origin, plant.rows, { selected: selectedRow, onSelect: (id) => selectRow(id) }).addTo(m.map);
+    rowLayer = rowsLayer(plant.rows, { selected: selectedRow, onSelect: (id) => selectRow(id) }).addTo(m.map);
     if (refit) fit(m.map, rowLayer);
   }
 
@@ -227,8 +226,8 @@ export function mount(root: HTMLElement): () => void {
     fill(rowsBody, ...plant.rows.map((r) =>
       el("tr", { "data-row": r.id, class: r.id === selectedRow ? "selected" : "" },
         el("th", { scope: "row" }, r.id),
-        el("td", {}, num(rowLength(r), 1, "m")),
-        el("td", {}, num(rowHeading(r), 1, "°")),
+        el("td", {}, num(r.length_m, 1, "m")),
+        el("td", {}, num(r.heading_deg, 1, "°")),
         el("td", {}, num(r.width_m, 2, "m")),
         el("td", {}, el("button", { type: "button", class: "small secondary", onclick: () => selectRow(r.id), "aria-label": `select row ${r.id}` }, op ? "Edit" : "Show")))));
     renderRowEdit();
