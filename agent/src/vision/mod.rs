@@ -69,28 +69,22 @@ impl Default for DetectorConfig {
     }
 }
 
-/// A configuration value outside the range the detector works in.
-#[derive(Debug, thiserror::Error, PartialEq)]
-#[error("detector config: {field} must be {what}, got {value}")]
-pub struct ConfigError {
-    pub field: &'static str,
-    pub what: &'static str,
-    pub value: f64,
+/// A configuration value outside the range the detector works in, named
+/// as it is written under `[detector]`.
+pub type ConfigError = rowpilot_core::OutOfRange;
+
+/// The range check of one detector field, its value as configured.
+pub(crate) fn check(
+    field: &'static str,
+    ok: bool,
+    what: &'static str,
+    value: f32,
+) -> Result<(), ConfigError> {
+    ConfigError::check(field, ok, what, value as f64)
 }
 
 impl DetectorConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let check = |field, ok: bool, what, value: f32| {
-            if ok {
-                Ok(())
-            } else {
-                Err(ConfigError {
-                    field,
-                    what,
-                    value: value as f64,
-                })
-            }
-        };
         let h = &self.hough;
         check(
             "k_low",
@@ -203,18 +197,14 @@ impl AnglePrior {
     /// tolerance in [1, 90] degrees.
     pub fn new(angle_deg: f64, tolerance_deg: f64) -> Result<Self, ConfigError> {
         if !angle_deg.is_finite() {
-            return Err(ConfigError {
-                field: "prior.angle_deg",
-                what: "finite",
-                value: angle_deg,
-            });
+            return Err(ConfigError::new("prior.angle_deg", "finite", angle_deg));
         }
         if !(1.0..=90.0).contains(&tolerance_deg) {
-            return Err(ConfigError {
-                field: "prior.tolerance_deg",
-                what: "in [1, 90]",
-                value: tolerance_deg,
-            });
+            return Err(ConfigError::new(
+                "prior.tolerance_deg",
+                "in [1, 90]",
+                tolerance_deg,
+            ));
         }
         Ok(Self {
             angle_deg: rowpilot_core::midline::normalise_angle_deg(angle_deg),
@@ -230,6 +220,15 @@ impl AnglePrior {
 }
 
 impl Detection {
+    /// Forgets what the previous frame found, keeping the allocations.
+    fn clear_found(&mut self) {
+        self.rows.clear();
+        self.lines.clear();
+        self.target = None;
+        self.edge_pixels = 0;
+        self.thresholds = (0, 0);
+    }
+
     pub fn target_row(&self) -> Option<&RowInView> {
         self.target.map(|i| &self.rows[i])
     }
@@ -330,11 +329,7 @@ impl Detector {
 
     fn refuse(&mut self, width: u32, height: u32, why: Unusable) -> &Detection {
         let out = &mut self.out;
-        out.rows.clear();
-        out.lines.clear();
-        out.target = None;
-        out.edge_pixels = 0;
-        out.thresholds = (0, 0);
+        out.clear_found();
         out.scale = 1;
         out.width = width;
         out.height = height;
@@ -394,11 +389,7 @@ impl Detector {
     fn detect_work(&mut self, gray: &GrayImage) {
         let (w, h) = (gray.width() as usize, gray.height() as usize);
         let out = &mut self.out;
-        out.rows.clear();
-        out.lines.clear();
-        out.target = None;
-        out.edge_pixels = 0;
-        out.thresholds = (0, 0);
+        out.clear_found();
         out.unusable = None;
         if w < 8 || h < 8 {
             out.unusable = Some(Unusable::TooSmall {

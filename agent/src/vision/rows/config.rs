@@ -2,7 +2,7 @@
 //! weight of the grouping, read from `[detector.rows]`, with the range each
 //! is accepted in.
 
-use super::super::ConfigError;
+use super::super::{check, ConfigError};
 
 /// Parameters of the row grouping. Every default was chosen on the rendered
 /// test set and the real frames (docs/vision.md, docs/perf.md); grey levels
@@ -267,17 +267,6 @@ impl RowConfig {
     /// The range each field is accepted in; the error names the field as
     /// it is written under `[detector]`.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let check = |field, ok: bool, what, value: f32| {
-            if ok {
-                Ok(())
-            } else {
-                Err(ConfigError {
-                    field,
-                    what,
-                    value: value as f64,
-                })
-            }
-        };
         let within = |field, value: f32, lo: f32, hi: f32, what| {
             check(field, (lo..=hi).contains(&value), what, value)
         };
