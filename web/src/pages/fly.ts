@@ -25,6 +25,8 @@ import { loadSettings } from "../settings";
 import type { LinkStats, StoredMission } from "../types";
 import { vehicleState } from "../vehicleState";
 
+/** Length of the selected vehicle's heading tick, screen pixels. */
+const HEADING_TICK_PX = 18;
 const FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
 const COMMANDS = [
   ["start", "Start", "Arm, take off and fly the mission sent to"],
@@ -309,11 +311,10 @@ export function mount(root: HTMLElement, arg?: string): () => void {
     if (v && t && t.lat_deg !== null && t.lon_deg !== null) {
       const p: [number, number] = [t.lat_deg, t.lon_deg];
       drawn.get(v.id)?.marker.bringToFront();
-      // Heading tick, 3 m long.
+      // Heading tick, a fixed length on screen (screen up is north).
       const yaw = (t.attitude_deg[2] * Math.PI) / 180;
-      const dLat = (3 * Math.cos(yaw)) / 111_132;
-      const dLon = (3 * Math.sin(yaw)) / (111_320 * Math.cos((p[0] * Math.PI) / 180));
-      const tip: [number, number] = [p[0] + dLat, p[1] + dLon];
+      const c = m.map.latLngToLayerPoint(p);
+      const tip = m.map.layerPointToLatLng(L.point(c.x + HEADING_TICK_PX * Math.sin(yaw), c.y - HEADING_TICK_PX * Math.cos(yaw)));
       if (!headingLine) headingLine = L.polyline([p, tip], { color: COLORS.vehicle, weight: 3 }).addTo(m.map);
       else headingLine.setLatLngs([p, tip]);
       if (!fitted && !planned) {
