@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use rowpilot_agent::config::AgentConfig;
 use rowpilot_agent::guidance::GuidanceConfig;
-use rowpilot_bus::zenoh::Wait;
+use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
     Command, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState, Payload, Progress,
@@ -138,7 +138,8 @@ pub fn example_scenario() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim/scenarios/example.toml")
 }
 
-fn free_udp() -> u16 {
+/// A UDP port free on 127.0.0.1 now (the OS picks it).
+pub(crate) fn free_udp() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -153,6 +154,66 @@ pub(crate) fn free_tcp() -> u16 {
         .local_addr()
         .unwrap()
         .port()
+}
+
+/// A subscriber of the ground-station stand-ins, read by polling.
+pub(crate) type Sub = rowpilot_bus::zenoh::pubsub::Subscriber<
+    rowpilot_bus::zenoh::handlers::FifoChannelHandler<rowpilot_bus::zenoh::sample::Sample>,
+>;
+
+/// Subscribes `session` to `key`.
+pub(crate) fn subscribe(session: &Session, key: String) -> anyhow::Result<Sub> {
+    session
+        .declare_subscriber(key)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// Approves proposal `p` of `vehicle` on the bus, signed `by`.
+pub(crate) fn approve(
+    session: &Session,
+    vehicle: &VehicleId,
+    p: &Proposal,
+    by: &str,
+) -> anyhow::Result<()> {
+    let d = Decision {
+        v: Decision::VERSION,
+        proposal_id: p.id.clone(),
+        approved: true,
+        comment: by.into(),
+        operator: by.into(),
+    };
+    rowpilot_bus::put(session, &vehicle.key(Topic::Decision), &d)?;
+    Ok(())
+}
+
+/// Whether the mission is past its rows: the vehicle returning, landing
+/// or down.
+pub(crate) fn past_rows(state: MissionState) -> bool {
+    matches!(
+        state,
+        MissionState::Returning | MissionState::Landing | MissionState::Done
+    )
+}
+
+/// Whether the vehicle is truly between the ends of row `r` at truth `t`.
+pub(crate) fn over_row(r: &Row, t: &Truth) -> bool {
+    let a = r.along_m(t.true_ned[0], t.true_ned[1]);
+    (0.0..=r.length_m()).contains(&a)
+}
+
+/// Root mean square; 0 for none.
+pub(crate) fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+/// The 95th percentile (nearest rank) of `sorted`, ascending; NaN for
+/// none.
+pub(crate) fn p95(sorted: &[f64]) -> f64 {
+    sorted
+        .get(((sorted.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
+        .copied()
+        .unwrap_or(f64::NAN)
 }
 
 /// The mission over the scenario's map rows, serpentine from the first.
@@ -433,11 +494,7 @@ impl Scorer {
         if t.time_s - since < SETTLE_S {
             return;
         }
-        let over = |r: &&Row| {
-            let a = r.along_m(t.true_ned[0], t.true_ned[1]);
-            (0.0..=r.length_m()).contains(&a)
-        };
-        if let (Some(row), Some(h)) = (planned(i).filter(over), t.heading_error_deg) {
+        if let (Some(row), Some(h)) = (planned(i).filter(|r| over_row(r, t)), t.heading_error_deg) {
             let x = row.cross_track_m(t.true_ned[0], t.true_ned[1]);
             self.xtrack.push(x);
             self.heading.push(h);
@@ -452,16 +509,11 @@ impl Scorer {
     /// The scores of what was seen.
     pub(crate) fn finish(mut self) -> Scores {
         self.end_row();
-        let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
         let mut abs: Vec<f64> = self.xtrack.iter().map(|x| x.abs()).collect();
         abs.sort_by(f64::total_cmp);
-        let p95 = abs
-            .get(((abs.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
-            .copied()
-            .unwrap_or(f64::NAN);
         Scores {
             xtrack_rms_m: rms(&self.xtrack),
-            xtrack_p95_m: p95,
+            xtrack_p95_m: p95(&abs),
             xtrack_mean_m: self.xtrack.iter().sum::<f64>() / self.xtrack.len().max(1) as f64,
             xtrack_max_m: abs.last().copied().unwrap_or(f64::NAN),
             heading_rms_deg: rms(&self.heading),
@@ -481,12 +533,7 @@ fn ground_station(
     true_rows: &[Row],
 ) -> anyhow::Result<Flight> {
     let session = rowpilot_bus::open(&BusConfig::peer(&["tcp/127.0.0.1:0"], &[endpoint]))?;
-    let sub = |k: String| {
-        session
-            .declare_subscriber(k)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("{e}"))
-    };
+    let sub = |k: String| subscribe(&session, k);
     let truth = sub(vehicle.truth_key())?;
     let progress = sub(vehicle.key(Topic::Progress))?;
     let events = sub(vehicle.key(Topic::Event))?;
@@ -573,14 +620,7 @@ fn ground_station(
             let p: Proposal = rowpilot_bus::decode_sample(&s)?;
             n_prop += 1;
             if p.needs_approval && o.approve {
-                let d = Decision {
-                    v: Decision::VERSION,
-                    proposal_id: p.id.clone(),
-                    approved: true,
-                    comment: "bench".into(),
-                    operator: "bench".into(),
-                };
-                rowpilot_bus::put(&session, &key(Topic::Decision), &d)?;
+                approve(&session, vehicle, &p, "bench")?;
             }
         }
         while let Ok(Some(s)) = progress.try_recv() {
@@ -607,12 +647,7 @@ fn ground_station(
         if failsafe {
             break;
         }
-        let finished = started
-            && matches!(
-                state,
-                MissionState::Returning | MissionState::Landing | MissionState::Done
-            );
-        if finished {
+        if started && past_rows(state) {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));

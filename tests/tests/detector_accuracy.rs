@@ -134,14 +134,8 @@ fn detector_finds_the_row_in_real_thermal_frames() {
 
 #[test]
 fn detector_finds_the_row_in_real_frames_in_other_palettes() {
-    for p in [
-        Palette::Rainbow,
-        Palette::Plasma,
-        Palette::Inferno,
-        Palette::Magma,
-        Palette::WhiteHot,
-        Palette::BlackHot,
-    ] {
+    // The frames are stored in ironbow: every other palette paints them anew.
+    for p in Palette::ALL.into_iter().filter(|&p| p != Palette::Ironbow) {
         let Some(s) = real(Recolour::Palette(p)) else {
             return;
         };
