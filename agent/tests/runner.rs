@@ -634,9 +634,9 @@ fn a_large_correction_waits_for_the_operator_then_applies() {
     let p = s.proposals[0].clone();
     assert_eq!(s.runner.rows_done(), 1);
     assert!(p.needs_approval, "{p:?}");
-    assert!((p.east_m - 4.0).abs() < 0.3, "{p:?}");
+    assert!((p.correction.east_m - 4.0).abs() < 0.3, "{p:?}");
     assert!((p.magnitude_m - 4.0).abs() < 0.5, "{p:?}");
-    assert!(p.rotation_deg.abs() < 0.5, "{p:?}");
+    assert!(p.correction.rotation_deg.abs() < 0.5, "{p:?}");
     assert_eq!(p.mission_id, "m1");
     assert_eq!(
         s.runner.pending_proposal().map(|q| q.id.clone()),
@@ -674,7 +674,7 @@ fn a_large_correction_waits_for_the_operator_then_applies() {
     s.decide(&p.id, true);
     assert!(s.has(EventKind::CorrectionApplied));
     let applied = *s.runner.applied_correction().expect("applied");
-    assert!((applied.east_m - p.east_m).abs() < 1e-9);
+    assert!((applied.east_m - p.correction.east_m).abs() < 1e-9);
     assert!(s.runner.pending_proposal().is_none());
     let ev = s.events_of(EventKind::CorrectionApplied)[0].clone();
     assert_eq!(ev.ref_id.as_deref(), Some(p.id.as_str()));

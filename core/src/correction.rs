@@ -5,15 +5,21 @@
 //! applies it to the rows it has still to fly; the ground station applies
 //! the same to the plant when an operator approves it.
 
+use serde::{Deserialize, Serialize};
+
 use crate::plant::Row;
 use crate::protocol::{Payload, Proposal};
 
-/// A correction of the map, with its one-sigma uncertainties.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A correction of the map, with its one-sigma uncertainties: what the
+/// agent's map fit estimates and what a [`Proposal`] carries (its fields
+/// at the proposal's top level on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct MapCorrection {
     pub north_m: f64,
     pub east_m: f64,
     pub rotation_deg: f64,
+    /// One-sigma uncertainties.
     pub sigma_north_m: f64,
     pub sigma_east_m: f64,
     pub sigma_rotation_deg: f64,
@@ -57,10 +63,8 @@ impl MapCorrection {
 }
 
 impl Proposal {
-    /// The proposal of correction `c` (the one place a correction is
-    /// written into the wire form, as [`MapCorrection::from`] is the one it
-    /// is read back from); `magnitude_m`: the largest displacement it makes
-    /// at a row point.
+    /// The proposal of correction `c`; `magnitude_m`: the largest
+    /// displacement it makes at a row point.
     pub fn of(
         id: String,
         time_s: f64,
@@ -74,29 +78,9 @@ impl Proposal {
             id,
             time_s,
             mission_id,
-            north_m: c.north_m,
-            east_m: c.east_m,
-            rotation_deg: c.rotation_deg,
-            sigma_north_m: c.sigma_north_m,
-            sigma_east_m: c.sigma_east_m,
-            sigma_rotation_deg: c.sigma_rotation_deg,
-            rows_used: c.rows_used,
+            correction: *c,
             magnitude_m,
             needs_approval,
-        }
-    }
-}
-
-impl From<&Proposal> for MapCorrection {
-    fn from(p: &Proposal) -> Self {
-        Self {
-            north_m: p.north_m,
-            east_m: p.east_m,
-            rotation_deg: p.rotation_deg,
-            sigma_north_m: p.sigma_north_m,
-            sigma_east_m: p.sigma_east_m,
-            sigma_rotation_deg: p.sigma_rotation_deg,
-            rows_used: p.rows_used,
         }
     }
 }
@@ -126,7 +110,7 @@ mod tests {
     }
 
     #[test]
-    fn a_correction_reads_back_from_its_proposal() {
+    fn a_proposal_carries_its_correction() {
         let c = MapCorrection {
             north_m: 1.5,
             east_m: -2.5,
@@ -137,7 +121,7 @@ mod tests {
             rows_used: 3,
         };
         let p = Proposal::of("m1-p0".into(), 12.0, "m1".into(), &c, 4.2, true);
-        assert_eq!(MapCorrection::from(&p), c);
+        assert_eq!(p.correction, c);
         assert_eq!(
             (p.magnitude_m, p.needs_approval, p.v),
             (4.2, true, Proposal::VERSION)

@@ -15,6 +15,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::correction::MapCorrection;
 use crate::mission::Mission;
 
 /// First chunk of every key.
@@ -494,15 +495,9 @@ pub struct Proposal {
     pub id: String,
     pub time_s: f64,
     pub mission_id: String,
-    pub north_m: f64,
-    pub east_m: f64,
-    pub rotation_deg: f64,
-    /// One-sigma uncertainties.
-    pub sigma_north_m: f64,
-    pub sigma_east_m: f64,
-    pub sigma_rotation_deg: f64,
-    /// Rows whose observations went into it.
-    pub rows_used: usize,
+    /// The correction, its fields at this object's top level.
+    #[serde(flatten)]
+    pub correction: MapCorrection,
     /// Largest displacement it makes at any row point, metres.
     pub magnitude_m: f64,
     /// Whether the agent waits for a decision before applying it.
@@ -687,5 +682,59 @@ mod tests {
         assert!(jpeg.check(&[1, 2, 3]).is_ok());
         let zero = FrameMeta { width: 0, ..m };
         assert!(zero.check(&[]).unwrap_err().contains("outside"));
+    }
+
+    /// The proposal's JSON as agents send it and the store keeps it: the
+    /// correction's fields at the top level, beside the proposal's own.
+    const PROPOSAL_JSON: &str = r#"{"v":1,"id":"m1-p1","time_s":12.5,"mission_id":"m1",
+        "north_m":1.5,"east_m":-2.5,"rotation_deg":0.7,"sigma_north_m":0.1,
+        "sigma_east_m":0.2,"sigma_rotation_deg":0.03,"rows_used":3,
+        "magnitude_m":4.2,"needs_approval":true}"#;
+
+    #[test]
+    fn a_proposal_has_exactly_its_wire_keys() {
+        let p = decode::<Proposal>(PROPOSAL_JSON.as_bytes()).unwrap();
+        assert_eq!(
+            p.correction,
+            MapCorrection {
+                north_m: 1.5,
+                east_m: -2.5,
+                rotation_deg: 0.7,
+                sigma_north_m: 0.1,
+                sigma_east_m: 0.2,
+                sigma_rotation_deg: 0.03,
+                rows_used: 3,
+            }
+        );
+        assert_eq!((p.magnitude_m, p.needs_approval), (4.2, true));
+        let back: serde_json::Value = serde_json::from_slice(&encode(&p)).unwrap();
+        let want: serde_json::Value = serde_json::from_str(PROPOSAL_JSON).unwrap();
+        assert_eq!(back, want);
+        let mut keys: Vec<_> = back.as_object().unwrap().keys().cloned().collect();
+        keys.sort();
+        assert_eq!(
+            keys,
+            [
+                "east_m",
+                "id",
+                "magnitude_m",
+                "mission_id",
+                "needs_approval",
+                "north_m",
+                "rotation_deg",
+                "rows_used",
+                "sigma_east_m",
+                "sigma_north_m",
+                "sigma_rotation_deg",
+                "time_s",
+                "v"
+            ]
+        );
+        // A proposal missing a correction field is refused, naming it.
+        let short = PROPOSAL_JSON.replace(r#""rows_used":3,"#, "");
+        let e = decode::<Proposal>(short.as_bytes())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rows_used"), "{e}");
     }
 }

@@ -15,6 +15,7 @@ use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
     Decision, Event, EventKind, MissionMsg, MissionState, Progress, Proposal, Topic, VehicleId,
 };
+use rowpilot_core::MapCorrection;
 use rowpilot_gcs::store::Store;
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -199,13 +200,15 @@ async fn agents_are_discovered_sent_missions_and_their_proposals_decided_and_ack
         id: "p-7".into(),
         time_s: 30.0,
         mission_id: "m1".into(),
-        north_m: 0.8,
-        east_m: 0.3,
-        rotation_deg: 0.5,
-        sigma_north_m: 0.1,
-        sigma_east_m: 0.1,
-        sigma_rotation_deg: 0.05,
-        rows_used: 2,
+        correction: MapCorrection {
+            north_m: 0.8,
+            east_m: 0.3,
+            rotation_deg: 0.5,
+            sigma_north_m: 0.1,
+            sigma_east_m: 0.1,
+            sigma_rotation_deg: 0.05,
+            rows_used: 2,
+        },
         magnitude_m: 1.1,
         needs_approval: true,
     };

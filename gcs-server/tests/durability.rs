@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rowpilot_core::protocol::Proposal;
+use rowpilot_core::MapCorrection;
 use rowpilot_gcs::store::Store;
 use serde_json::json;
 
@@ -23,13 +24,15 @@ fn proposal(i: usize) -> Proposal {
         id: format!("p-{i}"),
         time_s: i as f64,
         mission_id: "m-none".into(),
-        north_m: 0.5,
-        east_m: 0.0,
-        rotation_deg: 0.0,
-        sigma_north_m: 0.1,
-        sigma_east_m: 0.1,
-        sigma_rotation_deg: 0.1,
-        rows_used: 2,
+        correction: MapCorrection {
+            north_m: 0.5,
+            east_m: 0.0,
+            rotation_deg: 0.0,
+            sigma_north_m: 0.1,
+            sigma_east_m: 0.1,
+            sigma_rotation_deg: 0.1,
+            rows_used: 2,
+        },
         magnitude_m: 0.5,
         needs_approval: true,
     }

@@ -20,6 +20,7 @@ use reqwest::{Client, StatusCode};
 use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_bus::{BusAuth, BusConfig};
 use rowpilot_core::protocol::{Command, Proposal, Topic, VehicleId};
+use rowpilot_core::MapCorrection;
 use rowpilot_gcs::store::Store;
 use serde_json::{json, Value};
 
@@ -35,13 +36,15 @@ fn proposal(id: &str) -> Proposal {
         id: id.into(),
         time_s: 30.0,
         mission_id: "m1".into(),
-        north_m: 0.8,
-        east_m: 0.3,
-        rotation_deg: 0.5,
-        sigma_north_m: 0.1,
-        sigma_east_m: 0.1,
-        sigma_rotation_deg: 0.05,
-        rows_used: 2,
+        correction: MapCorrection {
+            north_m: 0.8,
+            east_m: 0.3,
+            rotation_deg: 0.5,
+            sigma_north_m: 0.1,
+            sigma_east_m: 0.1,
+            sigma_rotation_deg: 0.05,
+            rows_used: 2,
+        },
         magnitude_m: 1.1,
         needs_approval: true,
     }

@@ -2689,7 +2689,7 @@ export interface components {
             rotation_deg: number;
             /**
              * Format: uint
-             * @description Rows whose observations went into it.
+             * @description Distinct rows that contributed observations.
              */
             rows_used: number;
             /** Format: double */

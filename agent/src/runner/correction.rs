@@ -4,11 +4,11 @@
 
 use super::*;
 
-/// The proposal and its gate.
+/// The proposal awaiting the operator's decision (its correction is what
+/// an approval applies).
 #[derive(Debug, Clone)]
 pub(super) struct Pending {
     pub(super) proposal: Proposal,
-    pub(super) correction: MapCorrection,
 }
 
 impl Runner {
@@ -41,7 +41,7 @@ impl Runner {
                 format!("approved by {}: {}", d.operator, d.comment),
                 Some(d.proposal_id.clone()),
             );
-            self.apply_correction(p.correction, &p.proposal.id);
+            self.apply_correction(p.proposal.correction, &p.proposal.id);
         } else {
             self.event(
                 EventKind::DecisionReceived,
@@ -155,7 +155,6 @@ impl Runner {
         if needs_approval {
             self.pending = Some(Pending {
                 proposal: proposal.clone(),
-                correction: est,
             });
         } else {
             self.pending = None;

@@ -8,7 +8,7 @@ use axum::http::StatusCode;
 use axum::routing::{get, post};
 use axum::Json;
 use rowpilot_core::protocol::Proposal;
-use rowpilot_core::{GeoPoint, MapCorrection, MissionRef};
+use rowpilot_core::{GeoPoint, MissionRef};
 use serde::{Deserialize, Serialize};
 
 use super::extract::parse;
@@ -168,12 +168,11 @@ async fn proposal_rows(
 }
 
 /// The plant content moved by the proposal's correction (core's
-/// [`MapCorrection`], as the agent applies it to the rows it flies).
+/// [`rowpilot_core::MapCorrection`], as the agent applies it to the rows it flies).
 pub fn apply_correction(c: &PlantContent, p: &Proposal) -> PlantContent {
-    let k = MapCorrection::from(p);
     PlantContent {
         origin: c.origin,
-        rows: c.rows.iter().map(|r| k.apply_row(r)).collect(),
+        rows: c.rows.iter().map(|r| p.correction.apply_row(r)).collect(),
     }
 }
 
