@@ -49,6 +49,7 @@ pub enum ProtocolError {
 /// A vehicle's id as it appears in keys: one non-empty chunk of letters,
 /// digits, `-` and `_`, so it can never be a wildcard or span chunks.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(try_from = "String", into = "String")]
 pub struct VehicleId(String);
 
@@ -290,6 +291,7 @@ impl FrameMeta {
 
 /// One straight line in the image, by its two ends (pixels).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ImageLine {
     pub x0: f64,
     pub y0: f64,
@@ -299,6 +301,7 @@ pub struct ImageLine {
 
 /// One frame's detection, on `detection` and attached to overlay frames.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct DetectionMsg {
     pub v: u32,
     /// The frame's time, seconds.
@@ -331,6 +334,7 @@ payload!(DetectionMsg, "detection", 1);
 /// The overlay frame's attachment on `frame`: what the JPEG is and what was
 /// detected in it, so a browser can draw the line itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct OverlayMeta {
     pub v: u32,
     pub time_s: f64,
@@ -346,6 +350,7 @@ payload!(OverlayMeta, "overlay metadata", 1);
 
 /// Where the vehicle is in the mission.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum MissionState {
     /// No mission, or a mission not started.
@@ -371,6 +376,7 @@ pub enum MissionState {
 
 /// Link health as the agent sees it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct LinkHealth {
     /// Autopilot heartbeat received within its timeout.
     pub autopilot: bool,
@@ -382,6 +388,7 @@ pub struct LinkHealth {
 
 /// State of the in-row PI compensator (thesis, chapter 3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct CompensatorState {
     /// Proportional and integral parts of the lateral correction, metres.
     pub p_m: f64,
@@ -394,6 +401,7 @@ pub struct CompensatorState {
 
 /// The agent's telemetry at 10 Hz.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Telemetry {
     pub v: u32,
     /// Vehicle boot time, seconds (of the latest autopilot message).
@@ -440,6 +448,7 @@ payload!(Telemetry, "telemetry", 1);
 
 /// Mission progress, on every state change and row end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Progress {
     pub v: u32,
     pub time_s: f64,
@@ -520,6 +529,7 @@ payload!(Decision, "decision", 1);
 
 /// What an event reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum EventKind {
     LineLost,
@@ -546,6 +556,7 @@ pub enum EventKind {
 
 /// An event on `event`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Event {
     pub v: u32,
     pub time_s: f64,

@@ -28,10 +28,9 @@ use rowpilot_core::protocol::{
     OverlayMeta, Payload, Progress, Proposal, Telemetry, Topic, VehicleId, ALIVE_ALL,
 };
 use rowpilot_core::{GeoPoint, Mission};
-use serde_json::json;
 
 use crate::links::{Admit, Budget, LinkStats, Links};
-use crate::live::{self, Hub};
+use crate::live::{self, FrameHead, Hub, LiveMessage};
 use crate::store::{DecisionRow, ProposalRow, Store};
 
 /// Seconds of vehicle time between two stored track points.
@@ -130,10 +129,8 @@ impl Bridge {
             let v = vehicle.as_str().to_string();
             tokio::spawn(async move { b.resend_decisions(&v).await });
         }
-        self.hub.json(
-            json!({"type": "vehicle", "vehicle": vehicle.as_str(), "alive": alive}).to_string(),
-            Instant::now(),
-        );
+        self.hub
+            .json(&LiveMessage::Vehicle { vehicle, alive }, Instant::now());
     }
 
     fn on_sample(&self, topic: Topic, s: &Sample) {
@@ -168,19 +165,6 @@ impl Bridge {
         self.links.stats(Instant::now())
     }
 
-    fn live<P: serde::Serialize>(
-        &self,
-        kind: &str,
-        vehicle: &VehicleId,
-        data: &P,
-        arrived: Instant,
-    ) {
-        self.hub.json(
-            json!({"type": kind, "vehicle": vehicle.as_str(), "data": data}).to_string(),
-            arrived,
-        );
-    }
-
     fn handle(
         &self,
         vehicle: &VehicleId,
@@ -196,11 +180,23 @@ impl Bridge {
                 let t: Telemetry = protocol::decode(&decode(s)).map_err(e)?;
                 self.links.telemetry(v, t.seq, arrived);
                 self.track(v, &t).map_err(|e| e.to_string())?;
-                self.live("telemetry", vehicle, &t, arrived);
+                self.hub.json(
+                    &LiveMessage::Telemetry {
+                        vehicle: vehicle.clone(),
+                        data: t,
+                    },
+                    arrived,
+                );
             }
             Topic::Detection => {
                 let d: DetectionMsg = protocol::decode(&decode(s)).map_err(e)?;
-                self.live("detection", vehicle, &d, arrived);
+                self.hub.json(
+                    &LiveMessage::Detection {
+                        vehicle: vehicle.clone(),
+                        data: d,
+                    },
+                    arrived,
+                );
             }
             Topic::Progress => {
                 let p: Progress = protocol::decode(&decode(s)).map_err(e)?;
@@ -214,7 +210,13 @@ impl Bridge {
                             .map_err(|e| e.to_string())?;
                     }
                 }
-                self.live("progress", vehicle, &p, arrived);
+                self.hub.json(
+                    &LiveMessage::Progress {
+                        vehicle: vehicle.clone(),
+                        data: p,
+                    },
+                    arrived,
+                );
             }
             Topic::Proposal => {
                 let p: Proposal = protocol::decode(&decode(s)).map_err(e)?;
@@ -223,7 +225,11 @@ impl Bridge {
                     .insert_proposal(v, &p, flight)
                     .map_err(|e| e.to_string())?;
                 self.hub.json(
-                    json!({"type": "proposal", "vehicle": v, "id": id, "data": p}).to_string(),
+                    &LiveMessage::Proposal {
+                        vehicle: vehicle.clone(),
+                        id,
+                        data: p,
+                    },
                     arrived,
                 );
             }
@@ -240,14 +246,23 @@ impl Bridge {
                         }
                     }
                 }
-                self.live("event", vehicle, &ev, arrived);
+                self.hub.json(
+                    &LiveMessage::Event {
+                        vehicle: vehicle.clone(),
+                        data: ev,
+                    },
+                    arrived,
+                );
             }
             Topic::Frame => {
                 let meta: OverlayMeta =
                     rowpilot_bus::attachment_of(s).map_err(|e| e.to_string())?;
-                let head = json!({"vehicle": v, "meta": meta}).to_string();
+                let head = FrameHead {
+                    vehicle: vehicle.clone(),
+                    meta,
+                };
                 self.hub
-                    .frame(live::frame_message(head.as_bytes(), &decode(s)), arrived);
+                    .frame(live::frame_message(&head, &decode(s)), arrived);
             }
             _ => {}
         }

@@ -17,11 +17,58 @@ use std::time::Instant;
 use axum::body::Bytes;
 use axum::extract::ws::Utf8Bytes;
 use hdrhistogram::Histogram;
+use rowpilot_core::protocol::{
+    DetectionMsg, Event, OverlayMeta, Progress, Proposal, Telemetry, VehicleId,
+};
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 
 /// JSON messages a client may have queued before it is dropped.
 pub const JSON_QUEUE: usize = 4096;
+
+/// A JSON text message of `GET /api/ws`: what one vehicle sent (core's
+/// payload, as the agent put it) or whether it is online, told apart by
+/// `type`.
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum LiveMessage {
+    Telemetry {
+        vehicle: VehicleId,
+        data: Telemetry,
+    },
+    Detection {
+        vehicle: VehicleId,
+        data: DetectionMsg,
+    },
+    Progress {
+        vehicle: VehicleId,
+        data: Progress,
+    },
+    Event {
+        vehicle: VehicleId,
+        data: Event,
+    },
+    /// A proposal, sent once it is stored.
+    Proposal {
+        vehicle: VehicleId,
+        /// The stored proposal's id, as `/api/proposals/{id}` takes it.
+        id: i64,
+        data: Proposal,
+    },
+    /// The vehicle's liveliness token appeared (`alive`) or went.
+    Vehicle {
+        vehicle: VehicleId,
+        alive: bool,
+    },
+}
+
+/// The JSON head of a binary message of `GET /api/ws`: which vehicle's
+/// overlay frame follows it, and what the frame shows.
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct FrameHead {
+    pub vehicle: VehicleId,
+    pub meta: OverlayMeta,
+}
 
 /// A message with the instant the bridge received it from Zenoh, so the
 /// socket can measure arrival-to-send. The body is shared: one copy per
@@ -145,7 +192,13 @@ impl Hub {
 
     /// Queues a JSON message for every client; clients whose queue is full
     /// or closed are dropped (their socket then closes).
-    pub fn json(&self, msg: String, arrived: Instant) {
+    pub fn json(&self, msg: &LiveMessage, arrived: Instant) {
+        // Plain structs of numbers and strings: serialising cannot fail.
+        let text = serde_json::to_string(msg).expect("live messages serialise");
+        self.text(text, arrived);
+    }
+
+    fn text(&self, msg: String, arrived: Instant) {
         let m = Stamped {
             arrived,
             body: Utf8Bytes::from(msg),
@@ -200,12 +253,13 @@ impl Hub {
     }
 }
 
-/// The binary WebSocket message of an overlay frame: the metadata JSON's
-/// length (u32, big-endian), the metadata JSON, then the JPEG.
-pub fn frame_message(meta_json: &[u8], jpeg: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(4 + meta_json.len() + jpeg.len());
-    out.extend_from_slice(&(meta_json.len() as u32).to_be_bytes());
-    out.extend_from_slice(meta_json);
+/// The binary WebSocket message of an overlay frame: the length of the
+/// [`FrameHead`]'s JSON (u32, big-endian), that JSON, then the JPEG.
+pub fn frame_message(head: &FrameHead, jpeg: &[u8]) -> Vec<u8> {
+    let head_json = serde_json::to_vec(head).expect("frame heads serialise");
+    let mut out = Vec::with_capacity(4 + head_json.len() + jpeg.len());
+    out.extend_from_slice(&(head_json.len() as u32).to_be_bytes());
+    out.extend_from_slice(&head_json);
     out.extend_from_slice(jpeg);
     out
 }
@@ -220,7 +274,7 @@ mod tests {
         let mut slow = hub.subscribe();
         let mut fast = hub.subscribe();
         for i in 0..100 {
-            hub.json(format!("{{\"t\":{i}}}"), Instant::now());
+            hub.text(format!("{{\"t\":{i}}}"), Instant::now());
             hub.frame(vec![i as u8], Instant::now());
             // The fast client reads as it goes.
             assert_eq!(
@@ -260,11 +314,11 @@ mod tests {
         let stuck = hub.subscribe();
         let mut ok = hub.subscribe();
         for i in 0..JSON_QUEUE {
-            hub.json(i.to_string(), Instant::now());
+            hub.text(i.to_string(), Instant::now());
             ok.json.recv().await.unwrap();
         }
         assert_eq!(hub.clients(), 2);
-        hub.json("one too many".into(), Instant::now());
+        hub.text("one too many".into(), Instant::now());
         // The stuck one is gone; the one that reads stays.
         assert_eq!(hub.clients(), 1);
         assert_eq!(ok.json.recv().await.unwrap().body.as_str(), "one too many");
@@ -274,7 +328,6 @@ mod tests {
         assert_eq!(hub.clients(), 2);
         drop(gone);
         assert_eq!(hub.clients(), 1);
-        assert_eq!(frame_message(b"{}", b"JPG"), b"\0\0\0\x02{}JPG");
     }
 
     #[tokio::test]
@@ -285,7 +338,7 @@ mod tests {
         for i in 0..3 {
             hub.frame(vec![i], t0);
         }
-        hub.json("{}".into(), t0);
+        hub.text("{}".into(), t0);
         std::thread::sleep(std::time::Duration::from_millis(5));
         // The pump takes the newest frame and the one JSON message.
         let f = sub.frame.borrow_and_update().clone().unwrap();
@@ -298,5 +351,122 @@ mod tests {
         assert!(s.json.p99_ms >= 5.0 && s.json.max_ms < 60_000.0, "{s:?}");
         hub.reset_stats();
         assert_eq!(hub.stats().frames_offered, 0);
+    }
+
+    /// Every socket message as the browser decodes it (web/src/live.ts):
+    /// `type`, `vehicle` and the payload as `data`, beside the proposal's
+    /// stored `id`.
+    #[test]
+    fn socket_messages_are_tagged_with_the_vehicle_and_the_payload_as_data() {
+        use serde_json::{json, Value};
+        let vehicle = VehicleId::new("uav-1").unwrap();
+        let telemetry: Telemetry = serde_json::from_value(json!({
+            "v": 1, "time_s": 1.5, "position_ned": [1.0, 2.0, -3.0],
+            "velocity_ned": [0.0, 1.0, 0.0], "lat_deg": 45.0, "lon_deg": 9.0,
+            "alt_m": null, "attitude_deg": [0.0, 1.0, 90.0], "mode": "GUIDED",
+            "armed": true, "battery_pct": 80.0, "battery_v": null, "gnss_fix": 3,
+            "satellites": 12, "link": {"autopilot": true, "heartbeat_age_s": 0.2, "camera": true},
+            "state": "on_row", "row_index": 1, "row_id": "R2", "cross_track_m": 0.1,
+            "heading_error_deg": null, "correction_m": 0.0,
+            "compensator": {"p_m": 0.1, "i_m": 0.0, "saturated": false, "frozen": false},
+            "line_lost": false, "seq": 7}))
+        .unwrap();
+        let event: Event = serde_json::from_value(json!({
+            "v": 1, "time_s": 2.0, "kind": "row_done", "message": "R2 done",
+            "ref_id": "R2", "seq": 3}))
+        .unwrap();
+        let progress: Progress = serde_json::from_value(json!({
+            "v": 1, "time_s": 2.0, "mission_id": "m1", "state": "transit",
+            "row_index": null, "row_id": null, "rows_total": 4, "rows_done": 2,
+            "along_m": null}))
+        .unwrap();
+        let proposal: Proposal = serde_json::from_value(json!({
+            "v": 1, "id": "m1-p1", "time_s": 3.0, "mission_id": "m1",
+            "north_m": 1.0, "east_m": 0.5, "rotation_deg": 0.2, "sigma_north_m": 0.1,
+            "sigma_east_m": 0.1, "sigma_rotation_deg": 0.05, "rows_used": 2,
+            "magnitude_m": 1.2, "needs_approval": true}))
+        .unwrap();
+        let detection: DetectionMsg = serde_json::from_value(json!({
+            "v": 1, "time_s": 1.4, "seq": 9, "width": 640, "height": 480,
+            "found": true, "x_px": 320.5, "angle_deg": -1.0, "confidence": 0.9,
+            "edges": [{"x0": 1.0, "y0": 0.0, "x1": 2.0, "y1": 480.0}],
+            "rows_seen": 3, "latency_ms": 40.0, "offset_m": 0.2}))
+        .unwrap();
+        let data = |m: LiveMessage| serde_json::to_value(m).unwrap();
+        let v = || vehicle.clone();
+        let cases: [(Value, Value); 6] = [
+            (
+                data(LiveMessage::Telemetry {
+                    vehicle: v(),
+                    data: telemetry.clone(),
+                }),
+                json!({"type": "telemetry", "vehicle": "uav-1", "data": telemetry}),
+            ),
+            (
+                data(LiveMessage::Detection {
+                    vehicle: v(),
+                    data: detection.clone(),
+                }),
+                json!({"type": "detection", "vehicle": "uav-1", "data": detection}),
+            ),
+            (
+                data(LiveMessage::Progress {
+                    vehicle: v(),
+                    data: progress.clone(),
+                }),
+                json!({"type": "progress", "vehicle": "uav-1", "data": progress}),
+            ),
+            (
+                data(LiveMessage::Event {
+                    vehicle: v(),
+                    data: event.clone(),
+                }),
+                json!({"type": "event", "vehicle": "uav-1", "data": event}),
+            ),
+            (
+                data(LiveMessage::Proposal {
+                    vehicle: v(),
+                    id: 4,
+                    data: proposal.clone(),
+                }),
+                json!({"type": "proposal", "vehicle": "uav-1", "id": 4, "data": proposal}),
+            ),
+            (
+                data(LiveMessage::Vehicle {
+                    vehicle: v(),
+                    alive: false,
+                }),
+                json!({"type": "vehicle", "vehicle": "uav-1", "alive": false}),
+            ),
+        ];
+        for (got, want) in cases {
+            assert_eq!(got, want);
+        }
+        assert_eq!(
+            data(LiveMessage::Telemetry {
+                vehicle: v(),
+                data: telemetry
+            })["data"]["position_ned"],
+            json!([1.0, 2.0, -3.0])
+        );
+
+        let meta = OverlayMeta {
+            v: 1,
+            time_s: 1.4,
+            seq: 9,
+            width: 320,
+            height: 240,
+            scale: 2.0,
+            detection,
+        };
+        let head = FrameHead {
+            vehicle: v(),
+            meta: meta.clone(),
+        };
+        let bytes = frame_message(&head, b"JPG");
+        let n = u32::from_be_bytes(bytes[..4].try_into().unwrap()) as usize;
+        let got: Value = serde_json::from_slice(&bytes[4..4 + n]).unwrap();
+        assert_eq!(got, json!({"vehicle": "uav-1", "meta": meta}));
+        assert_eq!(&bytes[4 + n..], b"JPG");
     }
 }

@@ -949,7 +949,7 @@ async fn the_openapi_document_lists_every_route_and_each_answers() {
             .is_object()
     );
     // Every operation says what it answers: JSON of a schema, a file or
-    // the socket's upgrade; and the answers are the types' own schemas.
+    // the socket's messages; and the answers are the types' own schemas.
     for (p, ops) in paths {
         for (m, o) in ops.as_object().unwrap() {
             let replies = o["responses"].as_object().unwrap();
@@ -958,7 +958,7 @@ async fn the_openapi_document_lists_every_route_and_each_answers() {
                 .find(|(c, _)| *c != "default")
                 .unwrap_or_else(|| panic!("{m} {p}: no success response"));
             assert!(
-                code == "101" || r["content"].as_object().is_some_and(|c| !c.is_empty()),
+                r["content"].as_object().is_some_and(|c| !c.is_empty()),
                 "{m} {p}: {code} describes no content: {r}"
             );
         }
@@ -975,6 +975,34 @@ async fn the_openapi_document_lists_every_route_and_each_answers() {
         .map(|k| k["properties"]["kind"]["const"].as_str().unwrap())
         .collect();
     assert_eq!(kinds, ["planned", "imported"]);
+    // The live socket's text messages, by their `type`, and the head of
+    // its binary ones.
+    let live = reply("/api/ws", "get", "101");
+    let types: Vec<&str> = live["oneOf"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{live}"))
+        .iter()
+        .map(|k| k["properties"]["type"]["const"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        types,
+        [
+            "telemetry",
+            "detection",
+            "progress",
+            "event",
+            "proposal",
+            "vehicle"
+        ]
+    );
+    let frame = &paths["/api/ws"]["get"]["responses"]["101"]["content"]["application/octet-stream"]
+        ["schema"];
+    let head = resolve(&frame["x-head"]);
+    assert_eq!(head["required"], json!(["vehicle", "meta"]), "{head}");
+    assert_eq!(
+        resolve(&head["properties"]["meta"])["properties"]["detection"]["$ref"],
+        "#/components/schemas/DetectionMsg"
+    );
     assert_eq!(reply("/api/missions", "post", "201"), mission);
     assert_eq!(
         reply("/api/imagery/cache", "post", "202")["properties"]["state"]["$ref"],

@@ -1800,12 +1800,15 @@ export interface paths {
             };
             requestBody?: never;
             responses: {
-                /** @description switching to the WebSocket protocol */
+                /** @description switching to the WebSocket protocol; text messages are JSON, binary ones a u32 big-endian length n, n bytes of JSON (x-head), then the payload */
                 101: {
                     headers: {
                         [name: string]: unknown;
                     };
-                    content?: never;
+                    content: {
+                        "application/json": components["schemas"]["LiveMessage"];
+                        "application/octet-stream": string;
+                    };
                 };
                 /** @description error */
                 default: {
@@ -1932,6 +1935,20 @@ export interface components {
         CommandSent: {
             command_id: string;
         };
+        /** @description State of the in-row PI compensator (thesis, chapter 3). */
+        CompensatorState: {
+            /** @description Whether the integrator is frozen (line lost). */
+            frozen: boolean;
+            /** Format: double */
+            i_m: number;
+            /**
+             * Format: double
+             * @description Proportional and integral parts of the lateral correction, metres.
+             */
+            p_m: number;
+            /** @description Whether the output hit its saturation. */
+            saturated: boolean;
+        };
         /** @description Where a serpentine starts. */
         Corner: ("north_west" | "north_east" | "south_west" | "south_east") | "nearest_home";
         /** @description A decision, stored; and whether the vehicle was told. */
@@ -1994,6 +2011,59 @@ export interface components {
             /** Format: int64 */
             deleted: number;
         };
+        /** @description One frame's detection, on `detection` and attached to overlay frames. */
+        DetectionMsg: {
+            /** Format: double */
+            angle_deg: number | null;
+            /**
+             * Format: double
+             * @description In [0, 1].
+             */
+            confidence: number;
+            /** @description The target row's two edges, in full-frame pixels. */
+            edges: components["schemas"]["ImageLine"][];
+            /** @description Whether a target row was found. */
+            found: boolean;
+            /** Format: uint32 */
+            height: number;
+            /**
+             * Format: double
+             * @description Age of the frame when its detection was done, milliseconds of
+             *     vehicle time (the latest autopilot time minus the frame's): what the
+             *     guidance loop sees, the same at 1x and at 10x in the SITL.
+             */
+            latency_ms: number;
+            /**
+             * Format: double
+             * @description Lateral offset of the row's centre line from the vehicle, metres,
+             *     positive when the row is to the right (after attitude compensation).
+             */
+            offset_m: number | null;
+            /**
+             * Format: uint32
+             * @description Rows seen in the frame.
+             */
+            rows_seen: number;
+            /** Format: uint64 */
+            seq: number;
+            /**
+             * Format: double
+             * @description The frame's time, seconds.
+             */
+            time_s: number;
+            /** Format: uint32 */
+            v: number;
+            /**
+             * Format: uint32
+             * @description Size of the frame the pixels refer to.
+             */
+            width: number;
+            /**
+             * Format: double
+             * @description The target row's mid-line (docs/design.md image convention).
+             */
+            x_px: number | null;
+        };
         /** @description Done, nothing more to say. */
         Done: {
             ok: boolean;
@@ -2004,6 +2074,29 @@ export interface components {
             error: string;
             field?: string;
         };
+        /** @description An event on `event`. */
+        Event: {
+            kind: components["schemas"]["EventKind"];
+            message: string;
+            /**
+             * @description The command, proposal or row the event is about.
+             * @default null
+             */
+            ref_id: string | null;
+            /**
+             * Format: uint64
+             * @description 1, 2, 3, ... in the order the agent put them (0: not numbered): a
+             *     gap at the station is an event lost.
+             * @default 0
+             */
+            seq: number;
+            /** Format: double */
+            time_s: number;
+            /** Format: uint32 */
+            v: number;
+        };
+        /** @description What an event reports. */
+        EventKind: ("line_lost" | "line_found" | "link_regained" | "failsafe" | "mission_accepted" | "mission_rejected" | "command_accepted" | "command_rejected" | "row_started" | "row_done" | "info") | "link_lost" | "mode_change" | "decision_received" | "correction_applied";
         /** @description A flight's report. */
         FlightReport: {
             /** @description The corrections applied (the `correction_applied` events). */
@@ -2033,6 +2126,14 @@ export interface components {
             vehicle_id: string;
         };
         /**
+         * @description The JSON head of a binary message of `GET /api/ws`: which vehicle's
+         *     overlay frame follows it, and what the frame shows.
+         */
+        FrameHead: {
+            meta: components["schemas"]["OverlayMeta"];
+            vehicle: components["schemas"]["VehicleId"];
+        };
+        /**
          * @description A GeoJSON FeatureCollection (RFC 7946): one LineString per row (its
          *     centre line, WGS84), its properties the row's id, width and panel
          *     height.
@@ -2060,6 +2161,17 @@ export interface components {
              * @default 16
              */
             zoom: number;
+        };
+        /** @description One straight line in the image, by its two ends (pixels). */
+        ImageLine: {
+            /** Format: double */
+            x0: number;
+            /** Format: double */
+            x1: number;
+            /** Format: double */
+            y0: number;
+            /** Format: double */
+            y1: number;
         };
         /** @description What the map shows under the rows. */
         ImagerySummary: {
@@ -2107,6 +2219,18 @@ export interface components {
         };
         /** @description Where a cache job is. */
         JobState: "running" | "done" | "failed" | "partial";
+        /** @description Link health as the agent sees it. */
+        LinkHealth: {
+            /** @description Autopilot heartbeat received within its timeout. */
+            autopilot: boolean;
+            /** @description Camera frames received within the line-lost time. */
+            camera: boolean;
+            /**
+             * Format: double
+             * @description Seconds since the last autopilot heartbeat (vehicle time).
+             */
+            heartbeat_age_s: number;
+        };
         /** @description One vehicle's link as the station hears it. */
         LinkStats: {
             /**
@@ -2143,6 +2267,47 @@ export interface components {
              */
             worst_gap_s: number;
         };
+        /**
+         * @description A JSON text message of `GET /api/ws`: what one vehicle sent (core's
+         *     payload, as the agent put it) or whether it is online, told apart by
+         *     `type`.
+         */
+        LiveMessage: {
+            data: components["schemas"]["Telemetry"];
+            /** @constant */
+            type: "telemetry";
+            vehicle: components["schemas"]["VehicleId"];
+        } | {
+            data: components["schemas"]["DetectionMsg"];
+            /** @constant */
+            type: "detection";
+            vehicle: components["schemas"]["VehicleId"];
+        } | {
+            data: components["schemas"]["Progress"];
+            /** @constant */
+            type: "progress";
+            vehicle: components["schemas"]["VehicleId"];
+        } | {
+            data: components["schemas"]["Event"];
+            /** @constant */
+            type: "event";
+            vehicle: components["schemas"]["VehicleId"];
+        } | {
+            data: components["schemas"]["Proposal"];
+            /**
+             * Format: int64
+             * @description The stored proposal's id, as `/api/proposals/{id}` takes it.
+             */
+            id: number;
+            /** @constant */
+            type: "proposal";
+            vehicle: components["schemas"]["VehicleId"];
+        } | {
+            alive: boolean;
+            /** @constant */
+            type: "vehicle";
+            vehicle: components["schemas"]["VehicleId"];
+        };
         /** @description What `GET /api/live/stats` answers. */
         LiveStats: {
             /** Format: uint */
@@ -2166,7 +2331,7 @@ export interface components {
         LoggedIn: {
             /** Format: int64 */
             expires_in_s: number;
-            role: string;
+            role: components["schemas"]["Role"];
             token: string;
             user: string;
         };
@@ -2296,6 +2461,8 @@ export interface components {
             mission: string;
             vehicle: string;
         };
+        /** @description Where the vehicle is in the mission. */
+        MissionState: ("arming" | "taking_off" | "returning" | "landing") | "idle" | "ready" | "transit" | "on_row" | "paused" | "suspended" | "done";
         /** @description A mission in the list, without its plan. */
         MissionSummary: {
             /** Format: int64 */
@@ -2349,6 +2516,31 @@ export interface components {
             tiles: string;
             /** Format: int64 */
             width_px: number;
+        };
+        /**
+         * @description The overlay frame's attachment on `frame`: what the JPEG is and what was
+         *     detected in it, so a browser can draw the line itself.
+         */
+        OverlayMeta: {
+            detection: components["schemas"]["DetectionMsg"];
+            /** Format: uint32 */
+            height: number;
+            /**
+             * Format: double
+             * @description Factor from the JPEG's pixels to the detection's (full-frame) pixels.
+             */
+            scale: number;
+            /** Format: uint64 */
+            seq: number;
+            /** Format: double */
+            time_s: number;
+            /** Format: uint32 */
+            v: number;
+            /**
+             * Format: uint32
+             * @description The JPEG's size (the frame downscaled).
+             */
+            width: number;
         };
         Plan: {
             /** @description What the planner changed or assumed (speed capped, ...). */
@@ -2664,6 +2856,27 @@ export interface components {
              * @description 1, 2, ... per plant.
              */
             version: number;
+        };
+        /** @description Mission progress, on every state change and row end. */
+        Progress: {
+            /**
+             * Format: double
+             * @description Distance flown along the current row from its entry, metres.
+             */
+            along_m: number | null;
+            mission_id: string | null;
+            row_id: string | null;
+            /** Format: uint */
+            row_index: number | null;
+            /** Format: uint */
+            rows_done: number;
+            /** Format: uint */
+            rows_total: number;
+            state: components["schemas"]["MissionState"];
+            /** Format: double */
+            time_s: number;
+            /** Format: uint32 */
+            v: number;
         };
         /**
          * @description A plant-level map correction estimated by the agent, on `proposal`:
@@ -3003,6 +3216,93 @@ export interface components {
             /** @constant */
             kind: "imported";
         };
+        /** @description The agent's telemetry at 10 Hz. */
+        Telemetry: {
+            /** Format: double */
+            alt_m: number | null;
+            armed: boolean;
+            /** @description Roll, pitch, yaw, degrees. */
+            attitude_deg: [
+                number,
+                number,
+                number
+            ];
+            /**
+             * Format: double
+             * @description Remaining battery, percent; voltage.
+             */
+            battery_pct: number | null;
+            /** Format: double */
+            battery_v: number | null;
+            compensator: components["schemas"]["CompensatorState"];
+            /**
+             * Format: double
+             * @description Lateral correction applied to the map row, metres (positive right).
+             */
+            correction_m: number;
+            /**
+             * Format: double
+             * @description The vision estimate of the distance from the true row's centre line,
+             *     metres, positive right of the flight direction.
+             */
+            cross_track_m: number | null;
+            /**
+             * Format: uint8
+             * @description GNSS fix type (GPS_RAW_INT fix_type) and satellites.
+             */
+            gnss_fix: number | null;
+            /**
+             * Format: double
+             * @description Vehicle heading minus the observed row's direction, degrees.
+             */
+            heading_error_deg: number | null;
+            /**
+             * Format: double
+             * @description Latitude, longitude (degrees) and altitude above the ellipsoid (m).
+             */
+            lat_deg: number | null;
+            /** @description Whether the line is lost now. */
+            line_lost: boolean;
+            link: components["schemas"]["LinkHealth"];
+            /** Format: double */
+            lon_deg: number | null;
+            /** @description Autopilot mode name (e.g. "OFFBOARD", "GUIDED"). */
+            mode: string;
+            /** @description Local NED position (autopilot frame) and velocity. */
+            position_ned: [
+                number,
+                number,
+                number
+            ];
+            row_id: string | null;
+            /**
+             * Format: uint
+             * @description Index into the mission's rows, and that row's id.
+             */
+            row_index: number | null;
+            /** Format: uint8 */
+            satellites: number | null;
+            /**
+             * Format: uint64
+             * @description 1, 2, 3, ... in the order the agent put them (0: not numbered): the
+             *     station counts the gaps as telemetry lost on the way.
+             * @default 0
+             */
+            seq: number;
+            state: components["schemas"]["MissionState"];
+            /**
+             * Format: double
+             * @description Vehicle boot time, seconds (of the latest autopilot message).
+             */
+            time_s: number;
+            /** Format: uint32 */
+            v: number;
+            velocity_ned: [
+                number,
+                number,
+                number
+            ];
+        };
         /** @description One telemetry sample of a flight's track (1 Hz). */
         TrackPoint: {
             /** Format: double */
@@ -3024,6 +3324,11 @@ export interface components {
             /** Format: double */
             time_s: number;
         };
+        /**
+         * @description A vehicle's id as it appears in keys: one non-empty chunk of letters,
+         *     digits, `-` and `_`, so it can never be a wildcard or span chunks.
+         */
+        VehicleId: string;
         VehicleRow: {
             alive: boolean;
             /** Format: int64 */

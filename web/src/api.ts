@@ -3,9 +3,9 @@
 // caller. A failure is an ApiError with the server's message and field.
 
 import type {
-  FlightReport, FlightRow, ItemList, Me, MissionRows, MissionSummary, Plan, PlanParams, PlantSummary,
-  PlantVersion, PlantVersionSummary, ProposalRow, RegularPlant, RowEdit, StoredMission,
-  TrackPoint, VehicleRow, LinkStats, Decided, ProposalRows,
+  CommandKind, CommandSent, Done, FlightReport, FlightRow, ImportedPlant, ItemList, LoggedIn, Me, MissionRows,
+  MissionSent, MissionSummary, PlanPreview, PlanRequest, PlantSummary, PlantVersion, PlantVersionSummary,
+  ProposalRow, RegularPlant, RowEdit, StoredMission, TrackPoint, VehicleRow, LinkStats, Decided, ProposalRows,
 } from "./types";
 
 export class ApiError extends Error {
@@ -62,22 +62,10 @@ async function request<T>(method: string, path: string, body?: unknown, contentT
 const get = <T>(p: string) => request<T>("GET", p);
 const post = <T>(p: string, b?: unknown, ct?: string) => request<T>("POST", p, b ?? {}, ct);
 
-export interface ImportResult {
-  version: PlantVersion;
-  warnings: string[];
-}
-
-export interface PlanPreview {
-  plant_version_id: number;
-  plan: Plan;
-}
-
-export type PlanRequest = { plant_id?: number; plant_version_id?: number; name?: string; params: PlanParams };
-
 export const api = {
   login: (user: string, password: string) =>
-    request<Me & { token: string; expires_in_s: number }>("POST", "/api/login", { user, password }),
-  logout: () => post<{ ok: boolean }>("/api/logout"),
+    request<LoggedIn>("POST", "/api/login", { user, password }),
+  logout: () => post<Done>("/api/logout"),
   me: () => get<Me>("/api/me"),
 
   plants: () => get<PlantSummary[]>("/api/plants"),
@@ -87,7 +75,7 @@ export const api = {
   createPlant: (p: RegularPlant) => post<PlantVersion>("/api/plants", p),
   importPlant: (text: string, contentType: string, query: Record<string, string>) => {
     const q = new URLSearchParams(Object.entries(query).filter(([, v]) => v !== "")).toString();
-    return post<ImportResult>(`/api/plants/import${q ? "?" + q : ""}`, text, contentType);
+    return post<ImportedPlant>(`/api/plants/import${q ? "?" + q : ""}`, text, contentType);
   },
   editRow: (plantId: number, rowId: string, edit: RowEdit) =>
     request<PlantVersion>("PUT", `/api/plants/${plantId}/rows/${encodeURIComponent(rowId)}`, edit),
@@ -103,10 +91,9 @@ export const api = {
   vehicles: () => get<VehicleRow[]>("/api/vehicles"),
   links: () => get<LinkStats[]>("/api/vehicles/links"),
   sendMission: (vehicle: string, mission_id: number, sortie: number) =>
-    post<{ flight_id: number; mission: string; vehicle: string }>(
-      `/api/vehicles/${encodeURIComponent(vehicle)}/mission`, { mission_id, sortie }),
-  command: (vehicle: string, command: "start" | "pause" | "resume" | "abort") =>
-    post<{ command_id: string }>(`/api/vehicles/${encodeURIComponent(vehicle)}/command`, { command }),
+    post<MissionSent>(`/api/vehicles/${encodeURIComponent(vehicle)}/mission`, { mission_id, sortie }),
+  command: (vehicle: string, command: CommandKind) =>
+    post<CommandSent>(`/api/vehicles/${encodeURIComponent(vehicle)}/command`, { command }),
 
   flights: () => get<FlightRow[]>("/api/flights"),
   track: (id: number) => get<TrackPoint[]>(`/api/flights/${id}/track`),

@@ -5,46 +5,9 @@
 // change.
 
 import { ApiError } from "./api";
+import type { CacheJob, ImagerySummary as ImageryInfo, Orthophoto, OrthophotoDeleted } from "./types";
 
-export interface ImagerySource {
-  tiles: string;
-  attribution: string;
-  min_zoom: number;
-  max_zoom: number;
-}
-
-export interface Orthophoto {
-  id: number;
-  name: string;
-  crs: string;
-  width_px: number;
-  height_px: number;
-  bounds: { west: number; south: number; east: number; north: number };
-  min_zoom: number;
-  max_zoom: number;
-  tiles: string;
-}
-
-export interface ImageryInfo {
-  source: ImagerySource | null;
-  home: { lat_deg: number; lon_deg: number; zoom: number } | null;
-  orthophotos: Orthophoto[];
-  cached_tiles: number;
-}
-
-export interface CacheJob {
-  id: number;
-  plant_id: number;
-  state: "running" | "done" | "partial" | "failed";
-  min_zoom: number;
-  max_zoom: number;
-  total: number;
-  done: number;
-  fetched: number;
-  already_cached: number;
-  failed: number;
-  last_error: string | null;
-}
+export type { CacheJob, ImageryInfo, Orthophoto };
 
 async function call<T>(method: string, path: string, body?: BodyInit, contentType?: string): Promise<T> {
   let resp: Response;
@@ -94,7 +57,7 @@ export const imageryApi = {
   cacheJob: (id: number) => call<CacheJob>("GET", `/api/imagery/cache/${id}`),
   importOrthophoto: (file: Blob, name: string) =>
     call<Orthophoto>("POST", `/api/imagery/orthophotos?name=${encodeURIComponent(name)}`, file, "image/tiff"),
-  deleteOrthophoto: (id: number) => call<{ deleted: number }>("DELETE", `/api/imagery/orthophotos/${id}`),
+  deleteOrthophoto: (id: number) => call<OrthophotoDeleted>("DELETE", `/api/imagery/orthophotos/${id}`),
 };
 
 /** Text as HTML text (Leaflet shows attributions as HTML). */

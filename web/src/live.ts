@@ -5,7 +5,7 @@
 // DetectionMsg, Progress, frame, its track and plot history), shared by the
 // header bar and the Fly page.
 
-import type { AgentEvent, DetectionMsg, LiveMessage, OverlayFrame, Progress, Proposal, Telemetry } from "./types";
+import type { AgentEvent, DetectionMsg, FrameHead, LiveMessage, OverlayFrame, Progress, Proposal, Telemetry } from "./types";
 import { plottedCrossTrack } from "./vehicleState";
 
 export type LinkState = "connecting" | "open" | "closed";
@@ -16,7 +16,7 @@ export function parseFrame(buf: ArrayBuffer): OverlayFrame {
   if (buf.byteLength < 4) throw new Error("overlay frame shorter than its length field");
   const n = view.getUint32(0, false);
   if (4 + n > buf.byteLength) throw new Error(`overlay frame: metadata of ${n} bytes in ${buf.byteLength}`);
-  const head = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n))) as Omit<OverlayFrame, "jpeg">;
+  const head = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n))) as FrameHead;
   return { vehicle: head.vehicle, meta: head.meta, jpeg: new Uint8Array(buf, 4 + n) };
 }
 

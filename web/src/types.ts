@@ -1,7 +1,7 @@
-// The ground station's JSON shapes as the browser sees them: the HTTP
-// API's answers, generated from its OpenAPI document, and core's wire
-// payloads on the live socket (Telemetry, DetectionMsg, OverlayMeta,
-// Progress, Event), as serialised by gcs-server (docs/gcs.md,
+// The ground station's JSON shapes as the browser sees them, all generated
+// from its OpenAPI document (api.gen.ts), which derives them from the
+// server's Rust types: the HTTP API's answers and the live socket's
+// messages (core's wire payloads as gcs-server relays them; docs/gcs.md,
 // core/src/protocol.rs).
 
 import type { components } from "./api.gen";
@@ -49,106 +49,35 @@ export type ProposalRows = Schemas["ProposalRows"];
 export type MissionSent = Schemas["MissionSent"];
 export type CommandSent = Schemas["CommandSent"];
 export type LoggedIn = Schemas["LoggedIn"];
+export type Done = Schemas["Done"];
+export type PlanRequest = Schemas["PlanRequest"];
+export type CommandKind = Schemas["CommandKind"];
+export type ImagerySummary = Schemas["ImagerySummary"];
+export type Orthophoto = Schemas["Orthophoto"];
+export type CacheJob = Schemas["CacheJob"];
+export type OrthophotoDeleted = Schemas["Deleted"];
 
-// The live socket's messages (core's wire payloads, as the station relays
-// them): not HTTP answers, so not in the OpenAPI document.
+// The live socket's messages (GET /api/ws): its text messages are JSON of
+// LiveMessage, each carrying one of core's wire payloads as the agent sent
+// it; its binary ones an overlay frame's FrameHead, then the JPEG.
 
-export type MissionState =
-  | "idle" | "ready" | "arming" | "taking_off" | "transit" | "on_row"
-  | "paused" | "suspended" | "returning" | "landing" | "done";
-
-export interface Telemetry {
-  v: number;
-  time_s: number;
-  position_ned: [number, number, number];
-  velocity_ned: [number, number, number];
-  lat_deg: number | null;
-  lon_deg: number | null;
-  alt_m: number | null;
-  attitude_deg: [number, number, number];
-  mode: string;
-  armed: boolean;
-  battery_pct: number | null;
-  battery_v: number | null;
-  gnss_fix: number | null;
-  satellites: number | null;
-  link: { autopilot: boolean; heartbeat_age_s: number; camera: boolean };
-  state: MissionState;
-  row_index: number | null;
-  row_id: string | null;
-  cross_track_m: number | null;
-  heading_error_deg: number | null;
-  correction_m: number;
-  compensator: { p_m: number; i_m: number; saturated: boolean; frozen: boolean };
-  line_lost: boolean;
-}
-
-export interface ImageLine {
-  x0: number;
-  y0: number;
-  x1: number;
-  y1: number;
-}
-
-export interface DetectionMsg {
-  v: number;
-  time_s: number;
-  seq: number;
-  width: number;
-  height: number;
-  found: boolean;
-  x_px: number | null;
-  angle_deg: number | null;
-  confidence: number;
-  edges: ImageLine[];
-  rows_seen: number;
-  latency_ms: number;
-  offset_m: number | null;
-}
-
-export interface OverlayMeta {
-  v: number;
-  time_s: number;
-  seq: number;
-  width: number;
-  height: number;
-  /** JPEG pixels -> detection (full-frame) pixels. */
-  scale: number;
-  detection: DetectionMsg;
-}
-
-export interface Progress {
-  v: number;
-  time_s: number;
-  mission_id: string | null;
-  state: MissionState;
-  row_index: number | null;
-  row_id: string | null;
-  rows_total: number;
-  rows_done: number;
-  along_m: number | null;
-}
-
-export interface AgentEvent {
-  v: number;
-  time_s: number;
-  kind: string;
-  message: string;
-  ref_id: string | null;
-}
-
+export type MissionState = Schemas["MissionState"];
+export type LinkHealth = Schemas["LinkHealth"];
+export type CompensatorState = Schemas["CompensatorState"];
+export type Telemetry = Schemas["Telemetry"];
+export type ImageLine = Schemas["ImageLine"];
+export type DetectionMsg = Schemas["DetectionMsg"];
+export type OverlayMeta = Schemas["OverlayMeta"];
+export type Progress = Schemas["Progress"];
+/** An agent's event (named apart from the DOM's Event). */
+export type AgentEvent = Schemas["Event"];
+export type EventKind = Schemas["EventKind"];
 /** JSON text messages of GET /api/ws. */
-export type LiveMessage =
-  | { type: "telemetry"; vehicle: string; data: Telemetry }
-  | { type: "detection"; vehicle: string; data: DetectionMsg }
-  | { type: "progress"; vehicle: string; data: Progress }
-  | { type: "event"; vehicle: string; data: AgentEvent }
-  | { type: "proposal"; vehicle: string; id: number; data: Proposal }
-  | { type: "vehicle"; vehicle: string; alive: boolean };
+export type LiveMessage = Schemas["LiveMessage"];
+/** The JSON head of a binary message of GET /api/ws. */
+export type FrameHead = Schemas["FrameHead"];
 
-/** A binary message of GET /api/ws: an overlay frame. */
-export interface OverlayFrame {
-  vehicle: string;
-  meta: OverlayMeta;
+/** A binary message of GET /api/ws, split: its head and the JPEG after it. */
+export interface OverlayFrame extends FrameHead {
   jpeg: Uint8Array;
 }

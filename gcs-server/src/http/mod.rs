@@ -89,8 +89,13 @@ enum Reply {
     Json(StatusCode, SchemaFn),
     /// A file in one of these media types.
     File(&'static [&'static str]),
-    /// A WebSocket upgrade (101).
-    Upgrade,
+    /// A WebSocket upgrade (101): its text messages are JSON of one type;
+    /// each binary one is a length-prefixed JSON head of another type, then
+    /// opaque bytes.
+    Upgrade {
+        text: SchemaFn,
+        binary_head: SchemaFn,
+    },
 }
 
 /// What `/api/openapi.json` says of one route.
@@ -192,8 +197,13 @@ impl<S: Clone + Send + Sync + 'static> RouteDoc<S> {
         self
     }
 
-    pub(crate) fn upgrade(mut self) -> Self {
-        self.op.reply = Some(Reply::Upgrade);
+    /// Upgrades to a WebSocket whose text messages are JSON of `T` and
+    /// whose binary messages start with a JSON head of `H`.
+    pub(crate) fn upgrade<T: schemars::JsonSchema, H: schemars::JsonSchema>(mut self) -> Self {
+        self.op.reply = Some(Reply::Upgrade {
+            text: schema_of::<T>,
+            binary_head: schema_of::<H>,
+        });
         self
     }
 }
@@ -232,9 +242,20 @@ fn reply_doc(reply: Option<Reply>, gen: &mut schemars::SchemaGenerator) -> (Stri
                 json!({"description": "the file", "content": content}),
             )
         }
-        Some(Reply::Upgrade) => (
+        // OpenAPI has no words for a WebSocket's messages: the text ones
+        // are the JSON content, the binary ones bytes whose head's schema
+        // is an extension, so that both types are in the components.
+        Some(Reply::Upgrade { text, binary_head }) => (
             "101".into(),
-            json!({"description": "switching to the WebSocket protocol"}),
+            json!({"description": "switching to the WebSocket protocol; text messages are \
+             JSON, binary ones a u32 big-endian length n, n bytes of JSON (x-head), \
+             then the payload",
+            "content": {
+                "application/json": {"schema": text(gen)},
+                "application/octet-stream": {"schema": {
+                    "type": "string", "format": "binary",
+                    "x-head": binary_head(gen)}},
+            }}),
         ),
         None => ("200".into(), json!({"description": "success"})),
     }

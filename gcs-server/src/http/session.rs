@@ -64,7 +64,7 @@ pub struct Done {
 pub struct LoggedIn {
     pub token: String,
     pub user: String,
-    pub role: String,
+    pub role: Role,
     pub expires_in_s: i64,
 }
 
@@ -147,7 +147,8 @@ async fn login(
     let mut resp = Json(LoggedIn {
         token,
         user: user.name,
-        role: user.role,
+        // The role the token's requests get (the extractor's reading).
+        role: Role::parse(&user.role).unwrap_or(Role::Viewer),
         expires_in_s: auth::TOKEN_TTL_S,
     })
     .into_response();

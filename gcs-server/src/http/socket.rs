@@ -10,7 +10,7 @@ use axum::Json;
 use super::Access::At;
 use super::{AppState, Caller, RouteDoc};
 use crate::auth::Role::Viewer;
-use crate::live::LiveStats;
+use crate::live::{FrameHead, LiveMessage, LiveStats};
 
 pub(super) fn routes() -> Vec<RouteDoc> {
     vec![
@@ -21,7 +21,7 @@ pub(super) fn routes() -> Vec<RouteDoc> {
             "WebSocket: live JSON and overlay frames",
             get(ws),
         )
-        .upgrade(),
+        .upgrade::<LiveMessage, FrameHead>(),
         RouteDoc::new(
             "get",
             "/api/live/stats",

@@ -6,13 +6,13 @@
 // Imagery panel (cache the plant's tiles, import an orthophoto).
 
 import L from "leaflet";
-import { api, ApiError, itemPath, type PlanRequest } from "../api";
+import { api, ApiError, itemPath } from "../api";
 import { append, duration, el, field, fill, num, showStatus, statusLine, when } from "../dom";
 import { live } from "../live";
 import { imageryPanel } from "../imageryPanel";
 import { COLORS, createMap, fit, pathLayer, rowsLayer, vehicleColor } from "../map";
 import { applyRole, canOperate } from "../session";
-import type { MissionSummary, Plan, PlanParams, PlantSummary, PlantVersion, StoredMission } from "../types";
+import type { MissionSummary, Plan, PlanParams, PlanRequest, PlantSummary, PlantVersion, StoredMission } from "../types";
 
 function numInput(value: number | string, attrs: Record<string, string | number> = {}): HTMLInputElement {
   return el("input", { type: "number", step: "any", value, ...attrs });
