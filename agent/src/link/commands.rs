@@ -56,7 +56,22 @@ pub(super) fn send_command_long(
     p: [f32; 7],
     confirmation: u8,
 ) -> Result<(), LinkError> {
-    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+    send(
+        inner,
+        "COMMAND_LONG",
+        &command_long((sys, comp), cmd, p, confirmation),
+    )
+}
+
+/// COMMAND_LONG `cmd` with its seven parameters to (system, component);
+/// `confirmation` counts the retransmissions (0 the first time).
+pub fn command_long(
+    (sys, comp): (u8, u8),
+    cmd: MavCmd,
+    p: [f32; 7],
+    confirmation: u8,
+) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         param1: p[0],
         param2: p[1],
         param3: p[2],
@@ -68,8 +83,7 @@ pub(super) fn send_command_long(
         target_system: sys,
         target_component: comp,
         confirmation,
-    });
-    send(inner, "COMMAND_LONG", &msg)
+    })
 }
 
 /// MAV_CMD_SET_MESSAGE_INTERVAL's second parameter for `rate_hz`: -1

@@ -30,6 +30,7 @@ mod setpoint;
 mod streams;
 mod view;
 
+pub use commands::command_long;
 pub use config::{LinkConfig, LinkUrl};
 pub use error::LinkError;
 pub use mission::MissionItem;

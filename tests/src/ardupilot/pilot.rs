@@ -9,8 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::bail;
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavMessage, MavModeFlag, MavParamType, COMMAND_LONG_DATA, PARAM_SET_DATA,
-    RC_CHANNELS_OVERRIDE_DATA,
+    MavCmd, MavMessage, MavModeFlag, MavParamType, PARAM_SET_DATA, RC_CHANNELS_OVERRIDE_DATA,
 };
 use mavlink::{Connectable, MavConnection, MavHeader, TcpConfig, TcpMode};
 
@@ -119,19 +118,7 @@ impl PilotStation {
     }
 
     pub fn command(&self, command: MavCmd, p: [f32; 7]) -> anyhow::Result<()> {
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        });
+        let msg = rowpilot_agent::link::command_long((1, 1), command, p, 0);
         self.conn.send(&Self::header(), &msg)?;
         Ok(())
     }
