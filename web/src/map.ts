@@ -65,9 +65,10 @@ export class MetricGrid extends L.Layer {
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     g.clearRect(0, 0, size.x, size.y);
     const o = this.origin ?? map.getCenter();
-    // Metres per degree about the origin (flat plant scale).
-    const mLat = 111_132.92 - 559.82 * Math.cos((2 * o.lat * Math.PI) / 180);
-    const mLon = 111_412.84 * Math.cos((o.lat * Math.PI) / 180);
+    // Metres per degree about the origin (flat over a plant), as the
+    // map's own CRS measures them.
+    const mLat = map.distance([o.lat - 0.005, o.lng], [o.lat + 0.005, o.lng]) / 0.01;
+    const mLon = map.distance([o.lat, o.lng - 0.005], [o.lat, o.lng + 0.005]) / 0.01;
     const b = map.getBounds();
     const mpp = ((b.getEast() - b.getWest()) * mLon) / Math.max(size.x, 1);
     g.font = "11px system-ui, sans-serif";
