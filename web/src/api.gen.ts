@@ -2833,8 +2833,8 @@ export interface components {
             rows: number;
         };
         /**
-         * @description A plant version as the API answers it: the store's version, its rows
-         *     as the map draws them.
+         * @description A plant version: its numbers, who made it and when, its reference point
+         *     and rows (as stored, or as an answer shows them).
          */
         PlantVersion: {
             /** Format: int64 */

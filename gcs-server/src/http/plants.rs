@@ -12,7 +12,7 @@ use rowpilot_core::Row;
 use serde::{Deserialize, Serialize};
 
 use super::extract::{body, parse, text};
-use super::rows::PlantVersionReply;
+use super::rows::{version_on_map, PlantVersionReply};
 use super::Access::At;
 use super::{ApiError, ApiResult, AppState, Caller, JsonBody, RouteDoc};
 use crate::auth::Role::{Operator, Viewer};
@@ -124,10 +124,7 @@ pub struct GeoJson(pub serde_json::Value);
 /// A version as the API answers it, its rows put on the map off the async
 /// workers (a plant may have tens of thousands).
 async fn reply(st: &AppState, v: PlantVersion) -> ApiResult<PlantVersionReply> {
-    st.work
-        .cpu
-        .run(move || PlantVersionReply::try_from(v))
-        .await?
+    st.work.cpu.run(move || version_on_map(v)).await?
 }
 
 async fn list_plants(State(st): State<AppState>) -> ApiResult<Json<Vec<PlantSummary>>> {
@@ -226,7 +223,7 @@ async fn get_plant(
     let v = st
         .work
         .cpu
-        .run(move || PlantVersionReply::try_from(raw.parse()?))
+        .run(move || version_on_map(raw.parse()?))
         .await??;
     Ok(Json(v))
 }

@@ -42,37 +42,24 @@ pub fn on_map(origin: GeoPoint, rows: Vec<Row>) -> ApiResult<Vec<RowOnMap>> {
         .collect())
 }
 
-/// A plant version as the API answers it: the store's version, its rows
-/// as the map draws them.
+/// A plant version's content as the map draws it.
 #[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
-#[schemars(rename = "PlantVersion")]
-pub struct PlantVersionReply {
-    /// The version's own id (what missions refer to).
-    pub id: i64,
-    pub plant_id: i64,
-    /// 1, 2, ... per plant.
-    pub version: i64,
-    pub note: String,
-    pub created_by: String,
-    pub created_at: i64,
+pub struct ContentOnMap {
     /// The reference point: the origin of the rows' NED frame.
     pub origin: GeoPoint,
     pub rows: Vec<RowOnMap>,
 }
 
-impl TryFrom<PlantVersion> for PlantVersionReply {
-    type Error = ApiError;
+/// A plant version as the API answers it: the store's version, its rows
+/// as the map draws them.
+pub type PlantVersionReply = PlantVersion<ContentOnMap>;
 
-    fn try_from(v: PlantVersion) -> ApiResult<Self> {
-        Ok(Self {
-            rows: on_map(v.content.origin, v.content.rows)?,
-            origin: v.content.origin,
-            id: v.id,
-            plant_id: v.plant_id,
-            version: v.version,
-            note: v.note,
-            created_by: v.created_by,
-            created_at: v.created_at,
+/// The answer for a stored plant version.
+pub fn version_on_map(v: PlantVersion) -> ApiResult<PlantVersionReply> {
+    v.try_map(|c| {
+        Ok(ContentOnMap {
+            rows: on_map(c.origin, c.rows)?,
+            origin: c.origin,
         })
-    }
+    })
 }

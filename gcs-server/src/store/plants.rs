@@ -27,8 +27,11 @@ pub struct PlantSummary {
     pub rows: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
-pub struct PlantVersion {
+/// A plant version: its numbers, who made it and when, its reference point
+/// and rows (as stored, or as an answer shows them).
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+#[schemars(rename = "PlantVersion")]
+pub struct PlantVersion<C = PlantContent> {
     /// The version's own id (what missions refer to).
     pub id: i64,
     pub plant_id: i64,
@@ -38,7 +41,25 @@ pub struct PlantVersion {
     pub created_by: String,
     pub created_at: i64,
     #[serde(flatten)]
-    pub content: PlantContent,
+    pub content: C,
+}
+
+impl<C> PlantVersion<C> {
+    /// The same version with its content made by `f`.
+    pub fn try_map<D, E>(
+        self,
+        f: impl FnOnce(C) -> std::result::Result<D, E>,
+    ) -> std::result::Result<PlantVersion<D>, E> {
+        Ok(PlantVersion {
+            content: f(self.content)?,
+            id: self.id,
+            plant_id: self.plant_id,
+            version: self.version,
+            note: self.note,
+            created_by: self.created_by,
+            created_at: self.created_at,
+        })
+    }
 }
 
 /// A plant version with its rows as JSON text.
