@@ -62,32 +62,24 @@ impl<C> PlantVersion<C> {
     }
 }
 
-/// A plant version with its rows as JSON text.
+/// A plant version's content as stored: its rows as JSON text.
 #[derive(Debug, Clone)]
-pub struct RawPlantVersion {
-    pub id: i64,
-    pub plant_id: i64,
-    pub version: i64,
+pub struct StoredContent {
     pub origin: GeoPoint,
     pub rows_json: String,
-    pub note: String,
-    pub created_by: String,
-    pub created_at: i64,
 }
+
+/// A plant version with its rows as JSON text, to be parsed after letting
+/// go of the store.
+pub type RawPlantVersion = PlantVersion<StoredContent>;
 
 impl RawPlantVersion {
     pub fn parse(self) -> Result<PlantVersion> {
-        Ok(PlantVersion {
-            id: self.id,
-            plant_id: self.plant_id,
-            version: self.version,
-            note: self.note,
-            created_by: self.created_by,
-            created_at: self.created_at,
-            content: PlantContent {
-                origin: self.origin,
-                rows: serde_json::from_str(&self.rows_json)?,
-            },
+        self.try_map(|c| {
+            Ok(PlantContent {
+                origin: c.origin,
+                rows: serde_json::from_str(&c.rows_json)?,
+            })
         })
     }
 }
@@ -184,12 +176,14 @@ impl Store {
                         id,
                         plant_id: r.get(0)?,
                         version: r.get(1)?,
-                        origin: GeoPoint {
-                            lat_deg: r.get(2)?,
-                            lon_deg: r.get(3)?,
-                            alt_m: r.get(4)?,
+                        content: StoredContent {
+                            origin: GeoPoint {
+                                lat_deg: r.get(2)?,
+                                lon_deg: r.get(3)?,
+                                alt_m: r.get(4)?,
+                            },
+                            rows_json: r.get(5)?,
                         },
-                        rows_json: r.get(5)?,
                         note: r.get(6)?,
                         created_by: r.get(7)?,
                         created_at: r.get(8)?,
