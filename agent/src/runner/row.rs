@@ -195,22 +195,22 @@ impl Runner {
         )
         .min(s.carrot_along_m);
         run.reference = Some((t, along_ref));
-        let id = self.rows[row].id.clone();
         if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
-            self.entry_events(&id, timed_out, edge);
+            self.entry_events(row, timed_out, edge);
         }
         if line_changed {
+            let id = self.rows[row].id.clone();
             if s.line_lost {
                 self.event(
                     EventKind::LineLost,
                     format!("row {id}: no row seen; holding the correction"),
-                    Some(id.clone()),
+                    Some(id),
                 );
             } else {
                 self.event(
                     EventKind::LineFound,
                     format!("row {id}: row seen again"),
-                    Some(id.clone()),
+                    Some(id),
                 );
             }
         }
@@ -228,7 +228,8 @@ impl Runner {
 
     /// The row's entry let through: how (and what the look past the
     /// plant's edge found).
-    fn entry_events(&mut self, id: &str, timed_out: bool, edge: EdgeLook) {
+    fn entry_events(&mut self, row: usize, timed_out: bool, edge: EdgeLook) {
+        let id = self.rows[row].id.clone();
         let looked = match edge {
             EdgeLook::Done { moved: false } => Some(format!(
                 "row {id}: no row past the plant's edge seen from higher up; \
@@ -245,7 +246,7 @@ impl Runner {
             _ => None,
         };
         if let Some(message) = looked {
-            self.event(EventKind::Info, message, Some(id.to_string()));
+            self.event(EventKind::Info, message, Some(id.clone()));
         }
         let message = if timed_out {
             format!(
@@ -255,7 +256,7 @@ impl Runner {
         } else {
             format!("row {id}: on the corrected line, flying the row")
         };
-        self.event(EventKind::Info, message, Some(id.to_string()));
+        self.event(EventKind::Info, message, Some(id));
     }
 
     /// Row `row` flown: what its loop learnt is kept, a map correction may
