@@ -848,6 +848,32 @@ async fn served_rows_carry_their_wgs84_outline_length_and_heading() {
     let (st, e) = s.get("/api/missions/2/rows", &op).await;
     assert_eq!(st, StatusCode::NOT_FOUND, "{e}");
     assert!(e["error"].as_str().unwrap().contains("imported"), "{e}");
+    // Ids that are not one or name no mission are refused with a JSON
+    // error saying so; without a login, nothing; the rows stay served.
+    for (path, want) in [
+        ("/api/missions/abc/rows", StatusCode::BAD_REQUEST),
+        (
+            "/api/missions/99999999999999999999/rows",
+            StatusCode::BAD_REQUEST,
+        ),
+        ("/api/missions/999/rows", StatusCode::NOT_FOUND),
+        ("/api/missions/-1/rows", StatusCode::NOT_FOUND),
+    ] {
+        let (st, e) = s.get(path, &op).await;
+        assert_eq!(st, want, "{path}: {e}");
+        assert!(
+            e["error"].as_str().is_some_and(|m| !m.is_empty()),
+            "{path}: {e}"
+        );
+    }
+    let (st, _) = s.call("GET", "/api/missions/1/rows", None, None).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    let (st, again) = s.get("/api/missions/1/rows", &op).await;
+    assert_eq!(st, StatusCode::OK, "{again}");
+    assert_eq!(
+        again["rows"].as_array().map(Vec::len),
+        rows["rows"].as_array().map(Vec::len)
+    );
 
     // A proposal's rows, as mapped and as corrected: rotated 90 degrees
     // clockwise about the reference point, then 2 m north.
