@@ -287,6 +287,7 @@ impl RowGuidance {
                     hint: None,
                     toward_m: 0.0,
                     edge: EdgeLook::Off,
+                    run_in_s: 0.0,
                 }
             } else {
                 Entry::Released {
@@ -319,21 +320,42 @@ impl RowGuidance {
     /// row's entry, when the pattern ([`Self::with_row_pattern`]) shows the
     /// row is at the plant's edge. For the first row of a flight: later
     /// rows start from the correction the rows flown have learnt.
-    pub fn with_edge_look(mut self, climb_m: f64) -> Self {
+    /// `climb_m`: how much higher the camera sees a pitch past the row;
+    /// `search_climb_m`: how much higher it climbs when nothing is in view
+    /// at the wait ([`EdgeLook::Searching`]), at least `climb_m`.
+    pub fn with_edge_look(mut self, climb_m: f64, search_climb_m: f64) -> Self {
         let Some(p) = self.pattern else {
             return self;
         };
         let Some(outward) = p.outward() else {
             return self;
         };
-        if let Entry::Waiting { edge, .. } = &mut self.entry {
-            *edge = EdgeLook::Pending {
-                outward,
-                climb_m: if climb_m.is_finite() {
-                    climb_m.clamp(0.0, EDGE_MAX_CLIMB_M)
+        if let Entry::Waiting {
+            edge,
+            stop_m,
+            run_in_s,
+            ..
+        } = &mut self.entry
+        {
+            // The first row waits at the start of its run-in, not at its
+            // entry: with nothing learnt the true row may start anywhere
+            // within the map's error along it, and the vehicle should see
+            // where before it flies over the first panels. The search along
+            // then creeps over the run-in before the hold counts.
+            let from = self.run_in_m.max(ENTRY_WAIT_BEFORE_M);
+            *stop_m = -from;
+            *run_in_s = (from - ENTRY_WAIT_BEFORE_M) / ENTRY_CREEP_M_S;
+            let up = |m: f64| {
+                if m.is_finite() {
+                    m.clamp(0.0, EDGE_MAX_CLIMB_M)
                 } else {
                     0.0
-                },
+                }
+            };
+            *edge = EdgeLook::Pending {
+                outward,
+                climb_m: up(climb_m),
+                search_climb_m: up(search_climb_m).max(up(climb_m)),
             };
         }
         self
@@ -447,14 +469,22 @@ impl RowGuidance {
             // A line nearer a neighbour's place is taken only when no line
             // nearer this row's has been seen for FAR_ACQUIRE_S since it
             // first was: the map may be off by more than half the pitch.
+            // With the plant's pattern known, only a row of the plant
+            // nearer the line makes it a neighbour's: a line outwards of
+            // the plant's edge row can only be that row.
             let miss = offset - self.lateral.output();
-            if self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0) {
+            let nearer = match self.pattern {
+                Some(p) => p.nearer_row_than_this(miss),
+                None => self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0),
+            };
+            if nearer {
                 let since = *self.far_since.get_or_insert(time_s);
                 if time_s - since < FAR_ACQUIRE_S {
                     return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
                 }
             }
             self.take_row(time_s, offset);
+            self.hold_where_taken(self.line.along_of(vehicle_ne));
         }
         self.heading_filtered = Some(match self.heading_filtered {
             Some(h) if dt > 0.0 => {
@@ -529,7 +559,7 @@ impl RowGuidance {
         let ramp = ((stop - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
         let climb = match self.edge_look() {
-            EdgeLook::Looking { climb_m, .. } => climb_m,
+            EdgeLook::Looking { climb_m, .. } | EdgeLook::Searching { climb_m, .. } => climb_m,
             _ => 0.0,
         };
         RowSetpoint {

@@ -55,7 +55,10 @@ impl Runner {
                 // the panels differ by the panels' height: a metre or two).
                 let room = (self.cfg.safety.max_height_m - m.height_m - 2.0).max(0.0);
                 let climb = edge_look_climb_m(pitch, m.height_m, half_width_per_m).min(room);
-                g = g.with_edge_look(climb);
+                // With no row in view at the wait, twice as high: the
+                // camera sees twice as far ahead and either side.
+                let search = climb.max(m.height_m).min(room);
+                g = g.with_edge_look(climb, search);
             }
         }
         let id = self.rows[i].id.clone();

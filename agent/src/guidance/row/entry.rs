@@ -39,6 +39,10 @@ pub enum Entry {
         toward_m: f64,
         /// The look past the plant's edge before the first row is flown.
         edge: EdgeLook,
+        /// Seconds the search along may take before the hold counts, with
+        /// no row seen: the creep from a wait at the run-in's start to the
+        /// entry.
+        run_in_s: f64,
     },
     /// The row is flown; `timed_out` when the wait ran out rather than the
     /// vehicle reached the line.
@@ -60,8 +64,30 @@ pub enum EdgeLook {
     Off,
     /// To be done once the row is acquired. `outward`: +1 when the plant's
     /// edge is right of the flight direction, -1 left; `climb_m`: how much
-    /// higher the camera sees a pitch past the row ([`edge_look_climb_m`]).
-    Pending { outward: f64, climb_m: f64 },
+    /// higher the camera sees a pitch past the row ([`edge_look_climb_m`]);
+    /// `search_climb_m`: how much higher it searches from when no row is in
+    /// view at the wait (see [`EdgeLook::Searching`]).
+    Pending {
+        outward: f64,
+        climb_m: f64,
+        search_climb_m: f64,
+    },
+    /// No row in view yet at the first row's wait: up by `climb_m` over
+    /// the map's line (the search's climb, higher than the look's: the
+    /// camera sees twice as far either side and ahead), from `from_s`, for
+    /// [`SEARCH_LOOK_S`] at the top. A row seen from there is taken,
+    /// weighed against the plant's pattern, and the look past the edge
+    /// goes on from the top; none, and the vehicle comes back down and
+    /// searches along the row at its height. A row beside the view at the
+    /// row's height (the map off across by more than the camera sees) is
+    /// found before the vehicle moves on over its first panels.
+    Searching {
+        outward: f64,
+        climb_m: f64,
+        /// The look's own climb, for the look that follows a row found.
+        look_climb_m: f64,
+        from_s: f64,
+    },
     /// Up by `climb_m` over the row taken, looking at `beyond_m` (offset
     /// from the row line, right positive), where a row past it would be.
     /// `from_s`: when the climb started; `seen`: sightings of a row there.
@@ -72,16 +98,43 @@ pub enum EdgeLook {
         from_s: f64,
         seen: u32,
     },
-    /// Back down to the row's height, until `until_s`; `moved`: a row was
-    /// found past the one first taken and is followed instead.
-    Returning { moved: bool, until_s: f64 },
-    /// Looked.
+    /// Back down to the row's height, until `until_s`; then `then`.
+    Returning { then: LookEnd, until_s: f64 },
+    /// Looked; `moved`: a row was found past the one first taken and is
+    /// followed instead.
     Done { moved: bool },
     /// Not looked: the row taken lies where the map puts the edge row, or
     /// outwards of it. Its inner neighbour would lie further from the map
     /// than the row taken by more than half the pitch; such a map error is
     /// far less likely than the one seen, and the look would cost time.
     Unneeded,
+}
+
+/// How a look from higher up ends, once back at the row's height.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LookEnd {
+    /// [`EdgeLook::Done`].
+    Done { moved: bool },
+    /// [`EdgeLook::Unneeded`]: the row seen from above lies where the map
+    /// puts the edge row, or outwards of it.
+    Unneeded,
+    /// Nothing seen from the search's climb: [`EdgeLook::Pending`] again,
+    /// without a search climb (the look is still made once a row is taken).
+    Searched { outward: f64, climb_m: f64 },
+}
+
+impl LookEnd {
+    fn look(self) -> EdgeLook {
+        match self {
+            LookEnd::Done { moved } => EdgeLook::Done { moved },
+            LookEnd::Unneeded => EdgeLook::Unneeded,
+            LookEnd::Searched { outward, climb_m } => EdgeLook::Pending {
+                outward,
+                climb_m,
+                search_climb_m: 0.0,
+            },
+        }
+    }
 }
 
 /// The climb's vertical speed assumed for its timing, m/s: below what PX4
@@ -93,6 +146,10 @@ pub const EDGE_CLIMB_M_S: f64 = 1.5;
 /// before it concludes that no row lies past the edge, seconds: 10 frames
 /// or more at the cameras' rates.
 pub const EDGE_LOOK_S: f64 = 1.0;
+
+/// The search climb looks this long from its top (message time), seconds,
+/// longer while a row is in view but not yet taken.
+pub const SEARCH_LOOK_S: f64 = 2.0;
 
 /// Sightings of a row past the one taken that make it the row to follow.
 pub const EDGE_SIGHTINGS: u32 = 3;
@@ -201,6 +258,23 @@ impl RowGuidance {
         }
     }
 
+    /// The row acquired with the vehicle `along_m` along the line, while
+    /// the wait's stop crept on ahead of it: the stop comes back to where
+    /// the row was seen, since the row's start is in view just ahead and
+    /// the vehicle should move across before it gets there.
+    pub(super) fn hold_where_taken(&mut self, along_m: f64) {
+        if let Entry::Waiting {
+            stop_m,
+            reached_s: Some(_),
+            ..
+        } = &mut self.entry
+        {
+            if along_m.is_finite() {
+                *stop_m = stop_m.min(along_m);
+            }
+        }
+    }
+
     /// During the edge look, a sighting near the place looked at counts;
     /// with [`EDGE_SIGHTINGS`] of them that row is taken instead (the map
     /// is off by more than half the pitch) and the vehicle goes back down.
@@ -230,7 +304,7 @@ impl RowGuidance {
             return false;
         }
         *edge = EdgeLook::Returning {
-            moved: true,
+            then: LookEnd::Done { moved: true },
             until_s: time_s + climb_m / EDGE_CLIMB_M_S,
         };
         self.take_row(time_s, offset);
@@ -281,6 +355,7 @@ impl RowGuidance {
             hint,
             toward_m,
             edge,
+            run_in_s,
         } = &mut self.entry
         else {
             return;
@@ -317,13 +392,20 @@ impl RowGuidance {
         if acquired && acquired_s.is_none() {
             *acquired_s = Some(time_s);
         }
+        let fresh = |s: f64| time_s - s <= ENTRY_SEARCH_S;
+        let hinted = hint.filter(|h| !acquired && fresh(h.seen_s));
+        let nothing_seen = !self.seen_s.is_some_and(fresh) && hinted.is_none();
         // The look past the plant's edge, once a row is taken: up until the
-        // camera sees a pitch past it, a while there, and back down.
+        // camera sees a pitch past it, a while there, and back down; before
+        // one is taken and with none in view, the same climb searches.
         let pitch = self.row_pitch_m.unwrap_or(0.0);
+        let taken = self.offset_filtered.unwrap_or(correction_m);
+        let inward = |outward: f64| pitch > 0.0 && -outward * taken > EDGE_LOOK_MIN_INWARD * pitch;
         match *edge {
-            EdgeLook::Pending { outward, climb_m } if acquired && pitch > 0.0 => {
-                let taken = self.offset_filtered.unwrap_or(correction_m);
-                *edge = if -outward * taken > EDGE_LOOK_MIN_INWARD * pitch {
+            EdgeLook::Pending {
+                outward, climb_m, ..
+            } if acquired && pitch > 0.0 => {
+                *edge = if inward(outward) {
                     EdgeLook::Looking {
                         climb_m,
                         beyond_m: taken + outward * pitch,
@@ -334,6 +416,65 @@ impl RowGuidance {
                     EdgeLook::Unneeded
                 };
             }
+            EdgeLook::Pending {
+                outward,
+                climb_m,
+                search_climb_m,
+            } if !acquired
+                && search_climb_m > 0.0
+                && nothing_seen
+                && time_s - since > ENTRY_SEARCH_S =>
+            {
+                self.clock_from = Some(time_s);
+                *edge = EdgeLook::Searching {
+                    outward,
+                    climb_m: search_climb_m,
+                    look_climb_m: climb_m,
+                    from_s: time_s,
+                };
+            }
+            EdgeLook::Searching {
+                outward,
+                climb_m,
+                look_climb_m,
+                from_s,
+            } => {
+                self.clock_from = Some(time_s);
+                // How far up the camera is (at the climb's assumed speed).
+                let up_s = (time_s - from_s).min(climb_m / EDGE_CLIMB_M_S);
+                let top_s = climb_m / EDGE_CLIMB_M_S + SEARCH_LOOK_S;
+                // A row in view but not yet taken (weighed against a
+                // neighbour's place, not yet sure) holds the search on, up
+                // to twice its while.
+                let over =
+                    time_s - from_s >= top_s && (nothing_seen || time_s - from_s >= 2.0 * top_s);
+                if acquired {
+                    // Taken from above: the look past the edge goes on
+                    // from there, for its usual while at its own height.
+                    let look_up_s = look_climb_m / EDGE_CLIMB_M_S;
+                    *edge = if inward(outward) && look_climb_m > 0.0 {
+                        EdgeLook::Looking {
+                            climb_m: look_climb_m,
+                            beyond_m: taken + outward * pitch,
+                            from_s: time_s - up_s.min(look_up_s),
+                            seen: 0,
+                        }
+                    } else {
+                        EdgeLook::Returning {
+                            then: LookEnd::Unneeded,
+                            until_s: time_s + up_s,
+                        }
+                    };
+                } else if over {
+                    *edge = EdgeLook::Returning {
+                        then: LookEnd::Searched {
+                            outward,
+                            climb_m: look_climb_m,
+                        },
+                        until_s: time_s + up_s,
+                    };
+                }
+            }
             EdgeLook::Looking {
                 climb_m, from_s, ..
             } => {
@@ -342,27 +483,39 @@ impl RowGuidance {
                 let up_s = climb_m / EDGE_CLIMB_M_S;
                 if time_s - from_s >= up_s + EDGE_LOOK_S {
                     *edge = EdgeLook::Returning {
-                        moved: false,
+                        then: LookEnd::Done { moved: false },
                         until_s: time_s + up_s,
                     };
                 }
             }
-            EdgeLook::Returning { moved, until_s } => {
+            EdgeLook::Returning { then, until_s } => {
                 self.clock_from = Some(time_s);
                 if time_s >= until_s {
-                    *edge = EdgeLook::Done { moved };
-                    // The hold starts again: the look took its time.
-                    *acquired_s = Some(time_s);
+                    *edge = then.look();
+                    // The hold starts again: the look took its time (a row
+                    // not found keeps the hold it has run out).
+                    if acquired {
+                        *acquired_s = Some(time_s);
+                    } else {
+                        // Nothing from above: the wait, and its search
+                        // along, start again at the row's height.
+                        *reached_s = Some(time_s);
+                    }
                 }
             }
             _ => {}
         }
         // The search goes on only while no row at all is in view: rows seen
         // but not yet taken for this one (a neighbour's place, a jump) are
-        // weighed where the vehicle is, not while it moves along.
-        let fresh = |s: f64| time_s - s <= ENTRY_SEARCH_S;
-        let hinted = hint.filter(|h| !acquired && fresh(h.seen_s));
-        let nothing_seen = !self.seen_s.is_some_and(fresh) && hinted.is_none();
+        // weighed where the vehicle is, not while it moves along. With a
+        // search climb to come it waits for it, and creeps from the top.
+        let may_creep = match *edge {
+            EdgeLook::Pending { search_climb_m, .. } => search_climb_m <= 0.0,
+            EdgeLook::Searching { .. } | EdgeLook::Looking { .. } | EdgeLook::Returning { .. } => {
+                false
+            }
+            EdgeLook::Off | EdgeLook::Done { .. } | EdgeLook::Unneeded => true,
+        };
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
         *crept_s = Some(time_s);
         // The waiting point moves across towards a row seen too weakly to
@@ -378,7 +531,7 @@ impl RowGuidance {
         // rather than ahead of it, and sweeping across while moving on
         // would take the row out of view as often as into it.
         let sweep_s = sweep_period_s(self.cfg.entry_search_across_m);
-        if !acquired && nothing_seen && time_s - since > ENTRY_SEARCH_S {
+        if !acquired && nothing_seen && may_creep && time_s - since > ENTRY_SEARCH_S {
             let step = dt.min(time_s - since - ENTRY_SEARCH_S);
             let forward = (*searched_s + step - sweep_s).clamp(0.0, step);
             *stop_m += ENTRY_CREEP_M_S * forward;
@@ -386,8 +539,11 @@ impl RowGuidance {
         }
         // The hold counts from the row's first sighting; without one, from
         // the end of the sweep across.
-        let hold_from = acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s);
-        if looked && time_s - hold_from >= self.cfg.entry_hold_s {
+        let since = reached_s.unwrap_or(since);
+        let hold_from = acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s + *run_in_s);
+        // A row never taken ends the wait as well, its look undone.
+        let unseen = !acquired && matches!(edge, EdgeLook::Pending { .. });
+        if (looked || unseen) && time_s - hold_from >= self.cfg.entry_hold_s {
             let edge = *edge;
             self.entry = Entry::Released {
                 timed_out: true,

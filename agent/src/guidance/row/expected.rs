@@ -98,6 +98,14 @@ impl RowPattern {
                 .any(|o| (offset_m - o).abs() <= self.tolerance_m)
     }
 
+    /// Whether a row of the plant beside this one lies nearer `offset_m`
+    /// (from this row) than this row does.
+    pub(super) fn nearer_row_than_this(&self, offset_m: f64) -> bool {
+        self.offsets_m[..self.len]
+            .iter()
+            .any(|o| (offset_m - o).abs() < offset_m.abs())
+    }
+
     /// Whether the pattern knows what lies `offset_m` from this row: up to
     /// two pitches past its farthest row on that side (past the plant's
     /// edge a row would be seen there; farther, the rows kept may have been

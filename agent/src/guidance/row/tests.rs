@@ -402,17 +402,28 @@ fn the_plants_edge_tells_the_row_from_its_neighbour() {
         (sighting(v, [0.0, 40.0], 0.0), 0.9),
     ];
     assert_eq!(x.choose(v, &far), Some(0));
-    // Once acquired, the expectation alone decides.
+    // A line outwards of the edge row, more than half a pitch off, can
+    // only be the edge row (the plant has no row there): taken at once;
+    // once acquired, the expectation alone decides.
     let mut g = row().with_row_pattern(edge);
     assert_eq!(
         g.on_sighting(0.0, v, &candidates[1].0, 0.9),
-        SightingUse::Rejected(RejectReason::NearerNeighbour { miss_m: 3.8 })
-    );
-    assert_eq!(
-        g.on_sighting(1.5, v, &candidates[1].0, 0.9),
         SightingUse::Accepted
     );
     assert_eq!(g.expected().choose(v, &candidates), Some(1));
+    // The same line without the pattern, or one inwards nearer the
+    // neighbour's place, is weighed a while first.
+    let inwards = sighting(v, [0.0, -3.8], 0.0);
+    for (mut g, s, miss) in [
+        (row(), &candidates[1].0, 3.8),
+        (row().with_row_pattern(edge), &inwards, -3.8),
+    ] {
+        assert_eq!(
+            g.on_sighting(0.0, v, s, 0.9),
+            SightingUse::Rejected(RejectReason::NearerNeighbour { miss_m: miss })
+        );
+        assert_eq!(g.on_sighting(1.5, v, s, 0.9), SightingUse::Accepted);
+    }
     assert!(RowPattern::new(&[]).is_none() && RowPattern::new(&[f64::NAN, 0.0]).is_none());
 }
 
@@ -762,7 +773,8 @@ fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) 
         .with_row_pattern(pattern);
     let per_m = view / 16.0;
     if look {
-        g = g.with_edge_look(edge_look_climb_m(pitch, 16.0, per_m));
+        let climb = edge_look_climb_m(pitch, 16.0, per_m);
+        g = g.with_edge_look(climb, climb.max(16.0));
     }
     let rows = [edge_at, edge_at + pitch, edge_at + 2.0 * pitch];
     let (mut v, mut sp) = ([-5.0, 0.0], [-5.0, 0.0]);
@@ -824,6 +836,32 @@ fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) 
 }
 
 #[test]
+fn a_row_beside_the_view_at_the_first_entry_is_found_from_higher_up() {
+    // The map 5 m off across rows 12 m apart, the camera seeing 3.75 m
+    // either side at the row's height: neither the row nor its neighbour
+    // is in view where the vehicle waits.
+    let (off, edge) = fly_edge(-5.0, 12.0, 3.75, false);
+    assert!(
+        off > 4.5,
+        "without the climb the map line is flown: {off:.2} m"
+    );
+    // With it the camera climbs, sees both and the plant's edge, takes
+    // the edge row (nothing past it) and comes back down onto it.
+    let (off, edge_on) = fly_edge(-5.0, 12.0, 3.75, true);
+    assert!(off < 0.2, "{off:.2} m off the edge row");
+    assert_eq!(edge_on, EdgeLook::Unneeded);
+    assert_eq!(edge, EdgeLook::Off);
+    // Nothing anywhere near: searched from above, then along the row at
+    // its height, and flown on the map, the look not made.
+    let (off, edge) = fly_edge(-60.0, 12.0, 3.75, true);
+    assert!((off - 60.0).abs() < 0.5, "{off:.2} m");
+    assert!(
+        matches!(edge, EdgeLook::Pending { search_climb_m, .. } if search_climb_m == 0.0),
+        "{edge:?}"
+    );
+}
+
+#[test]
 fn the_look_past_the_plants_edge_tells_the_edge_row_from_its_neighbour() {
     // The map line half a pitch from both: the edge row 3.9 m left,
     // its neighbour 3.6 m right, the camera seeing 3.75 m either side.
@@ -868,7 +906,7 @@ fn the_look_past_the_plants_edge_tells_the_edge_row_from_its_neighbour() {
     )
     .with_row_pitch(7.5)
     .with_row_pattern(both)
-    .with_edge_look(10.0);
+    .with_edge_look(10.0, 16.0);
     assert_eq!(g.edge_look(), EdgeLook::Off);
     // The climb: what the camera needs to see a pitch away, capped.
     assert!((edge_look_climb_m(7.5, 8.0, 0.5) - 10.0).abs() < 1e-9);
@@ -1097,5 +1135,93 @@ fn config_is_flat_and_checked() {
     for (cfg, field) in bad {
         let msg = cfg.validate().unwrap_err().to_string();
         assert!(msg.contains(field), "{field}: {msg}");
+    }
+}
+
+/// The flight's first row (at the plant's edge, rows `pitch` to its right)
+/// starting `start` m along the map's line and lying `across` m right of
+/// it, flown from the run-in's start (10 m before the entry); the camera
+/// sees `per_m` m either side and 0.45 of that ahead per metre of height
+/// (16 m), and a row only once 30 % of the view's length covers it.
+/// Returns the worst cross-track over the true row and the along-track
+/// place where the vehicle first was over it.
+fn fly_first_row(start: f64, across: f64, per_m: f64) -> (f64, f64) {
+    let cfg = GuidanceConfig::default();
+    let (pitch, length, run_in) = (7.5, 60.0, 10.0);
+    let pattern = RowPattern::new(&[pitch, 2.0 * pitch]).expect("a pattern");
+    let climb = edge_look_climb_m(pitch, 16.0, per_m);
+    let mut g = RowGuidance::new(
+        &cfg,
+        [0.0, 0.0],
+        [length, 0.0],
+        -16.0,
+        3.0,
+        run_in,
+        5.0,
+        0.0,
+    )
+    .with_row_pitch(pitch)
+    .with_row_pattern(pattern)
+    .with_edge_look(climb, climb.max(16.0));
+    let (mut v, mut sp) = ([-run_in, 0.0], [-run_in, 0.0]);
+    let (mut height, mut height_sp) = (16.0, 16.0);
+    let (h, mut t, mut next_frame, mut next_sp) = (0.005, 0.0, 0.0, 0.0);
+    let mut worst: f64 = 0.0;
+    let mut first_over = f64::NAN;
+    while t < 150.0 {
+        if t >= next_frame - 1e-9 {
+            let ahead = 0.45 * per_m * height;
+            let seen_len = (v[0] + ahead).min(start + length) - (v[0] - ahead).max(start);
+            let in_view = (across - v[1]).abs() <= per_m * height && seen_len >= 0.3 * 2.0 * ahead;
+            if in_view {
+                let s = sighting(v, [0.0, across], 0.0);
+                if g.expected().choose(v, &[(s, 0.9)]).is_some() {
+                    g.on_sighting(t, v, &s, 0.9);
+                }
+            }
+            next_frame += 0.1;
+        }
+        if t >= next_sp - 1e-9 {
+            let out = g.setpoint(t, v);
+            sp = out.ne;
+            height_sp = -out.down_m;
+            if out.finished {
+                break;
+            }
+            next_sp += 0.05;
+        }
+        if (start..=start + length).contains(&v[0]) {
+            if first_over.is_nan() {
+                first_over = v[0];
+            }
+            worst = worst.max((v[1] - across).abs());
+        }
+        v = [v[0] + K * (sp[0] - v[0]) * h, v[1] + K * (sp[1] - v[1]) * h];
+        let dz = EDGE_CLIMB_M_S * h;
+        height += (height_sp - height).clamp(-dz, dz);
+        t += h;
+    }
+    (worst, first_over)
+}
+
+#[test]
+fn the_first_row_is_found_before_its_first_panels_wherever_it_starts() {
+    // The camera sees 4.8 m either side and 2.2 m ahead at the row's
+    // height. The row starting under the run-in, before the map's entry,
+    // at it or after it, 2.8 m across; or 5.5 m across (beside the view)
+    // just ahead of the run-in's start, found from the search's climb:
+    // every time the vehicle is on the row's line before its first panels.
+    for (start, across) in [
+        (-9.0, 5.5),
+        (0.0, 2.8),
+        (-6.0, 2.8),
+        (-3.0, 2.8),
+        (4.0, 2.8),
+    ] {
+        let (worst, first) = fly_first_row(start, across, 0.3);
+        assert!(
+            worst < 0.3,
+            "row from {start} m, {across} m across: {worst:.2} m off over it (first over at {first:.1} m)"
+        );
     }
 }
