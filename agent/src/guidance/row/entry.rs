@@ -258,18 +258,23 @@ impl RowGuidance {
         }
     }
 
-    /// The row acquired with the vehicle `along_m` along the line, while
-    /// the wait's stop crept on ahead of it: the stop comes back to where
-    /// the row was seen, since the row's start is in view just ahead and
-    /// the vehicle should move across before it gets there.
+    /// The row taken with the vehicle `along_m` along the line, while the
+    /// wait's stop crept on ahead of it: the stop comes back to where the
+    /// row was seen, since a row coming into view from the front is
+    /// reported only when its start is about under the camera, and the
+    /// vehicle should move across before it flies on over the first
+    /// panels. (Further back would take the row's start out of view.)
     pub(super) fn hold_where_taken(&mut self, along_m: f64) {
         if let Entry::Waiting {
             stop_m,
             reached_s: Some(_),
+            searched_s,
             ..
         } = &mut self.entry
         {
-            if along_m.is_finite() {
+            // Only a wait that crept on: at a wait that never moved the
+            // row was in view from where the vehicle stands.
+            if along_m.is_finite() && *searched_s > 0.0 {
                 *stop_m = stop_m.min(along_m);
             }
         }
@@ -370,9 +375,11 @@ impl RowGuidance {
             && looked
             && !self.lateral.rate_limited()
             && lateral_error_m.abs() <= self.cfg.entry_settle_m;
-        // A vehicle already past where it waits (a row resumed mid-way) is
-        // never sent back.
-        if on_line || along_m > *stop_m + ENTRY_WAIT_BEFORE_M + ENTRY_REACHED_M {
+        // A vehicle already past where it waits when the row starts (a row
+        // resumed mid-way) is never sent back; one that reached the wait
+        // and overshot it is.
+        let past = reached_s.is_none() && along_m > *stop_m + ENTRY_WAIT_BEFORE_M + ENTRY_REACHED_M;
+        if on_line || past {
             let edge = *edge;
             self.entry = Entry::Released {
                 timed_out: false,
