@@ -594,6 +594,47 @@ fn a_sortie_of_one_row_knows_the_plants_pattern_from_the_rows_it_names() {
 }
 
 #[test]
+fn the_first_edge_row_with_no_row_in_view_is_searched_from_higher_up_and_said() {
+    // A one-row sortie over the plant's edge row, its neighbours named; the
+    // camera sees nothing (the row far off the map): at the run-in's start
+    // the vehicle climbs to look, says so, comes back down, searches along
+    // and flies the row on the map to the end.
+    let plant = Plant::regular([0.0, 0.0], 0.0, 3, 40.0, 7.5, 3.0, 1.2);
+    let mut m = mission(1);
+    m.rows_complete = true;
+    m.other_rows = plant.rows[1..].to_vec();
+    let mut s = Sim::new(&AgentConfig::default(), m, 0.0);
+    s.vision = false;
+    s.command("c1", CommandKind::Start);
+    assert!(s.run_until(400.0, |s| s.runner.state() == MissionState::Done));
+    let said = s
+        .events
+        .iter()
+        .find(|e| e.message.contains("climbing") && e.message.contains("to look for it"))
+        .unwrap_or_else(|| panic!("no search climb reported: {:?}", s.events));
+    assert_eq!(said.kind, EventKind::Info);
+    let on_row: Vec<&Sp> = s
+        .setpoints
+        .iter()
+        .filter(|p| p.state == MissionState::OnRow)
+        .collect();
+    let row_down = on_row.first().expect("set-points on the row").target.ned[2];
+    let highest = on_row
+        .iter()
+        .map(|p| p.target.ned[2])
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        highest < row_down - 5.0,
+        "the search climbs: {highest:.1} against {row_down:.1} m down"
+    );
+    let last = on_row.last().expect("set-points on the row").target.ned[2];
+    assert!(
+        (last - row_down).abs() < 0.1,
+        "flown at the row's height: {last:.1}"
+    );
+}
+
+#[test]
 fn a_tight_geofence_clamps_the_setpoints() {
     let mut cfg = AgentConfig::default();
     cfg.safety.geofence_margin_m = 0.1;

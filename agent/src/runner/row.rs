@@ -201,6 +201,28 @@ impl Runner {
         if let (Entry::Waiting { .. }, Entry::Released { timed_out, edge }) = (was, entry) {
             self.entry_events(row, timed_out, edge);
         }
+        // The search climb is a move the pilot did not plan: say why.
+        if let (
+            Entry::Waiting {
+                edge: EdgeLook::Pending { .. },
+                ..
+            },
+            Entry::Waiting {
+                edge: EdgeLook::Searching { climb_m, .. },
+                ..
+            },
+        ) = (was, entry)
+        {
+            let id = self.rows[row].id.clone();
+            self.event(
+                EventKind::Info,
+                format!(
+                    "row {id}: no row in view at the start of the run-in; \
+                     climbing {climb_m:.1} m to look for it"
+                ),
+                Some(id),
+            );
+        }
         if line_changed {
             let id = self.rows[row].id.clone();
             if s.line_lost {
