@@ -3,8 +3,9 @@
 //! of `sim/scenarios/ardupilot.toml`: the map off by 3-5 m in any direction
 //! and turned by up to 1.5 degrees, ArduPilot's GNSS offset by up to 1.5 m
 //! north and east, wind 0-4 m/s from anywhere. Prints one JSON line per
-//! draw (what was drawn and the score over the true rows) and a summary
-//! (median, p90 and worst RMS, draws within 0.2 m); docs/perf.md.
+//! draw (what was drawn and its scores) and a summary (median, p90 and
+//! worst RMS, draws within 0.2 m) over the true rows and over the map's
+//! rows; docs/perf.md.
 
 use std::process::ExitCode;
 
@@ -116,7 +117,9 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let mut rms = Vec::new();
+    // Over the true rows (what the thermal images cover), and over the
+    // map's rows (which also counts a wait beside a row not yet started).
+    let (mut rms, mut rms_map) = (Vec::new(), Vec::new());
     for k in a.from..a.from + a.draws {
         let d = draw(a.seed, k);
         let mut sc = base.clone();
@@ -143,25 +146,32 @@ fn main() -> ExitCode {
         };
         let line = match fly(&o, &agent) {
             Ok(s) => {
-                rms.push(s.xtrack_rms_m);
+                rms.push(s.xtrack_rms_true_rows_m);
+                rms_map.push(s.xtrack_rms_m);
                 serde_json::json!({"draw": k, "drawn": d, "score": s})
             }
             Err(e) => serde_json::json!({"draw": k, "drawn": d, "error": format!("{e:#}")}),
         };
         println!("{line}");
     }
-    rms.sort_by(f64::total_cmp);
-    let at = |q: f64| {
-        rms.get(((rms.len() as f64 * q).ceil() as usize).saturating_sub(1))
-            .copied()
+    let spread = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            v.get(((v.len() as f64 * q).ceil() as usize).saturating_sub(1))
+                .copied()
+        };
+        serde_json::json!({
+            "median": at(0.5), "p90": at(0.9), "worst": v.last(),
+            "within_0_2_m": v.iter().filter(|r| **r <= 0.2).count(),
+        })
     };
     println!(
         "{}",
         serde_json::json!({"summary": {
             "draws": a.draws,
             "flown": rms.len(),
-            "rms_m": {"median": at(0.5), "p90": at(0.9), "worst": rms.last()},
-            "within_0_2_m": rms.iter().filter(|r| **r <= 0.2).count(),
+            "rms_true_rows_m": spread(&mut rms),
+            "rms_map_rows_m": spread(&mut rms_map),
         }})
     );
     ExitCode::SUCCESS
