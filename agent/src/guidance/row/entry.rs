@@ -1,5 +1,6 @@
 //! The row's entry: how the vehicle waits at the start of a row until it
-//! is on the corrected line ([`Entry`]), the search along and across for a
+//! is on the corrected line ([`Entry`]; at the flight's first row from its
+//! run-in's start), the search along and across, and from higher up, for a
 //! row not yet in view, a weak sighting at the view's edge as a [`Hint`]
 //! that draws the wait towards it, and the look past the plant's edge at the
 //! flight's first row ([`EdgeLook`]). The state of each lives in the
@@ -515,7 +516,7 @@ impl RowGuidance {
         // The search goes on only while no row at all is in view: rows seen
         // but not yet taken for this one (a neighbour's place, a jump) are
         // weighed where the vehicle is, not while it moves along. With a
-        // search climb to come it waits for it, and creeps from the top.
+        // search climb to come, or any climb going on, it stands.
         let may_creep = match *edge {
             EdgeLook::Pending { search_climb_m, .. } => search_climb_m <= 0.0,
             EdgeLook::Searching { .. } | EdgeLook::Looking { .. } | EdgeLook::Returning { .. } => {
