@@ -473,18 +473,10 @@ impl RowGuidance {
             // nearer the line makes it a neighbour's: a line outwards of
             // the plant's edge row can only be that row.
             let miss = offset - self.lateral.output();
-            // A look past the plant's edge still to come settles it better
-            // than the wait: the row is taken at once, and the look moves
-            // the flight to the edge row if there is one past it.
-            let look_to_come = matches!(
-                self.edge_look(),
-                EdgeLook::Pending { .. } | EdgeLook::Searching { .. }
-            );
-            let nearer = !look_to_come
-                && match self.pattern {
-                    Some(p) => p.nearer_row_than_this(miss),
-                    None => self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0),
-                };
+            let nearer = match self.pattern {
+                Some(p) => p.nearer_row_than_this(miss),
+                None => self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0),
+            };
             if nearer {
                 let since = *self.far_since.get_or_insert(time_s);
                 if time_s - since < FAR_ACQUIRE_S {
