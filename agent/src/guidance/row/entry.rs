@@ -74,7 +74,7 @@ pub enum EdgeLook {
         search_climb_m: f64,
     },
     /// No row in view yet at the first row's wait: up by `climb_m` over
-    /// the map's line (the search's climb, higher than the look's: the
+    /// the map's line (the search's climb, at least the look's: the
     /// camera sees twice as far either side and ahead), from `from_s`, for
     /// [`SEARCH_LOOK_S`] at the top. A row seen from there is taken,
     /// weighed against the plant's pattern, and the look past the edge
