@@ -25,9 +25,9 @@
 //! - the truth ([`crate::truth::Truth`], JSON) goes out at [`TRUTH_RATE_HZ`] of sim time
 //!   from the loop itself: it is a small message on a dropping publisher.
 
-use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rowpilot_bus::zenoh::qos::CongestionControl;
@@ -52,6 +52,10 @@ pub const QUEUE_DEPTH: usize = 1;
 /// The vehicle id the SITL publishes under by default (`sim` is reserved
 /// for the truth).
 pub const DEFAULT_VEHICLE: &str = "sitl";
+
+/// How long a lockstep wait for a frame goes before the autopilot's
+/// keepalive runs again (wall time).
+pub const KEEPALIVE_WAIT: Duration = Duration::from_millis(250);
 
 /// Tolerance on sim-time comparisons (sums of controller periods).
 const TIME_EPS_S: f64 = 1e-9;
@@ -370,7 +374,12 @@ impl CameraFeed {
     }
 
     /// Queues every frame due by `cur` (exposures in `(prev.t, cur.t]`).
-    fn observe(&mut self, prev: Option<&PoseSample>, cur: &PoseSample) {
+    fn observe(
+        &mut self,
+        prev: Option<&PoseSample>,
+        cur: &PoseSample,
+        keepalive: &mut dyn FnMut(),
+    ) {
         loop {
             let t = self.epoch_t + (self.next_seq - self.epoch_seq) as f64 / self.fps;
             if t > cur.t + TIME_EPS_S {
@@ -388,7 +397,7 @@ impl CameraFeed {
             self.next_seq += 1;
             self.due += 1;
             if self.done.is_some() {
-                self.lockstep(job);
+                self.lockstep(job, keepalive);
                 continue;
             }
             let sent = self.tx.as_ref().map(|tx| tx.try_send(job));
@@ -405,14 +414,18 @@ impl CameraFeed {
 
     /// Hands `job` to the worker and waits until it is published. A worker
     /// gone (its error is reported at the end) counts the frame dropped.
-    fn lockstep(&mut self, job: FrameJob) {
+    /// While it waits, `keepalive` runs every [`KEEPALIVE_WAIT`]: the
+    /// autopilot's clock stands still, but its link must not look dead to
+    /// the agent, which judges link loss in wall time (a real camera never
+    /// stops the autopilot).
+    fn lockstep(&mut self, job: FrameJob, keepalive: &mut dyn FnMut()) {
         let seq = job.seq;
         let sent = self.tx.as_ref().is_some_and(|tx| tx.send(job).is_ok());
         let out = sent
             && self
                 .done
                 .as_ref()
-                .is_some_and(|d| d.recv().is_ok_and(|s| s == seq));
+                .is_some_and(|d| await_frame(d, seq, KEEPALIVE_WAIT, keepalive));
         if !out {
             self.dropped += 1;
         }
@@ -431,6 +444,24 @@ impl CameraFeed {
             None => WorkerStats::default(),
         };
         (self.due, self.dropped, stats)
+    }
+}
+
+/// Waits for the worker's word that frame `seq` is out, running
+/// `keepalive` after each `every` without it. False when the worker is gone
+/// or said another frame.
+fn await_frame(
+    done: &Receiver<u64>,
+    seq: u64,
+    every: Duration,
+    keepalive: &mut dyn FnMut(),
+) -> bool {
+    loop {
+        match done.recv_timeout(every) {
+            Ok(s) => return s == seq,
+            Err(RecvTimeoutError::Timeout) => keepalive(),
+            Err(RecvTimeoutError::Disconnected) => return false,
+        }
     }
 }
 
@@ -481,8 +512,11 @@ impl SimFeed {
     /// Called once per loop pass with the Sitl as it is now: publishes the
     /// truth if due and queues the frames due. Never blocks on the network;
     /// waits for rendering only in [`FramePacing::Lockstep`].
-    pub fn observe(&mut self, sitl: &Sitl) {
-        self.observe_sample(PoseSample::of(sitl), || sitl.truth());
+    ///
+    /// `keepalive` runs while a lockstep frame is awaited (see
+    /// [`FramePacing::Lockstep`]): the caller's autopilot says it is alive.
+    pub fn observe(&mut self, sitl: &Sitl, keepalive: &mut dyn FnMut()) {
+        self.observe_sample(PoseSample::of(sitl), || sitl.truth(), keepalive);
     }
 
     /// [`Self::observe`] for a vehicle flown by another simulator (an
@@ -513,10 +547,16 @@ impl SimFeed {
             position,
             attitude,
         };
-        self.observe_sample(cur, truth);
+        // The external autopilot keeps its own link alive.
+        self.observe_sample(cur, truth, &mut || {});
     }
 
-    fn observe_sample(&mut self, cur: PoseSample, truth: impl FnOnce() -> protocol::Truth) {
+    fn observe_sample(
+        &mut self,
+        cur: PoseSample,
+        truth: impl FnOnce() -> protocol::Truth,
+        keepalive: &mut dyn FnMut(),
+    ) {
         let period = 1.0 / TRUTH_RATE_HZ;
         if cur.t + TIME_EPS_S >= self.next_truth as f64 * period {
             let payload = protocol::encode(&truth());
@@ -535,7 +575,7 @@ impl SimFeed {
             self.next_truth = (cur.t / period + 1e-6).floor() as u64 + 1;
         }
         if let Some(cam) = &mut self.camera {
-            cam.observe(self.prev.as_ref(), &cur);
+            cam.observe(self.prev.as_ref(), &cur, keepalive);
         }
         self.prev = Some(cur);
     }
@@ -604,5 +644,41 @@ mod tests {
     fn frame_noise_differs_per_frame_but_not_per_render() {
         assert_eq!(frame_post(7, 3), frame_post(7, 3));
         assert_ne!(frame_post(7, 3).noise_seed, frame_post(7, 4).noise_seed);
+    }
+
+    #[test]
+    fn a_slow_frame_keeps_the_autopilot_alive_while_it_is_awaited() {
+        let (tx, rx) = mpsc::sync_channel(1);
+        let (ping, pings) = mpsc::channel::<()>();
+        // The frame is out only after two keepalives (or 5 s without them,
+        // so a broken wait fails rather than hangs).
+        let worker = std::thread::spawn(move || {
+            for _ in 0..2 {
+                let _ = pings.recv_timeout(Duration::from_secs(5));
+            }
+            tx.send(4).unwrap();
+        });
+        let mut calls = 0;
+        let every = Duration::from_millis(20);
+        let out = await_frame(&rx, 4, every, &mut || {
+            calls += 1;
+            let _ = ping.send(());
+        });
+        assert!(out);
+        assert!(calls >= 2, "{calls} keepalives while the frame was awaited");
+        worker.join().unwrap();
+        // The worker gone: the next wait ends, it never hangs.
+        assert!(!await_frame(&rx, 5, every, &mut || {}));
+    }
+
+    #[test]
+    fn a_frame_out_of_turn_counts_as_not_out() {
+        let (tx, rx) = mpsc::sync_channel(1);
+        tx.send(3).unwrap();
+        let mut calls = 0;
+        assert!(!await_frame(&rx, 4, Duration::from_secs(5), &mut || {
+            calls += 1
+        }));
+        assert_eq!(calls, 0, "no wait when the word is there");
     }
 }

@@ -38,7 +38,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::{
     GpsFixType, MavAutopilot, MavBatteryFunction, MavBatteryType, MavFrame, MavMessage,
@@ -65,6 +65,10 @@ pub const LOOP_STEP_S: f64 = 0.01;
 
 /// How often the reader threads look at the stop flag.
 const READ_TIMEOUT: Duration = Duration::from_millis(50);
+
+/// Wall time between the HEARTBEATs of [`MavlinkLink::keepalive`]: the
+/// stream's own 1 Hz.
+const KEEPALIVE_PERIOD: Duration = Duration::from_secs(1);
 
 /// One UDP link: where the vehicle listens and where it sends until a peer
 /// speaks.
@@ -157,6 +161,8 @@ pub struct MavlinkLink {
     buf: Vec<u8>,
     peer_heartbeat_s: Option<f64>,
     warned_frame: bool,
+    /// Wall time of the last HEARTBEAT sent by [`Self::keepalive`].
+    keepalive_at: Option<Instant>,
 }
 
 impl MavlinkLink {
@@ -194,6 +200,7 @@ impl MavlinkLink {
             buf: Vec::with_capacity(300),
             peer_heartbeat_s: None,
             warned_frame: false,
+            keepalive_at: None,
         })
     }
 
@@ -264,6 +271,23 @@ impl MavlinkLink {
             if let Some(msg) = telemetry(id, sitl, autopilot) {
                 self.broadcast(&msg);
             }
+        }
+    }
+
+    /// A HEARTBEAT at most once a wall second while the sim clock stands
+    /// still (the loop waits for a lockstep camera frame): the vehicle's
+    /// state is what it was, and the agent, which judges the link in wall
+    /// time, must not take a slow renderer for a lost autopilot.
+    pub fn keepalive(&mut self, sitl: &Sitl, autopilot: &Autopilot) {
+        if self
+            .keepalive_at
+            .is_some_and(|at| at.elapsed() < KEEPALIVE_PERIOD)
+        {
+            return;
+        }
+        self.keepalive_at = Some(Instant::now());
+        if let Some(msg) = telemetry(HEARTBEAT_DATA::ID, sitl, autopilot) {
+            self.broadcast(&msg);
         }
     }
 

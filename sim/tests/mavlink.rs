@@ -238,3 +238,53 @@ fn px4_like_endpoint_arms_takes_off_flies_offboard_and_fails_safe() {
     );
     assert!(started.elapsed() < Duration::from_secs(30));
 }
+
+#[test]
+fn a_sim_clock_standing_still_still_sends_heartbeats_in_wall_time() {
+    use mavlink::Message;
+    use rowpilot_sim::autopilot::Autopilot;
+    use rowpilot_sim::mavlink_link::{Endpoint, LinkConfig, MavlinkLink};
+    use rowpilot_sim::sitl::Sitl;
+    use std::net::UdpSocket;
+
+    let client = UdpSocket::bind("127.0.0.1:0").unwrap();
+    client
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let config = LinkConfig {
+        offboard: Endpoint {
+            bind: "127.0.0.1:0".parse().unwrap(),
+            remote: client.local_addr().unwrap(),
+        },
+        gcs: None,
+        ..LinkConfig::default()
+    };
+    let mut link = MavlinkLink::bind(&config).unwrap();
+    let sitl = Sitl::new(&Scenario::default()).unwrap();
+    let ap = Autopilot::new(&sitl);
+    let heartbeats = |link: &mut MavlinkLink, calls: usize| {
+        for _ in 0..calls {
+            link.keepalive(&sitl, &ap);
+        }
+        let mut buf = [0u8; 512];
+        let mut n = 0;
+        while let Ok(len) = client.recv(&mut buf) {
+            let mut r = mavlink::MavlinkReader::new(&buf[..len]);
+            let raw = r
+                .read_any_raw_message::<MavMessage>()
+                .expect("a MAVLink frame");
+            let msg = MavMessage::parse(raw.version(), raw.message_id(), raw.payload());
+            if let Ok(MavMessage::HEARTBEAT(h)) = msg {
+                assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+                n += 1;
+            }
+        }
+        n
+    };
+    // The sim time never moves here: the HEARTBEATs come from the wall
+    // clock, once a second however often the loop asks.
+    assert_eq!(heartbeats(&mut link, 5), 1);
+    assert_eq!(heartbeats(&mut link, 5), 0, "within the second");
+    std::thread::sleep(Duration::from_millis(1100));
+    assert_eq!(heartbeats(&mut link, 3), 1, "the next second");
+}
