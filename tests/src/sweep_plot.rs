@@ -66,26 +66,30 @@ fn scatter(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     lines: &[SweepLine],
 ) -> anyhow::Result<()> {
-    let pts = |on: bool| -> Vec<(f64, f64)> {
+    // A flight with no scored sample has no RMS to show; a vision-on flight
+    // that ended in a failsafe or flew a neighbour's row is marked apart.
+    let pts = |on: bool, odd: bool| -> Vec<(f64, f64)> {
         lines
             .iter()
             .filter_map(|l| {
                 let s = if on { l.on.as_ref() } else { l.off.as_ref() }?;
-                s.xtrack_rms_m
-                    .is_finite()
+                let is_odd = on && (s.failsafe || s.neighbour_rows > 0);
+                (s.samples > 0 && s.xtrack_rms_m.is_finite() && is_odd == odd)
                     .then_some((l.gnss_diffusion_m2_s.max(1e-4), s.xtrack_rms_m.max(1e-3)))
             })
             .collect()
     };
-    let (on, off) = (pts(true), pts(false));
-    let xs = on.iter().chain(&off).map(|p| p.0);
+    let (odd, off) = (pts(true, true), pts(false, false));
+    let on = pts(true, false);
+    let all = || on.iter().chain(&odd).chain(&off);
+    let xs = all().map(|p| p.0);
     let (x0, x1) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
     let (x0, x1) = if x0 < x1 {
         (x0 / 1.5, x1 * 1.5)
     } else {
         (1e-3, 1.0)
     };
-    let y1 = on.iter().chain(&off).map(|p| p.1).fold(0.5, f64::max) * 1.5;
+    let y1 = all().map(|p| p.1).fold(0.5, f64::max) * 1.5;
     let mut chart = ChartBuilder::on(area)
         .caption(
             "Cross-track RMS per flight vs GNSS drift",
@@ -100,23 +104,42 @@ fn scatter(
         .configure_mesh()
         .x_desc("GNSS bias diffusion 2 sigma^2 / tau [m^2/s]")
         .y_desc("cross-track RMS [m]")
+        .x_label_formatter(&|v| tidy(*v))
+        .y_label_formatter(&|v| tidy(*v))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;
-    for (level, label) in [(0.15, "0.15 m"), (0.25, "0.25 m"), (0.4, "0.4 m")] {
+    // Issue 13's targets: median, p90 and worst.
+    for (level, what, dash) in [(0.15, "median", 2), (0.25, "p90", 6), (0.4, "worst", 12)] {
+        let style = RGBColor(110, 110, 110).stroke_width(2);
         chart
-            .draw_series(LineSeries::new(
+            .draw_series(DashedLineSeries::new(
                 [(x0, level), (x1, level)],
-                RGBColor(120, 120, 120).stroke_width(1),
+                dash,
+                4,
+                style,
             ))
             .map_err(err)?
-            .label(format!("target {label}"));
+            .label(format!("target {what} {level} m"))
+            .legend(move |(x, y)| {
+                plotters::element::DashedPathElement::new(
+                    [(x - 10, y), (x + 10, y)],
+                    dash,
+                    4,
+                    style,
+                )
+            });
     }
     chart
         .draw_series(on.iter().map(|&p| Circle::new(p, 5, BLUE.filled())))
         .map_err(err)?
         .label("vision on")
         .legend(|(x, y)| Circle::new((x, y), 5, BLUE.filled()));
+    chart
+        .draw_series(odd.iter().map(|&p| Circle::new(p, 6, BLUE.stroke_width(2))))
+        .map_err(err)?
+        .label("vision on: neighbour row or failsafe")
+        .legend(|(x, y)| Circle::new((x, y), 6, BLUE.stroke_width(2)));
     chart
         .draw_series(off.iter().map(|&p| TriangleMarker::new(p, 6, RED.filled())))
         .map_err(err)?
@@ -131,6 +154,15 @@ fn scatter(
         .draw()
         .map_err(err)?;
     Ok(())
+}
+
+/// A log axis's label without float noise (0.30000000000000004 -> 0.3).
+fn tidy(v: f64) -> String {
+    if v != 0.0 && v.abs() < 1e-3 {
+        return format!("{v:.1e}");
+    }
+    let s = format!("{v:.3}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 fn trace(
@@ -161,6 +193,8 @@ fn trace(
         .map_err(err)?;
     chart
         .configure_mesh()
+        .x_label_formatter(&|v| tidy(*v))
+        .y_label_formatter(&|v| tidy(*v))
         .x_desc("sim time [s]")
         .y_desc("cross-track to the planned true row [m]")
         .label_style(("sans-serif", 14))
@@ -182,4 +216,17 @@ fn trace(
             .map_err(err)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tidy;
+
+    #[test]
+    fn axis_labels_carry_no_float_noise() {
+        assert_eq!(tidy(0.30000000000000004), "0.3");
+        assert_eq!(tidy(10.0), "10");
+        assert_eq!(tidy(0.15), "0.15");
+        assert_eq!(tidy(0.0001), "1.0e-4");
+    }
 }
