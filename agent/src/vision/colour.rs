@@ -718,6 +718,34 @@ fn reduce_by_2<const C: usize>(
 }
 
 /// Grey = weights . (RGB - mean) + 128, in fixed point.
+/// The frame's blue-minus-red, `128 + (B - R) / 2`, reduced by `f` into
+/// `out` (each pixel an f x f block's): the colour by which PV panels
+/// differ from vegetation, soil and gravel (docs/vision.md). `false` for a
+/// frame that is not 8-bit RGB(A), which has no such colour.
+pub fn blueness_reduced(img: &DynamicImage, f: u32, out: &mut GrayImage) -> bool {
+    const W: [i32; 3] = [-128, 0, 128];
+    const OFF: i32 = 128 * 256;
+    let (px, stride) = match img {
+        DynamicImage::ImageRgb8(rgb) => (rgb.as_raw().as_slice(), 3),
+        DynamicImage::ImageRgba8(rgba) => (rgba.as_raw().as_slice(), 4),
+        _ => return false,
+    };
+    let f = f.max(1);
+    let (w, h) = (img.width(), img.height());
+    if f > 1 {
+        reduce_linear(px, stride, w, h, f, W, OFF, out);
+    } else {
+        if out.dimensions() != (w, h) {
+            *out = GrayImage::new(w, h);
+        }
+        for (o, p) in out.iter_mut().zip(px.chunks_exact(stride)) {
+            let v = (W[0] * p[0] as i32 + W[2] * p[2] as i32 + OFF) >> 8;
+            *o = v.clamp(0, 255) as u8;
+        }
+    }
+    true
+}
+
 fn project(px: &[u8], stride: usize, w: [f32; 3], samples: &[[u8; 3]], out: &mut GrayImage) {
     let (wi, off) = projection_fixed(w, samples);
     for (o, p) in out.iter_mut().zip(px.chunks_exact(stride)) {

@@ -245,6 +245,10 @@ pub struct Detector {
     hough: hough::Hough,
     grouper: rows::RowGrouper,
     work: GrayImage,
+    /// The natural-colour frame's blue-minus-red at the working size
+    /// ([`colour::blueness_reduced`]), when `with_blueness`.
+    blueness: GrayImage,
+    with_blueness: bool,
     out: Detection,
 }
 
@@ -294,7 +298,9 @@ impl Detector {
         let method = if f == 1 {
             let mut gray = std::mem::take(&mut self.gray);
             let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
-            self.detect_gray(&gray);
+            self.with_blueness = self.blueness_of(img, method, 1);
+            self.detect_work(&gray);
+            self.scale_up(1, img.width(), img.height());
             self.gray = gray;
             method
         } else {
@@ -308,6 +314,7 @@ impl Detector {
             let method = self
                 .to_grey
                 .convert_reduced(img, f, &mut work, &mut gray, self.cfg.grey);
+            self.with_blueness = self.blueness_of(img, method, f);
             self.detect_work(&work);
             self.scale_up(f, img.width(), img.height());
             (self.work, self.gray) = (work, gray);
@@ -315,6 +322,13 @@ impl Detector {
         };
         self.out.grey = method;
         &self.out
+    }
+
+    /// Whether a frame converted by `method` is natural colour, its
+    /// blueness then written at the working size (reduced by `f`).
+    fn blueness_of(&mut self, img: &DynamicImage, method: GreyMethod, f: u32) -> bool {
+        matches!(method, GreyMethod::Projection { .. })
+            && colour::blueness_reduced(img, f, &mut self.blueness)
     }
 
     /// The integer reduction of a frame `width` wide to the working width.
@@ -345,6 +359,7 @@ impl Detector {
             return self.refuse(fw, fh, u);
         }
         self.out.grey = GreyMethod::Grey;
+        self.with_blueness = false;
         let f = self.work_factor(fw);
         if f == 1 {
             self.detect_work(gray);
@@ -429,7 +444,14 @@ impl Detector {
                 .rem_euclid(std::f32::consts::PI),
             tol: (p.tolerance_deg as f32).to_radians(),
         });
-        self.grouper.run(&self.cfg.rows, &out.lines, &g, prior);
+        let blueness = (self.with_blueness && self.blueness.dimensions() == gray.dimensions())
+            .then(|| rows::Gray {
+                px: self.blueness.as_raw(),
+                width: w,
+                height: h,
+            });
+        self.grouper
+            .run(&self.cfg.rows, &out.lines, &g, blueness.as_ref(), prior);
         out.rows.extend_from_slice(&self.grouper.rows);
         out.target = self.grouper.nearest_centre();
     }

@@ -134,7 +134,17 @@ impl RowGrouper {
     /// Group `lines` into rows; the rows, ordered left to right by `x_px`,
     /// are left in `self.rows`. Both candidate orientations are tried and
     /// the one whose rows score higher wins.
-    pub fn run(&mut self, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray, prior: Option<Prior>) {
+    ///
+    /// `blueness`, for a natural-colour frame, is its blue-minus-red at the
+    /// grey image's size: panels are bluer than the ground beside them.
+    pub fn run(
+        &mut self,
+        cfg: &RowConfig,
+        lines: &[EdgeLine],
+        gray: &Gray,
+        blueness: Option<&Gray>,
+        prior: Option<Prior>,
+    ) {
         self.best.clear();
         self.best_pairs.clear();
         self.prior = prior;
@@ -153,7 +163,7 @@ impl RowGrouper {
             .into_iter()
             .flatten()
         {
-            let score = self.group_at(theta, cfg, lines, gray);
+            let score = self.group_at(theta, cfg, lines, gray, blueness);
             if score > best_score {
                 best_score = score;
                 std::mem::swap(&mut self.best, &mut self.rows);
@@ -176,7 +186,14 @@ fn admits(prior: Option<Prior>, row: &RowInView) -> bool {
 impl RowGrouper {
     /// Rows among the lines within tolerance of orientation `theta`, into
     /// `self.rows`; returns their total score.
-    fn group_at(&mut self, theta: f32, cfg: &RowConfig, lines: &[EdgeLine], gray: &Gray) -> f32 {
+    fn group_at(
+        &mut self,
+        theta: f32,
+        cfg: &RowConfig,
+        lines: &[EdgeLine],
+        gray: &Gray,
+        blueness: Option<&Gray>,
+    ) -> f32 {
         self.rows.clear();
         self.pairs.clear();
         self.aligned.clear();
@@ -201,7 +218,7 @@ impl RowGrouper {
                 if width > max_w {
                     break;
                 }
-                if let Some(c) = evaluate_band(a, b, cfg, gray) {
+                if let Some(c) = evaluate_band(a, b, cfg, gray, blueness) {
                     self.pairs.push(c);
                 }
             }
@@ -267,7 +284,7 @@ impl RowGrouper {
         };
         self.rows.extend_from_slice(&self.chosen[pick]);
         self.join_halves(cfg, gray);
-        self.complete_by_width(cfg, gray, pick == 0);
+        self.complete_by_width(cfg, gray, blueness, pick == 0);
         for r in &mut self.rows {
             tighten(r, cfg, gray);
         }
@@ -399,7 +416,13 @@ impl RowGrouper {
     /// the Hough transform, but where a sure row gives the width, the
     /// strongest grey step about one width from a long edge is looked for
     /// and the band tested like any other.
-    fn complete_by_width(&mut self, cfg: &RowConfig, gray: &Gray, bright: bool) {
+    fn complete_by_width(
+        &mut self,
+        cfg: &RowConfig,
+        gray: &Gray,
+        blueness: Option<&Gray>,
+        bright: bool,
+    ) {
         let Some(w_ref) = self
             .rows
             .iter()
@@ -449,7 +472,7 @@ impl RowGrouper {
                     continue;
                 };
                 let (a, b) = if dir > 0.0 { (l, other) } else { (other, l) };
-                let Some(c) = evaluate_band(a, b, cfg, gray) else {
+                let Some(c) = evaluate_band(a, b, cfg, gray, blueness) else {
                     continue;
                 };
                 let row = c.row;

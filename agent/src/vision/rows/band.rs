@@ -73,6 +73,10 @@ pub(super) struct BandStats {
     pub(super) right: Option<f32>,
     /// Difference between the two halves of the inside, grey levels.
     pub(super) halves: f32,
+    /// Mean grey level inside, and its least part (of six strips across)
+    /// below that mean (at most 0).
+    pub(super) inside: f32,
+    pub(super) inside_low: f32,
 }
 
 /// How much the band looks like a row of modules rather than ground, and
@@ -270,10 +274,13 @@ pub(super) fn band_stats(
     // has halves of different grey; one thin frame line inside a row moves
     // one sample of three.
     let halves = ((inner[0] + inner[1] + inner[2]) - (inner[3] + inner[4] + inner[5])).abs() / 3.0;
+    let low = inner.iter().copied().fold(f32::MAX, f32::min);
     Some(BandStats {
         left,
         right,
         halves,
+        inside: mean_in,
+        inside_low: low - mean_in,
     })
 }
 
@@ -343,6 +350,7 @@ pub(super) fn evaluate_band(
     mut b: EdgeLine,
     cfg: &RowConfig,
     gray: &Gray,
+    blueness: Option<&Gray>,
 ) -> Option<Candidate> {
     let (w, h) = (gray.width as f32, gray.height as f32);
     let min_overlap = cfg.min_overlap_frac * h;
@@ -437,6 +445,23 @@ pub(super) fn evaluate_band(
     let texture_q = ((coh.inside - cfg.texture_zero_coherence)
         / (cfg.texture_full_coherence - cfg.texture_zero_coherence))
         .clamp(cfg.texture_min_factor, 1.0);
+    // Or their colour, where the pattern is not resolved: blue, and bluer
+    // than the ground on every side seen across all its width (a band of
+    // two rows and the ground between is not; a grey road on brown soil is
+    // bluer than the soil, but not blue).
+    let texture_q = match blueness.and_then(|g| band_stats(&a, &b, t0, t1, g)) {
+        Some(bs) if bs.inside >= 128.0 + cfg.colour_min_blueness => {
+            let step = match (bs.left, bs.right) {
+                (Some(l), Some(r)) => l.min(r),
+                (l, r) => l.or(r).unwrap_or(0.0),
+            } + bs.inside_low;
+            let colour_q = ((step - cfg.colour_zero_step)
+                / (cfg.colour_full_step - cfg.colour_zero_step))
+                .clamp(0.0, 1.0);
+            texture_q.max(colour_q)
+        }
+        _ => texture_q,
+    };
     let conf =
         (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q).clamp(0.0, 1.0);
     let th = 0.5 * (a.theta + b.theta);

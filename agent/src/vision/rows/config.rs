@@ -101,6 +101,21 @@ pub struct RowConfig {
     /// PV rows show their module pattern, ground, roads and the strips
     /// between rows do not (docs/vision.md: measured).
     pub texture_min_factor: f32,
+    /// In a natural-colour frame a row's panels are bluer than the ground
+    /// beside them (blue-violet cells; grass, soil and gravel are green to
+    /// red or grey), which stands in for the module pattern where the
+    /// camera does not resolve it (dark module frames, blur, JPEG). The
+    /// colour factor is 0 where the band's blue-minus-red exceeds the
+    /// ground's on its weaker side by this many levels of
+    /// `128 + (B - R) / 2` ...
+    pub colour_zero_step: f32,
+    /// ... 1 from this many on; the texture factor is the larger of the
+    /// two ...
+    pub colour_full_step: f32,
+    /// ... and a band is weighed on its colour only when it is blue: its
+    /// `(B - R) / 2` inside at least this (blue-violet cells 15-50; black
+    /// cells 2-7 and asphalt about 1, which the pattern must tell).
+    pub colour_min_blueness: f32,
     /// Bands are ranked by confidence times their weakest grey step, the
     /// step capped at this many levels: beyond it a stronger step is glare
     /// or a road's edge, not more of a row.
@@ -228,6 +243,9 @@ impl Default for RowConfig {
             texture_zero_coherence: -0.1,
             texture_full_coherence: 0.4,
             texture_min_factor: 0.15,
+            colour_zero_step: 4.0,
+            colour_full_step: 20.0,
+            colour_min_blueness: 8.0,
             score_max_contrast: 60.0,
             min_confidence: 0.33,
             either_polarity_max_contrast: 20.0,
@@ -362,6 +380,26 @@ impl RowConfig {
             r.texture_full_coherence <= 1.0,
             "at most 1",
             r.texture_full_coherence,
+        )?;
+        check(
+            "rows.colour_zero_step",
+            r.colour_zero_step.is_finite() && r.colour_zero_step >= 0.0,
+            "a number of at least 0",
+            r.colour_zero_step,
+        )?;
+        check(
+            "rows.colour_full_step",
+            r.colour_full_step.is_finite()
+                && r.colour_full_step > r.colour_zero_step
+                && r.colour_full_step <= 128.0,
+            "above rows.colour_zero_step and at most 128",
+            r.colour_full_step,
+        )?;
+        check(
+            "rows.colour_min_blueness",
+            (0.0..=127.0).contains(&r.colour_min_blueness),
+            "in [0, 127]",
+            r.colour_min_blueness,
         )?;
         fraction("rows.texture_min_factor", r.texture_min_factor)?;
         check(

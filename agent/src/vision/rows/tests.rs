@@ -212,3 +212,44 @@ fn a_bad_row_parameter_is_refused_naming_it() {
     let err = toml::from_str::<DetectorConfig>("[rows]\nsame_width_tol = 0.1\n").unwrap_err();
     assert!(err.to_string().contains("same_width_tol"), "{err}");
 }
+
+/// Two rows of `panel` colour, 50 px wide and without any module pattern
+/// (dark frames the camera does not resolve), on noisy brown soil.
+fn colour_rows(panel: [u8; 3]) -> image::DynamicImage {
+    let soil = [112u8, 88, 64];
+    image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(320, 240, |x, y| {
+        let d = (x as f32 + 0.5 + 0.2 * y as f32) % 160.0;
+        let noise = ((x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663)) % 17) as i16 - 8;
+        let c = if (60.0..110.0).contains(&d) {
+            panel
+        } else {
+            soil
+        };
+        image::Rgb(c.map(|v| (v as i16 + noise).clamp(0, 255) as u8))
+    }))
+}
+
+#[test]
+fn blue_rows_without_a_visible_pattern_are_found_on_their_colour() {
+    let img = colour_rows([30, 42, 95]);
+    let mut det = detector(RowConfig::default());
+    let found = det.detect_image(&img);
+    assert_eq!(found.rows.len(), 2, "{:?}", found.rows);
+    for r in &found.rows {
+        assert!((r.width_px - 50.0).abs() < 4.0, "{r:?}");
+    }
+    // The colour is what finds them: weighed on grey alone, neither is.
+    let grey_only = RowConfig {
+        colour_min_blueness: 127.0,
+        ..Default::default()
+    };
+    assert!(detector(grey_only).detect_image(&img).rows.is_empty());
+}
+
+#[test]
+fn a_grey_road_on_brown_soil_is_not_taken_for_its_colour() {
+    // Asphalt is bluer than brown soil, but not blue.
+    let img = colour_rows([70, 70, 72]);
+    let mut det = detector(RowConfig::default());
+    assert!(det.detect_image(&img).rows.is_empty());
+}
