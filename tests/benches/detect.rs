@@ -178,6 +178,19 @@ fn median_table() {
                 GreyChoice::Auto,
             ));
         });
+        // The same with the natural-colour frame's blue-minus-red beside
+        // the grey.
+        let mut tb = ToGrey::new();
+        tb.want_blueness(true);
+        let with_blueness_ms = median_ms(TABLE_ITERS, || {
+            black_box(tb.convert_reduced(
+                black_box(&f.rgb),
+                factor,
+                &mut work,
+                &mut full,
+                GreyChoice::Auto,
+            ));
+        });
         let raw = f.rgb.to_rgb8();
         let palette_ms = median_ms(TABLE_ITERS, || {
             black_box(tg.palette_of(black_box(raw.as_raw()), 3));
@@ -192,7 +205,7 @@ fn median_table() {
             reference_ms / gray,
         );
         println!(
-            "    colour to grey (reduced by {factor}) {grey_ms:.3} ms, of it the palette test {palette_ms:.3} ms"
+            "    colour to grey (reduced by {factor}) {grey_ms:.3} ms, of it the palette test {palette_ms:.3} ms; with the blueness {with_blueness_ms:.3} ms"
         );
         println!(
             "    rowpilot: {edge_px} edge px, {rows} rows, target {target:?}; \

@@ -277,6 +277,12 @@ pub struct ToGrey {
     /// For a camera stream ([`Self::keep_for_stream`]): the kind of frame
     /// last decided and the frames since.
     stream: Option<Kept>,
+    /// A natural-colour frame's blue-minus-red, written beside its grey
+    /// when `blueness_wanted` ([`Self::blueness`]); `blueness_valid` says
+    /// it is the last frame's.
+    blueness: GrayImage,
+    blueness_wanted: bool,
+    blueness_valid: bool,
 }
 
 /// What a stream's frames were last found to be, kept for
@@ -315,6 +321,19 @@ impl ToGrey {
         self.stream = on.then(Kept::default);
     }
 
+    /// Natural-colour frames also get their blue-minus-red,
+    /// `128 + (B - R) / 2`, at the grey's size ([`Self::blueness`]); taken
+    /// from the same block sums as the grey when it is reduced.
+    pub fn want_blueness(&mut self, on: bool) {
+        self.blueness_wanted = on;
+    }
+
+    /// The last frame's blue-minus-red, when it was natural colour and
+    /// [`Self::want_blueness`] is on.
+    pub fn blueness(&self) -> Option<&GrayImage> {
+        self.blueness_valid.then_some(&self.blueness)
+    }
+
     /// Convert `img` into `out` (reusing its buffer when the size is
     /// unchanged) and say how.
     pub fn convert(&mut self, img: &DynamicImage, out: &mut GrayImage) -> GreyMethod {
@@ -329,6 +348,7 @@ impl ToGrey {
         choice: GreyChoice,
     ) -> GreyMethod {
         self.choice = choice;
+        self.blueness_valid = false;
         let (w, h) = (img.width(), img.height());
         if out.dimensions() != (w, h) {
             *out = GrayImage::new(w, h);
@@ -371,6 +391,7 @@ impl ToGrey {
         choice: GreyChoice,
     ) -> GreyMethod {
         self.choice = choice;
+        self.blueness_valid = false;
         // A factor of 0 means none (and would divide by zero).
         let f = f.max(1);
         let (px, stride) = match img {
@@ -390,7 +411,13 @@ impl ToGrey {
             _ => None,
         };
         match linear {
-            Some((wi, off)) => reduce_linear(px, stride, w, h, f, wi, off, out),
+            Some((wi, off)) => {
+                let blue = (self.blueness_wanted
+                    && matches!(method, GreyMethod::Projection { .. }))
+                .then_some(&mut self.blueness);
+                self.blueness_valid = blue.is_some();
+                reduce_linear(px, stride, w, h, f, wi, off, out, blue)
+            }
             None => {
                 if full.dimensions() != (w, h) {
                     *full = GrayImage::new(w, h);
@@ -492,6 +519,10 @@ impl ToGrey {
     fn colour(&mut self, px: &[u8], stride: usize, out: &mut GrayImage) -> GreyMethod {
         let method = self.decide(px, stride);
         self.apply(method, px, stride, out);
+        if self.blueness_wanted && matches!(method, GreyMethod::Projection { .. }) {
+            blueness_full(px, stride, out.width(), out.height(), &mut self.blueness);
+            self.blueness_valid = true;
+        }
         method
     }
 
@@ -650,17 +681,23 @@ fn reduce_linear(
     wi: [i32; 3],
     off: i32,
     out: &mut GrayImage,
+    mut blue: Option<&mut GrayImage>,
 ) {
     let (w, h) = (width / f, height / f);
     if out.dimensions() != (w, h) {
         *out = GrayImage::new(w, h);
+    }
+    if let Some(b) = blue.as_deref_mut() {
+        if b.dimensions() != (w, h) {
+            *b = GrayImage::new(w, h);
+        }
     }
     let (fw, f, w) = (width as usize, f as usize, w as usize);
     let n = (f * f) as i64;
     let (bias, div) = (off as i64 * n, 256 * n);
     // A power of two (f = 2, 4, ...) divides by a shift; floor either way.
     let shift = (div as u64).is_power_of_two().then(|| div.trailing_zeros());
-    let grey = |s: [i64; 3]| {
+    let linear = |wi: [i32; 3], bias: i64, s: [i64; 3]| {
         let v = wi[0] as i64 * s[0] + wi[1] as i64 * s[1] + wi[2] as i64 * s[2] + bias;
         let v = match shift {
             Some(k) => v >> k,
@@ -668,18 +705,22 @@ fn reduce_linear(
         };
         v.clamp(0, 255) as u8
     };
+    let blue_bias = BLUENESS_OFF as i64 * n;
     let row_len = fw * stride;
     if f == 2 {
         // The common case (VGA to QVGA) on its own, the channel count known
         // to the compiler.
         match stride {
-            3 => reduce_by_2::<3>(px, row_len, w, wi, off, out),
-            _ => reduce_by_2::<4>(px, row_len, w, wi, off, out),
+            3 => reduce_by_2::<3>(px, row_len, w, wi, off, out, blue),
+            _ => reduce_by_2::<4>(px, row_len, w, wi, off, out, blue),
         }
         return;
     }
     for (y, row) in out.as_mut().chunks_exact_mut(w).enumerate() {
         let rows = &px[y * f * row_len..(y * f + f) * row_len];
+        let mut blue_row = blue
+            .as_deref_mut()
+            .map(|b| &mut b.as_mut()[y * w..(y + 1) * w]);
         for (x, o) in row.iter_mut().enumerate() {
             let mut s = [0i64; 3];
             for r in rows.chunks_exact(row_len) {
@@ -689,7 +730,10 @@ fn reduce_linear(
                     s[2] += p[2] as i64;
                 }
             }
-            *o = grey(s);
+            *o = linear(wi, bias, s);
+            if let Some(b) = blue_row.as_deref_mut() {
+                b[x] = linear(BLUENESS_W, blue_bias, s);
+            }
         }
     }
 }
@@ -703,49 +747,58 @@ fn reduce_by_2<const C: usize>(
     wi: [i32; 3],
     off: i32,
     out: &mut GrayImage,
+    mut blue: Option<&mut GrayImage>,
 ) {
     let bias = 4 * off;
     for (y, row) in out.as_mut().chunks_exact_mut(w).enumerate() {
         let a = &px[2 * y * row_len..(2 * y + 1) * row_len];
         let b = &px[(2 * y + 1) * row_len..(2 * y + 2) * row_len];
         let pairs = a.chunks_exact(2 * C).zip(b.chunks_exact(2 * C));
-        for (o, (p, q)) in row.iter_mut().zip(pairs) {
+        let sums = |(p, q): (&[u8], &[u8])| {
             let sum = |c: usize| p[c] as i32 + p[C + c] as i32 + q[c] as i32 + q[C + c] as i32;
-            let v = (wi[0] * sum(0) + wi[1] * sum(1) + wi[2] * sum(2) + bias) >> 10;
-            *o = v.clamp(0, 255) as u8;
+            [sum(0), sum(1), sum(2)]
+        };
+        let grey = |s: [i32; 3]| {
+            let v = (wi[0] * s[0] + wi[1] * s[1] + wi[2] * s[2] + bias) >> 10;
+            v.clamp(0, 255) as u8
+        };
+        match blue.as_deref_mut() {
+            None => {
+                for (o, pq) in row.iter_mut().zip(pairs) {
+                    *o = grey(sums(pq));
+                }
+            }
+            Some(bl) => {
+                let bl = &mut bl.as_mut()[y * w..(y + 1) * w];
+                for ((o, ob), pq) in row.iter_mut().zip(bl.iter_mut()).zip(pairs) {
+                    let s = sums(pq);
+                    *o = grey(s);
+                    let v = (BLUENESS_W[0] * s[0] + BLUENESS_W[2] * s[2] + 4 * BLUENESS_OFF) >> 10;
+                    *ob = v.clamp(0, 255) as u8;
+                }
+            }
         }
+    }
+}
+
+/// The blue-minus-red channel, `128 + (B - R) / 2`, in the fixed point of
+/// [`reduce_linear`]: the colour by which PV panels differ from vegetation,
+/// soil and gravel (docs/vision.md, "Panel colour").
+const BLUENESS_W: [i32; 3] = [-128, 0, 128];
+const BLUENESS_OFF: i32 = 128 * 256;
+
+/// [`BLUENESS_W`] per pixel, at full size.
+fn blueness_full(px: &[u8], stride: usize, width: u32, height: u32, out: &mut GrayImage) {
+    if out.dimensions() != (width, height) {
+        *out = GrayImage::new(width, height);
+    }
+    for (o, p) in out.iter_mut().zip(px.chunks_exact(stride)) {
+        let v = (BLUENESS_W[0] * p[0] as i32 + BLUENESS_W[2] * p[2] as i32 + BLUENESS_OFF) >> 8;
+        *o = v.clamp(0, 255) as u8;
     }
 }
 
 /// Grey = weights . (RGB - mean) + 128, in fixed point.
-/// The frame's blue-minus-red, `128 + (B - R) / 2`, reduced by `f` into
-/// `out` (each pixel an f x f block's): the colour by which PV panels
-/// differ from vegetation, soil and gravel (docs/vision.md). `false` for a
-/// frame that is not 8-bit RGB(A), which has no such colour.
-pub fn blueness_reduced(img: &DynamicImage, f: u32, out: &mut GrayImage) -> bool {
-    const W: [i32; 3] = [-128, 0, 128];
-    const OFF: i32 = 128 * 256;
-    let (px, stride) = match img {
-        DynamicImage::ImageRgb8(rgb) => (rgb.as_raw().as_slice(), 3),
-        DynamicImage::ImageRgba8(rgba) => (rgba.as_raw().as_slice(), 4),
-        _ => return false,
-    };
-    let f = f.max(1);
-    let (w, h) = (img.width(), img.height());
-    if f > 1 {
-        reduce_linear(px, stride, w, h, f, W, OFF, out);
-    } else {
-        if out.dimensions() != (w, h) {
-            *out = GrayImage::new(w, h);
-        }
-        for (o, p) in out.iter_mut().zip(px.chunks_exact(stride)) {
-            let v = (W[0] * p[0] as i32 + W[2] * p[2] as i32 + OFF) >> 8;
-            *o = v.clamp(0, 255) as u8;
-        }
-    }
-    true
-}
-
 fn project(px: &[u8], stride: usize, w: [f32; 3], samples: &[[u8; 3]], out: &mut GrayImage) {
     let (wi, off) = projection_fixed(w, samples);
     for (o, p) in out.iter_mut().zip(px.chunks_exact(stride)) {
@@ -846,6 +899,53 @@ mod tests {
                     .unwrap_or(0);
                 assert!(worst <= 1, "{m:?} by {f}: {worst} levels apart");
             }
+        }
+    }
+
+    #[test]
+    fn blueness_is_given_for_natural_colour_only_and_reduced_as_its_block_mean() {
+        let field = RgbImage::from_fn(97, 61, |x, y| {
+            let v = ((x * 7 + y * 3) % 50) as u8;
+            if (30..60).contains(&x) {
+                Rgb([40 + v, 60, 130 - v])
+            } else {
+                Rgb([70, 80 + v, 40])
+            }
+        });
+        let img = DynamicImage::ImageRgb8(field.clone());
+        let mut tg = ToGrey::new();
+        let (mut full, mut out) = (GrayImage::new(1, 1), GrayImage::new(1, 1));
+        tg.convert(&img, &mut full);
+        assert!(tg.blueness().is_none(), "not asked for");
+        tg.want_blueness(true);
+        tg.convert(&img, &mut full);
+        let whole = tg.blueness().expect("natural colour").clone();
+        // 128 + (B - R) / 2, per pixel.
+        let p = field.get_pixel(40, 10);
+        let want = 128 + (p[2] as i32 - p[0] as i32) / 2;
+        assert!((whole.get_pixel(40, 10)[0] as i32 - want).abs() <= 1);
+        for f in [2, 3] {
+            tg.convert_reduced(&img, f, &mut out, &mut full, GreyChoice::Auto);
+            let reduced = tg.blueness().expect("reduced too");
+            let mut via = GrayImage::new(1, 1);
+            super::super::downsample(&whole, f, &mut via);
+            assert_eq!(via.dimensions(), reduced.dimensions());
+            let worst = (via.iter().zip(reduced.iter()))
+                .map(|(a, b)| (*a as i32 - *b as i32).abs())
+                .max()
+                .unwrap_or(0);
+            assert!(worst <= 1, "by {f}: {worst} levels apart");
+        }
+        // A palette frame and a grey one have no such colour.
+        for other in [
+            palette_frame(KnownPalette::Plasma),
+            RgbImage::from_fn(97, 61, |x, y| Rgb([((x * 5 + y) % 256) as u8; 3])),
+        ] {
+            let img = DynamicImage::ImageRgb8(other);
+            tg.convert_reduced(&img, 2, &mut out, &mut full, GreyChoice::Auto);
+            assert!(tg.blueness().is_none());
+            tg.convert(&img, &mut full);
+            assert!(tg.blueness().is_none());
         }
     }
 

@@ -245,9 +245,8 @@ pub struct Detector {
     hough: hough::Hough,
     grouper: rows::RowGrouper,
     work: GrayImage,
-    /// The natural-colour frame's blue-minus-red at the working size
-    /// ([`colour::blueness_reduced`]), when `with_blueness`.
-    blueness: GrayImage,
+    /// The frame is natural colour, and [`ToGrey::blueness`] holds its
+    /// blue-minus-red at the working size.
     with_blueness: bool,
     out: Detection,
 }
@@ -297,8 +296,9 @@ impl Detector {
         let f = self.work_factor(img.width());
         let method = if f == 1 {
             let mut gray = std::mem::take(&mut self.gray);
+            self.to_grey.want_blueness(true);
             let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
-            self.with_blueness = self.blueness_of(img, method, 1);
+            self.with_blueness = self.to_grey.blueness().is_some();
             self.detect_work(&gray);
             self.scale_up(1, img.width(), img.height());
             self.gray = gray;
@@ -311,10 +311,11 @@ impl Detector {
                 std::mem::take(&mut self.work),
                 std::mem::take(&mut self.gray),
             );
+            self.to_grey.want_blueness(true);
             let method = self
                 .to_grey
                 .convert_reduced(img, f, &mut work, &mut gray, self.cfg.grey);
-            self.with_blueness = self.blueness_of(img, method, f);
+            self.with_blueness = self.to_grey.blueness().is_some();
             self.detect_work(&work);
             self.scale_up(f, img.width(), img.height());
             (self.work, self.gray) = (work, gray);
@@ -322,13 +323,6 @@ impl Detector {
         };
         self.out.grey = method;
         &self.out
-    }
-
-    /// Whether a frame converted by `method` is natural colour, its
-    /// blueness then written at the working size (reduced by `f`).
-    fn blueness_of(&mut self, img: &DynamicImage, method: GreyMethod, f: u32) -> bool {
-        matches!(method, GreyMethod::Projection { .. })
-            && colour::blueness_reduced(img, f, &mut self.blueness)
     }
 
     /// The integer reduction of a frame `width` wide to the working width.
@@ -444,9 +438,12 @@ impl Detector {
                 .rem_euclid(std::f32::consts::PI),
             tol: (p.tolerance_deg as f32).to_radians(),
         });
-        let blueness = (self.with_blueness && self.blueness.dimensions() == gray.dimensions())
-            .then(|| rows::Gray {
-                px: self.blueness.as_raw(),
+        let blueness = self
+            .to_grey
+            .blueness()
+            .filter(|b| self.with_blueness && b.dimensions() == gray.dimensions())
+            .map(|b| rows::Gray {
+                px: b.as_raw(),
                 width: w,
                 height: h,
             });
