@@ -477,14 +477,17 @@ impl RowGuidance {
                 Some(p) => p.nearer_row_than_this(miss),
                 None => self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0),
             };
+            let along_m = self.line.along_of(vehicle_ne);
             if nearer {
                 let since = *self.far_since.get_or_insert(time_s);
                 if time_s - since < FAR_ACQUIRE_S {
+                    // Weighed where it was first seen, not a metre on.
+                    self.hold_where_seen(along_m);
                     return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
                 }
             }
             self.take_row(time_s, offset);
-            self.hold_where_taken(self.line.along_of(vehicle_ne));
+            self.hold_where_seen(along_m);
         }
         self.heading_filtered = Some(match self.heading_filtered {
             Some(h) if dt > 0.0 => {

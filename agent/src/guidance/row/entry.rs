@@ -259,13 +259,15 @@ impl RowGuidance {
         }
     }
 
-    /// The row taken with the vehicle `along_m` along the line, while the
-    /// wait's stop crept on ahead of it: the stop comes back to where the
-    /// row was seen, since a row coming into view from the front is
-    /// reported only when its start is about under the camera, and the
-    /// vehicle should move across before it flies on over the first
-    /// panels. (Further back would take the row's start out of view.)
-    pub(super) fn hold_where_taken(&mut self, along_m: f64) {
+    /// The row taken, or first seen and weighed against a neighbour's
+    /// place, with the vehicle `along_m` along the line, while the wait's
+    /// stop crept on ahead of it: the stop comes back to where the row was
+    /// seen, since a row coming into view from the front is reported only
+    /// when its start is about under the camera, and the vehicle should
+    /// move across before it flies on over the first panels (a position
+    /// loop lags a creeping stop by a metre). Further back would take the
+    /// row's start out of view.
+    pub(super) fn hold_where_seen(&mut self, along_m: f64) {
         if let Entry::Waiting {
             stop_m,
             reached_s: Some(_),

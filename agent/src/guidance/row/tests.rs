@@ -1209,14 +1209,17 @@ fn the_first_row_is_found_before_its_first_panels_wherever_it_starts() {
     // The camera sees 4.8 m either side and 2.2 m ahead at the row's
     // height. The row starting under the run-in, before the map's entry,
     // at it or after it, 2.8 m across; or 5.5 m across (beside the view)
-    // just ahead of the run-in's start, found from the search's climb:
-    // every time the vehicle is on the row's line before its first panels.
+    // just ahead of the run-in's start, found from the search's climb; or
+    // 4 m across, nearer where the map puts the next row (3.5 m), weighed
+    // for a while before it is taken: every time the vehicle is on the
+    // row's line before its first panels.
     for (start, across) in [
         (-9.0, 5.5),
         (0.0, 2.8),
         (-6.0, 2.8),
         (-3.0, 2.8),
         (4.0, 2.8),
+        (4.0, 4.0),
     ] {
         let (worst, first) = fly_first_row(start, across, 0.3);
         assert!(
