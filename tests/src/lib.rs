@@ -1,5 +1,6 @@
 //! RowPilot end-to-end: every crate together. [`accuracy`] scores the row
-//! detector (agent) against the SITL renderer's labelled test set (sim);
+//! detector (agent) against the SITL renderer's labelled test set (sim),
+//! [`accuracy_cli`] is its tool's flags;
 //! [`sitl`] flies whole missions with the SITL and the agent talking over
 //! real MAVLink and Zenoh and scores them from the SITL's ground truth, and
 //! [`sweep`] flies many drawn scenarios that way (with [`sweep_plot`] its
@@ -12,6 +13,7 @@
 //! one station.
 
 pub mod accuracy;
+pub mod accuracy_cli;
 pub mod ardupilot;
 pub mod demo;
 pub mod fleet;
