@@ -552,7 +552,7 @@ pub fn run_sim_with(
                 }
             }
         }
-        feed.observe(&sitl, &mut || link.keepalive(&sitl, &autopilot));
+        feed.observe(&sitl, &mut || link.keepalive(&sitl, &mut autopilot));
         link.service(&sitl, &mut autopilot);
         autopilot.step(&mut sitl, LOOP_STEP_S);
         pacer.wait_until(sitl.time_s());

@@ -274,11 +274,15 @@ impl MavlinkLink {
         }
     }
 
-    /// A HEARTBEAT at most once a wall second while the sim clock stands
-    /// still (the loop waits for a lockstep camera frame): the vehicle's
-    /// state is what it was, and the agent, which judges the link in wall
-    /// time, must not take a slow renderer for a lost autopilot.
-    pub fn keepalive(&mut self, sitl: &Sitl, autopilot: &Autopilot) {
+    /// The link served while the sim clock stands still (the loop waits for
+    /// a lockstep camera frame): what arrived is handled and answered at
+    /// the vehicle's present time (a command's COMMAND_ACK, a set-point),
+    /// and a HEARTBEAT goes out at most once a wall second. The agent
+    /// judges the link, and waits for its acknowledgements, in wall time: a
+    /// slow renderer must not look like a lost or deaf autopilot (a real
+    /// camera never stops one).
+    pub fn keepalive(&mut self, sitl: &Sitl, autopilot: &mut Autopilot) {
+        self.service(sitl, autopilot);
         if self
             .keepalive_at
             .is_some_and(|at| at.elapsed() < KEEPALIVE_PERIOD)

@@ -240,8 +240,9 @@ fn px4_like_endpoint_arms_takes_off_flies_offboard_and_fails_safe() {
 }
 
 #[test]
-fn a_sim_clock_standing_still_still_sends_heartbeats_in_wall_time() {
-    use mavlink::Message;
+fn a_sim_clock_standing_still_still_answers_and_sends_heartbeats_in_wall_time() {
+    use mavlink::dialects::ardupilotmega::{MavResult, COMMAND_LONG_DATA};
+    use mavlink::{MavHeader, Message};
     use rowpilot_sim::autopilot::Autopilot;
     use rowpilot_sim::mavlink_link::{Endpoint, LinkConfig, MavlinkLink};
     use rowpilot_sim::sitl::Sitl;
@@ -261,30 +262,60 @@ fn a_sim_clock_standing_still_still_sends_heartbeats_in_wall_time() {
     };
     let mut link = MavlinkLink::bind(&config).unwrap();
     let sitl = Sitl::new(&Scenario::default()).unwrap();
-    let ap = Autopilot::new(&sitl);
-    let heartbeats = |link: &mut MavlinkLink, calls: usize| {
+    let mut ap = Autopilot::new(&sitl);
+    // What the client hears: HEARTBEATs, and COMMAND_ACK results.
+    let hear = |calls: usize, link: &mut MavlinkLink, ap: &mut Autopilot| {
         for _ in 0..calls {
-            link.keepalive(&sitl, &ap);
+            link.keepalive(&sitl, ap);
+            std::thread::sleep(Duration::from_millis(5));
         }
+        let (mut beats, mut acks) = (0, Vec::new());
         let mut buf = [0u8; 512];
-        let mut n = 0;
         while let Ok(len) = client.recv(&mut buf) {
             let mut r = mavlink::MavlinkReader::new(&buf[..len]);
             let raw = r
                 .read_any_raw_message::<MavMessage>()
                 .expect("a MAVLink frame");
-            let msg = MavMessage::parse(raw.version(), raw.message_id(), raw.payload());
-            if let Ok(MavMessage::HEARTBEAT(h)) = msg {
-                assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
-                n += 1;
+            match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+                Ok(MavMessage::HEARTBEAT(h)) => {
+                    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+                    beats += 1;
+                }
+                Ok(MavMessage::COMMAND_ACK(a)) => acks.push(a.result),
+                _ => {}
             }
         }
-        n
+        (beats, acks)
     };
+    // The first service sends every stream once (all due at time 0).
+    hear(1, &mut link, &mut ap);
     // The sim time never moves here: the HEARTBEATs come from the wall
-    // clock, once a second however often the loop asks.
-    assert_eq!(heartbeats(&mut link, 5), 1);
-    assert_eq!(heartbeats(&mut link, 5), 0, "within the second");
+    // clock, once a second however often the loop asks ...
+    assert_eq!(hear(5, &mut link, &mut ap).0, 0, "within the second");
     std::thread::sleep(Duration::from_millis(1100));
-    assert_eq!(heartbeats(&mut link, 3), 1, "the next second");
+    assert_eq!(hear(3, &mut link, &mut ap).0, 1, "the next second");
+    // ... and a command sent meanwhile is answered.
+    let header = MavHeader {
+        system_id: 245,
+        component_id: 190,
+        sequence: 0,
+    };
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg(
+        &mut frame,
+        header,
+        &MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            param1: 242.0, // HOME_POSITION
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }),
+    )
+    .unwrap();
+    let to = link.offboard_local_addr().unwrap();
+    client.send_to(&frame, ("127.0.0.1", to.port())).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let (_, acks) = hear(2, &mut link, &mut ap);
+    assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED]);
 }
