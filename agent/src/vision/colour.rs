@@ -860,19 +860,34 @@ mod tests {
         assert!((panel - grass).abs() > 40, "{panel} {grass}");
     }
 
-    #[test]
-    fn reduced_conversion_is_the_block_mean_of_the_full_one() {
-        // Natural colour (projection), grey (luminance) and a palette frame,
-        // reduced by 2, 3 and 4 straight from colour and through the
-        // full-size grey: within one level (rounding) everywhere.
-        let field = RgbImage::from_fn(97, 61, |x, y| {
+    /// Blue-violet panels across grass, 97 x 61 (odd, so reductions drop
+    /// a remainder).
+    fn natural_field() -> RgbImage {
+        RgbImage::from_fn(97, 61, |x, y| {
             let v = ((x * 7 + y * 3) % 50) as u8;
             if (30..60).contains(&x) {
                 Rgb([40 + v, 60, 130 - v])
             } else {
                 Rgb([70, 80 + v, 40])
             }
-        });
+        })
+    }
+
+    /// The largest difference between two grey images, levels.
+    fn worst_apart(a: &GrayImage, b: &GrayImage) -> i32 {
+        assert_eq!(a.dimensions(), b.dimensions());
+        (a.iter().zip(b.iter()))
+            .map(|(x, y)| (*x as i32 - *y as i32).abs())
+            .max()
+            .unwrap_or(0)
+    }
+
+    #[test]
+    fn reduced_conversion_is_the_block_mean_of_the_full_one() {
+        // Natural colour (projection), grey (luminance) and a palette frame,
+        // reduced by 2, 3 and 4 straight from colour and through the
+        // full-size grey: within one level (rounding) everywhere.
+        let field = natural_field();
         let grey = RgbImage::from_fn(97, 61, |x, y| Rgb([((x * 5 + y) % 256) as u8; 3]));
         let palette = palette_frame(KnownPalette::Plasma);
         // No reduction asked (0 or 1): the full-size conversion.
@@ -892,11 +907,7 @@ mod tests {
                 let m = tg.convert(&img, &mut full);
                 assert_eq!(m, direct, "the same choice either way");
                 super::super::downsample(&full, f, &mut via);
-                assert_eq!(via.dimensions(), reduced.dimensions());
-                let worst = (via.iter().zip(reduced.iter()))
-                    .map(|(a, b)| (*a as i32 - *b as i32).abs())
-                    .max()
-                    .unwrap_or(0);
+                let worst = worst_apart(&via, &reduced);
                 assert!(worst <= 1, "{m:?} by {f}: {worst} levels apart");
             }
         }
@@ -904,14 +915,7 @@ mod tests {
 
     #[test]
     fn blueness_is_given_for_natural_colour_only_and_reduced_as_its_block_mean() {
-        let field = RgbImage::from_fn(97, 61, |x, y| {
-            let v = ((x * 7 + y * 3) % 50) as u8;
-            if (30..60).contains(&x) {
-                Rgb([40 + v, 60, 130 - v])
-            } else {
-                Rgb([70, 80 + v, 40])
-            }
-        });
+        let field = natural_field();
         let img = DynamicImage::ImageRgb8(field.clone());
         let mut tg = ToGrey::new();
         let (mut full, mut out) = (GrayImage::new(1, 1), GrayImage::new(1, 1));
@@ -929,11 +933,7 @@ mod tests {
             let reduced = tg.blueness().expect("reduced too");
             let mut via = GrayImage::new(1, 1);
             super::super::downsample(&whole, f, &mut via);
-            assert_eq!(via.dimensions(), reduced.dimensions());
-            let worst = (via.iter().zip(reduced.iter()))
-                .map(|(a, b)| (*a as i32 - *b as i32).abs())
-                .max()
-                .unwrap_or(0);
+            let worst = worst_apart(&via, reduced);
             assert!(worst <= 1, "by {f}: {worst} levels apart");
         }
         // A palette frame and a grey one have no such colour.
