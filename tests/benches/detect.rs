@@ -163,34 +163,27 @@ fn median_table() {
         });
         // Where the RGB frame's extra time goes: the colour to grey at the
         // working resolution alone, and of it the palette test alone.
-        let mut tg = ToGrey::new();
+        // And the same with the natural-colour frame's blue-minus-red
+        // beside the grey.
         let (mut work, mut full) = (GrayImage::new(1, 1), GrayImage::new(1, 1));
         let factor = f
             .rgb
             .width()
             .div_ceil(DetectorConfig::default().max_work_width.max(1));
-        let grey_ms = median_ms(TABLE_ITERS, || {
-            black_box(tg.convert_reduced(
-                black_box(&f.rgb),
-                factor,
-                &mut work,
-                &mut full,
-                GreyChoice::Auto,
-            ));
+        let [grey_ms, with_blueness_ms] = [false, true].map(|blueness| {
+            let mut tg = ToGrey::new();
+            tg.want_blueness(blueness);
+            median_ms(TABLE_ITERS, || {
+                black_box(tg.convert_reduced(
+                    black_box(&f.rgb),
+                    factor,
+                    &mut work,
+                    &mut full,
+                    GreyChoice::Auto,
+                ));
+            })
         });
-        // The same with the natural-colour frame's blue-minus-red beside
-        // the grey.
-        let mut tb = ToGrey::new();
-        tb.want_blueness(true);
-        let with_blueness_ms = median_ms(TABLE_ITERS, || {
-            black_box(tb.convert_reduced(
-                black_box(&f.rgb),
-                factor,
-                &mut work,
-                &mut full,
-                GreyChoice::Auto,
-            ));
-        });
+        let mut tg = ToGrey::new();
         let raw = f.rgb.to_rgb8();
         let palette_ms = median_ms(TABLE_ITERS, || {
             black_box(tg.palette_of(black_box(raw.as_raw()), 3));
