@@ -223,6 +223,17 @@ mod tests {
     use super::tidy;
 
     #[test]
+    fn a_sweep_with_no_flight_scored_still_draws_its_png() {
+        let path = std::env::temp_dir().join(format!("rowpilot-sweep-{}.png", std::process::id()));
+        super::draw(&path, &[], None).unwrap();
+        let img = image::open(&path).unwrap();
+        assert_eq!((img.width(), img.height()), super::SIZE);
+        if std::env::var_os("ROWPILOT_KEEP_PNG").is_none() {
+            std::fs::remove_file(&path).ok();
+        }
+    }
+
+    #[test]
     fn axis_labels_carry_no_float_noise() {
         assert_eq!(tidy(0.30000000000000004), "0.3");
         assert_eq!(tidy(10.0), "10");
