@@ -449,6 +449,8 @@ pub(super) fn evaluate_band(
     // than the ground on every side seen across all its width (a band of
     // two rows and the ground between is not; a grey road on brown soil is
     // bluer than the soil, but not blue).
+    // (Not measured where the pattern already gives the full factor.)
+    let blueness = blueness.filter(|_| texture_q < 1.0);
     let texture_q = match blueness.and_then(|g| band_stats(&a, &b, t0, t1, g)) {
         Some(bs) if bs.inside >= 128.0 + cfg.colour_min_blueness => {
             let step = match (bs.left, bs.right) {
