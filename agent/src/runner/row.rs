@@ -256,17 +256,18 @@ impl Runner {
     fn entry_events(&mut self, row: usize, timed_out: bool, edge: EdgeLook) {
         let id = self.rows[row].id.clone();
         let looked = match edge {
-            EdgeLook::Done { moved: false } => Some(format!(
+            EdgeLook::Done { moved: 0 } => Some(format!(
                 "row {id}: no row past the plant's edge seen from higher up; \
                  the row taken is the edge row"
             )),
-            EdgeLook::Done { moved: true } => Some(format!(
+            EdgeLook::Done { moved: 1 } => Some(format!(
                 "row {id}: a row past the one taken, where the plant has none: \
                  following it (the map is off by more than half the row pitch)"
             )),
-            EdgeLook::Unneeded => Some(format!(
-                "row {id}: the row taken lies where the map puts the plant's edge \
-                 row or outwards of it; not looked past the edge"
+            EdgeLook::Done { moved } => Some(format!(
+                "row {id}: {moved} rows past the one taken, where the plant has none: \
+                 following the outermost (the map is off by more than {:.1} row pitches)",
+                f64::from(moved) - 0.5
             )),
             _ => None,
         };

@@ -91,34 +91,30 @@ pub enum EdgeLook {
     },
     /// Up by `climb_m` over the row taken, looking at `beyond_m` (offset
     /// from the row line, right positive), where a row past it would be.
-    /// `from_s`: when the climb started; `seen`: sightings of a row there.
-    /// The line-lost clock stands meanwhile.
+    /// `from_s`: when the look's while started (the climb's start, later
+    /// when a row past was found and the vehicle moves over it); `seen`:
+    /// sightings of a row there; `moved`: rows found past the one first
+    /// taken so far. The line-lost clock stands meanwhile.
     Looking {
+        outward: f64,
         climb_m: f64,
         beyond_m: f64,
         from_s: f64,
         seen: u32,
+        moved: u32,
     },
     /// Back down to the row's height, until `until_s`; then `then`.
     Returning { then: LookEnd, until_s: f64 },
-    /// Looked; `moved`: a row was found past the one first taken and is
-    /// followed instead.
-    Done { moved: bool },
-    /// Not looked: the row taken lies where the map puts the edge row, or
-    /// outwards of it. Its inner neighbour would lie further from the map
-    /// than the row taken by more than half the pitch; such a map error is
-    /// far less likely than the one seen, and the look would cost time.
-    Unneeded,
+    /// Looked; `moved`: how many rows past the one first taken were found,
+    /// the outermost followed instead (0: the row taken is the edge row).
+    Done { moved: u32 },
 }
 
 /// How a look from higher up ends, once back at the row's height.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LookEnd {
     /// [`EdgeLook::Done`].
-    Done { moved: bool },
-    /// [`EdgeLook::Unneeded`]: the row seen from above lies where the map
-    /// puts the edge row, or outwards of it.
-    Unneeded,
+    Done { moved: u32 },
     /// Nothing seen from the search's climb: [`EdgeLook::Pending`] again,
     /// without a search climb (the look is still made once a row is taken).
     Searched { outward: f64, climb_m: f64 },
@@ -128,7 +124,6 @@ impl LookEnd {
     fn look(self) -> EdgeLook {
         match self {
             LookEnd::Done { moved } => EdgeLook::Done { moved },
-            LookEnd::Unneeded => EdgeLook::Unneeded,
             LookEnd::Searched { outward, climb_m } => EdgeLook::Pending {
                 outward,
                 climb_m,
@@ -155,11 +150,10 @@ pub const SEARCH_LOOK_S: f64 = 2.0;
 /// Sightings of a row past the one taken that make it the row to follow.
 pub const EDGE_SIGHTINGS: u32 = 3;
 
-/// The look is made when the row taken lies inwards of the map's edge row
-/// by more than this share of the pitch: the edge row itself would then be
-/// outwards by at most `1 - share` of the pitch, a map error about as
-/// likely as the one the row taken implies.
-pub const EDGE_LOOK_MIN_INWARD: f64 = 0.2;
+/// Rows past the one first taken that the look follows outwards, one after
+/// the other: a map off across by more pitches than this is flown that many
+/// rows over.
+pub const EDGE_MAX_MOVES: u32 = 3;
 
 /// Highest climb for the look, metres.
 pub const EDGE_MAX_CLIMB_M: f64 = 30.0;
@@ -285,35 +279,55 @@ impl RowGuidance {
 
     /// During the edge look, a sighting near the place looked at counts;
     /// with [`EDGE_SIGHTINGS`] of them that row is taken instead (the map
-    /// is off by more than half the pitch) and the vehicle goes back down.
-    /// True when this sighting made the change (the row is then acquired
-    /// at `offset`).
+    /// is off by more than half the pitch), and the look goes on past it
+    /// once the vehicle is over it (up to [`EDGE_MAX_MOVES`] rows), else
+    /// the vehicle goes back down. True when this sighting made the change
+    /// (the row is then acquired at `offset`).
     pub(super) fn edge_row_seen(&mut self, time_s: f64, offset: f64, confidence: f64) -> bool {
+        let Some(pitch) = self.row_pitch_m else {
+            return false;
+        };
         let Entry::Waiting { edge, .. } = &mut self.entry else {
             return false;
         };
         let EdgeLook::Looking {
+            outward,
             climb_m,
             beyond_m,
+            from_s,
             ref mut seen,
-            ..
+            moved,
         } = *edge
         else {
             return false;
         };
-        let near = self
-            .row_pitch_m
-            .is_some_and(|p| (offset - beyond_m).abs() <= p / 4.0);
-        if !near || confidence < self.cfg.min_confidence {
+        if (offset - beyond_m).abs() > pitch / 4.0 || confidence < self.cfg.min_confidence {
             return false;
         }
         *seen += 1;
         if *seen < EDGE_SIGHTINGS {
             return false;
         }
-        *edge = EdgeLook::Returning {
-            then: LookEnd::Done { moved: true },
-            until_s: time_s + climb_m / EDGE_CLIMB_M_S,
+        let moved = moved + 1;
+        let up_s = climb_m / EDGE_CLIMB_M_S;
+        *edge = if moved < EDGE_MAX_MOVES {
+            // The camera sees a pitch past the vehicle: the row past this
+            // one comes into view once the vehicle is over it (the waiting
+            // point moves across at ENTRY_HINT_M_S), and is looked for
+            // that long again from the top.
+            EdgeLook::Looking {
+                outward,
+                climb_m,
+                beyond_m: offset + outward * pitch,
+                from_s: from_s.max(time_s - up_s) + pitch / ENTRY_HINT_M_S,
+                seen: 0,
+                moved,
+            }
+        } else {
+            EdgeLook::Returning {
+                then: LookEnd::Done { moved },
+                until_s: time_s + up_s,
+            }
         };
         self.take_row(time_s, offset);
         true
@@ -370,10 +384,7 @@ impl RowGuidance {
         };
         let correction_m = self.lateral.output();
         let acquired = self.offset_filtered.is_some();
-        let looked = matches!(
-            edge,
-            EdgeLook::Off | EdgeLook::Done { .. } | EdgeLook::Unneeded
-        );
+        let looked = matches!(edge, EdgeLook::Off | EdgeLook::Done { .. });
         let on_line = acquired
             && looked
             && !self.lateral.rate_limited()
@@ -410,21 +421,23 @@ impl RowGuidance {
         // one is taken and with none in view, the same climb searches.
         let pitch = self.row_pitch_m.unwrap_or(0.0);
         let taken = self.offset_filtered.unwrap_or(correction_m);
-        let inward = |outward: f64| pitch > 0.0 && -outward * taken > EDGE_LOOK_MIN_INWARD * pitch;
+        // Whatever the row taken's offset: with the map off by more than
+        // the pitch (or GNSS bias beside a map error of most of it) a row on
+        // the map's line, or outwards of its edge row, may still be the
+        // inner neighbour.
+        let look = |outward: f64, climb_m: f64, from_s: f64| EdgeLook::Looking {
+            outward,
+            climb_m,
+            beyond_m: taken + outward * pitch,
+            from_s,
+            seen: 0,
+            moved: 0,
+        };
         match *edge {
             EdgeLook::Pending {
                 outward, climb_m, ..
             } if acquired && pitch > 0.0 => {
-                *edge = if inward(outward) {
-                    EdgeLook::Looking {
-                        climb_m,
-                        beyond_m: taken + outward * pitch,
-                        from_s: time_s,
-                        seen: 0,
-                    }
-                } else {
-                    EdgeLook::Unneeded
-                };
+                *edge = look(outward, climb_m, time_s);
             }
             EdgeLook::Pending {
                 outward,
@@ -462,16 +475,11 @@ impl RowGuidance {
                     // Taken from above: the look past the edge goes on
                     // from there, for its usual while at its own height.
                     let look_up_s = look_climb_m / EDGE_CLIMB_M_S;
-                    *edge = if inward(outward) && look_climb_m > 0.0 {
-                        EdgeLook::Looking {
-                            climb_m: look_climb_m,
-                            beyond_m: taken + outward * pitch,
-                            from_s: time_s - up_s.min(look_up_s),
-                            seen: 0,
-                        }
+                    *edge = if pitch > 0.0 {
+                        look(outward, look_climb_m, time_s - up_s.min(look_up_s))
                     } else {
                         EdgeLook::Returning {
-                            then: LookEnd::Unneeded,
+                            then: LookEnd::Done { moved: 0 },
                             until_s: time_s + up_s,
                         }
                     };
@@ -486,14 +494,17 @@ impl RowGuidance {
                 }
             }
             EdgeLook::Looking {
-                climb_m, from_s, ..
+                climb_m,
+                from_s,
+                moved,
+                ..
             } => {
                 // The row may leave the view while climbing: not a lost line.
                 self.clock_from = Some(time_s);
                 let up_s = climb_m / EDGE_CLIMB_M_S;
                 if time_s - from_s >= up_s + EDGE_LOOK_S {
                     *edge = EdgeLook::Returning {
-                        then: LookEnd::Done { moved: false },
+                        then: LookEnd::Done { moved },
                         until_s: time_s + up_s,
                     };
                 }
@@ -524,7 +535,7 @@ impl RowGuidance {
             EdgeLook::Searching { .. } | EdgeLook::Looking { .. } | EdgeLook::Returning { .. } => {
                 false
             }
-            EdgeLook::Off | EdgeLook::Done { .. } | EdgeLook::Unneeded => true,
+            EdgeLook::Off | EdgeLook::Done { .. } => true,
         };
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
         *crept_s = Some(time_s);

@@ -776,7 +776,7 @@ fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) 
         let climb = edge_look_climb_m(pitch, 16.0, per_m);
         g = g.with_edge_look(climb, climb.max(16.0));
     }
-    let rows = [edge_at, edge_at + pitch, edge_at + 2.0 * pitch];
+    let rows: Vec<f64> = (0..5).map(|k| edge_at + f64::from(k) * pitch).collect();
     let (mut v, mut sp) = ([-5.0, 0.0], [-5.0, 0.0]);
     let (mut height, mut height_sp) = (16.0, 16.0);
     let mut highest: f64 = 16.0;
@@ -821,8 +821,8 @@ fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) 
     over_row.sort_by(f64::total_cmp);
     assert!(!over_row.is_empty(), "the row was never flown");
     // Nothing found: it climbed all the way (a row found stops it early).
-    if edge == (EdgeLook::Done { moved: false }) {
-        let need = (pitch + 1.5) / per_m;
+    if edge == (EdgeLook::Done { moved: 0 }) {
+        let need = ((pitch + 1.5) / per_m).min(16.0 + EDGE_MAX_CLIMB_M);
         assert!(
             highest >= need - 0.5,
             "climbed to {highest:.1} m of {need:.1}"
@@ -846,10 +846,11 @@ fn a_row_beside_the_view_at_the_first_entry_is_found_from_higher_up() {
         "without the climb the map line is flown: {off:.2} m"
     );
     // With it the camera climbs, sees both and the plant's edge, takes
-    // the edge row (nothing past it) and comes back down onto it.
+    // the edge row, looks past it (nothing there) and comes back down
+    // onto it.
     let (off, edge_on) = fly_edge(-5.0, 12.0, 3.75, true);
     assert!(off < 0.2, "{off:.2} m off the edge row");
-    assert_eq!(edge_on, EdgeLook::Unneeded);
+    assert_eq!(edge_on, EdgeLook::Done { moved: 0 });
     assert_eq!(edge, EdgeLook::Off);
     // Nothing anywhere near: searched from above, then along the row at
     // its height, and flown on the map, the look not made.
@@ -873,25 +874,34 @@ fn the_look_past_the_plants_edge_tells_the_edge_row_from_its_neighbour() {
     assert_eq!(edge, EdgeLook::Off);
     let (off, edge) = fly_edge(-3.9, 7.5, 3.75, true);
     assert!(off < 0.2, "with the look: {off:.2} m off the edge row");
-    assert_eq!(edge, EdgeLook::Done { moved: true });
-    // The row taken is the edge row: nothing past it, flown as taken.
-    let (off, edge) = fly_edge(3.6, 7.5, 3.75, true);
-    assert!(off < 0.2, "{off:.2} m off the edge row");
-    assert_eq!(edge, EdgeLook::Done { moved: false });
-    // The row taken lies outwards of the map's edge row, or on it: its
-    // neighbour would need a map error larger by more than half a
-    // pitch, and no look is made.
-    for at in [-2.0, 1.0] {
+    assert_eq!(edge, EdgeLook::Done { moved: 1 });
+    // The row taken is the edge row: nothing past it, flown as taken,
+    // wherever it lies from the map's line (inwards, on it, outwards).
+    for at in [3.6, 1.0, -2.0] {
         let (off, edge) = fly_edge(at, 7.5, 3.75, true);
-        assert!(off < 0.2, "{off:.2} m off the edge row");
-        assert_eq!(edge, EdgeLook::Unneeded);
+        assert!(off < 0.2, "{off:.2} m off the edge row at {at} m");
+        assert_eq!(edge, EdgeLook::Done { moved: 0 }, "the edge row at {at} m");
+    }
+    // A row on the map's line, or outwards of where the map puts the edge
+    // row, is the inner neighbour when the map is off outwards by most of
+    // the pitch (or GNSS bias adds to such a map error): the look finds
+    // the edge row past it.
+    for at in [-6.9, -8.5] {
+        let (off, edge) = fly_edge(at, 7.5, 3.75, true);
+        assert!(off < 0.2, "{off:.2} m off the edge row at {at} m");
+        assert_eq!(edge, EdgeLook::Done { moved: 1 }, "the edge row at {at} m");
+        let (off, _) = fly_edge(at, 7.5, 3.75, false);
+        assert!(
+            (off - 7.5).abs() < 0.3,
+            "without the look {off:.2} m off the edge row at {at} m"
+        );
     }
     // The map more than a pitch off outwards: the look finds the row
-    // past the one taken and follows it; one look only (such an error is
-    // taken as unlikely), so the row flown is still one over.
+    // past the one taken, moves over it and looks again, until nothing
+    // lies past the row it is over.
     let (off, edge) = fly_edge(-11.4, 7.5, 3.75, true);
-    assert!((off - 7.5).abs() < 0.3, "{off:.2} m off the edge row");
-    assert_eq!(edge, EdgeLook::Done { moved: true });
+    assert!(off < 0.2, "{off:.2} m off the edge row");
+    assert_eq!(edge, EdgeLook::Done { moved: 2 });
     // Rows on both sides: no look is asked.
     let both = RowPattern::new(&[7.5, -7.5]).expect("a pattern");
     let g = RowGuidance::new(
