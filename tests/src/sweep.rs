@@ -24,6 +24,9 @@ use crate::sitl::{fly_traced, Flight, FlightOptions, FlightScore};
 #[derive(Debug, Clone)]
 pub struct SweepOptions {
     pub flights: u32,
+    /// The first draw flown: draws `first..first + flights` of the seed, so
+    /// that any draw of a long sweep can be flown again alone.
+    pub first: u32,
     pub seed: u64,
     pub speed: f64,
     /// Where the drawn scenario files and the PNG go.
@@ -137,7 +140,11 @@ pub fn run(o: &SweepOptions, mut emit: impl FnMut(&str)) -> anyhow::Result<Sweep
         .with_context(|| format!("cannot create the sweep directory {}", o.dir.display()))?;
     let mut lines = Vec::new();
     let mut worst: Option<(f64, u32, Flight)> = None;
-    for i in 0..o.flights {
+    let last = o
+        .first
+        .checked_add(o.flights)
+        .context("the sweep's draws run past the last one there is")?;
+    for i in o.first..last {
         let d = sampler::draw(o.seed, i);
         let path = o.dir.join(format!("flight-{:03}.toml", i));
         let text = toml::to_string(&d.scenario).context("drawn scenario")?;

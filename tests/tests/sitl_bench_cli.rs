@@ -105,6 +105,13 @@ fn bad_sweep_flags_are_named_before_anything_flies() {
             "--speed must be in (0, 100]",
         ),
         (&["--guidance-law", "lqr"][..], 2, "lqr"),
+        (&["--sweep-from", "4"][..], 2, "--sweep"),
+        (&["--sweep", "2", "--sweep-from", "-1"][..], 2, "-1"),
+        (
+            &["--sweep", "2", "--sweep-from", "4294967295"][..],
+            2,
+            "runs past the last draw there is",
+        ),
     ] {
         let (c, err) = bench(args);
         assert_eq!(c, code, "{args:?}: {err}");

@@ -79,6 +79,7 @@ fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
     let dir = tempfile::tempdir().unwrap();
     let o = SweepOptions {
         flights: 4,
+        first: 0,
         seed: 13,
         speed: 5.0,
         dir: dir.path().to_path_buf(),

@@ -82,6 +82,10 @@ struct Args {
     /// Seed of the sweep's draws.
     #[arg(long, default_value_t = 1, requires = "sweep")]
     sweep_seed: u64,
+    /// The sweep's first draw (the draws flown are FROM..FROM+N of the
+    /// seed: any draw of a long sweep flown again alone).
+    #[arg(long, default_value_t = 0, requires = "sweep")]
+    sweep_from: u32,
     /// Where the sweep writes its scenario files and PNG (default: a
     /// directory named after the seed in the system's temporary directory).
     #[arg(long, requires = "sweep")]
@@ -186,12 +190,20 @@ fn run_sweep(a: &Args, n: u32) -> ExitCode {
         eprintln!("sitl-bench: --sweep must be between 1 and {MAX_SWEEP} flights, got {n}");
         return ExitCode::from(2);
     }
+    if a.sweep_from.checked_add(n).is_none() {
+        eprintln!(
+            "sitl-bench: --sweep-from {} with --sweep {n} runs past the last draw there is",
+            a.sweep_from
+        );
+        return ExitCode::from(2);
+    }
     if a.sweep_off_rows == 0 {
         eprintln!("sitl-bench: --sweep-off-rows must be at least 1");
         return ExitCode::from(2);
     }
     let o = SweepOptions {
         flights: n,
+        first: a.sweep_from,
         seed: a.sweep_seed,
         speed: a.speed,
         dir: a.sweep_dir.clone().unwrap_or_else(|| {
