@@ -328,6 +328,12 @@ impl ToGrey {
         self.blueness_wanted = on;
     }
 
+    /// The next frame is handed in as grey, past the conversion: the last
+    /// frame's blue-minus-red is not its own.
+    pub fn forget_blueness(&mut self) {
+        self.blueness_valid = false;
+    }
+
     /// The last frame's blue-minus-red, when it was natural colour and
     /// [`Self::want_blueness`] is on.
     pub fn blueness(&self) -> Option<&GrayImage> {

@@ -245,9 +245,6 @@ pub struct Detector {
     hough: hough::Hough,
     grouper: rows::RowGrouper,
     work: GrayImage,
-    /// The frame is natural colour, and [`ToGrey::blueness`] holds its
-    /// blue-minus-red at the working size.
-    with_blueness: bool,
     out: Detection,
 }
 
@@ -298,7 +295,6 @@ impl Detector {
             let mut gray = std::mem::take(&mut self.gray);
             self.to_grey.want_blueness(true);
             let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
-            self.with_blueness = self.to_grey.blueness().is_some();
             self.detect_work(&gray);
             self.scale_up(1, img.width(), img.height());
             self.gray = gray;
@@ -315,7 +311,6 @@ impl Detector {
             let method = self
                 .to_grey
                 .convert_reduced(img, f, &mut work, &mut gray, self.cfg.grey);
-            self.with_blueness = self.to_grey.blueness().is_some();
             self.detect_work(&work);
             self.scale_up(f, img.width(), img.height());
             (self.work, self.gray) = (work, gray);
@@ -353,7 +348,7 @@ impl Detector {
             return self.refuse(fw, fh, u);
         }
         self.out.grey = GreyMethod::Grey;
-        self.with_blueness = false;
+        self.to_grey.forget_blueness();
         let f = self.work_factor(fw);
         if f == 1 {
             self.detect_work(gray);
@@ -441,7 +436,7 @@ impl Detector {
         let blueness = self
             .to_grey
             .blueness()
-            .filter(|b| self.with_blueness && b.dimensions() == gray.dimensions())
+            .filter(|b| b.dimensions() == gray.dimensions())
             .map(|b| rows::Gray {
                 px: b.as_raw(),
                 width: w,

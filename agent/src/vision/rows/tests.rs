@@ -244,6 +244,12 @@ fn blue_rows_without_a_visible_pattern_are_found_on_their_colour() {
         ..Default::default()
     };
     assert!(detector(grey_only).detect_image(&img).rows.is_empty());
+    // A grey frame handed in after it is weighed on its own grey, not on
+    // the colour frame's blueness.
+    let grey = img.to_luma8();
+    let fresh = detector(RowConfig::default()).detect_gray(&grey).rows.len();
+    assert_eq!(det.detect_gray(&grey).rows.len(), fresh);
+    assert_eq!(fresh, 0, "the grey alone shows the rows");
 }
 
 #[test]
