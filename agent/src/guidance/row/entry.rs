@@ -158,16 +158,25 @@ pub const EDGE_MAX_MOVES: u32 = 3;
 /// Highest climb for the look, metres.
 pub const EDGE_MAX_CLIMB_M: f64 = 30.0;
 
+/// The row past the one taken is looked for within this share of the
+/// camera's half view: the camera tilts with the vehicle by a few degrees
+/// in wind (at 20 m, 5 degrees move the view by almost 2 m), and the
+/// detector is least sure of a row at the view's edge, where a sweep draw's
+/// look found nothing with the row past at nine tenths of the half view.
+pub const EDGE_VIEW_SHARE: f64 = 0.75;
+
 /// How much higher than `height_m` (above the panels) a camera that sees
 /// `half_width_per_m` metres either side per metre of height must fly to
-/// see a row `pitch_m` away with its whole width (`ROW_MARGIN_M` more) in
-/// view; at most [`EDGE_MAX_CLIMB_M`], 0 when it already does.
+/// see a row `pitch_m` away with its whole width (`ROW_MARGIN_M` more)
+/// within [`EDGE_VIEW_SHARE`] of its half view; at most
+/// [`EDGE_MAX_CLIMB_M`], 0 when it already does.
 pub fn edge_look_climb_m(pitch_m: f64, height_m: f64, half_width_per_m: f64) -> f64 {
     const ROW_MARGIN_M: f64 = 1.5;
     if !(half_width_per_m > 0.0 && pitch_m.is_finite() && height_m.is_finite()) {
         return 0.0;
     }
-    ((pitch_m + ROW_MARGIN_M) / half_width_per_m - height_m).clamp(0.0, EDGE_MAX_CLIMB_M)
+    ((pitch_m + ROW_MARGIN_M) / (EDGE_VIEW_SHARE * half_width_per_m) - height_m)
+        .clamp(0.0, EDGE_MAX_CLIMB_M)
 }
 
 /// A row seen at the entry with too little confidence to be taken.

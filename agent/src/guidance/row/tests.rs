@@ -822,7 +822,7 @@ fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) 
     assert!(!over_row.is_empty(), "the row was never flown");
     // Nothing found: it climbed all the way (a row found stops it early).
     if edge == (EdgeLook::Done { moved: 0 }) {
-        let need = ((pitch + 1.5) / per_m).min(16.0 + EDGE_MAX_CLIMB_M);
+        let need = 16.0 + edge_look_climb_m(pitch, 16.0, per_m);
         assert!(
             highest >= need - 0.5,
             "climbed to {highest:.1} m of {need:.1}"
@@ -919,7 +919,8 @@ fn the_look_past_the_plants_edge_tells_the_edge_row_from_its_neighbour() {
     .with_edge_look(10.0, 16.0);
     assert_eq!(g.edge_look(), EdgeLook::Off);
     // The climb: what the camera needs to see a pitch away, capped.
-    assert!((edge_look_climb_m(7.5, 8.0, 0.5) - 10.0).abs() < 1e-9);
+    // (7.5 + 1.5) m within three quarters of 0.5 m per metre: 24 m up.
+    assert!((edge_look_climb_m(7.5, 8.0, 0.5) - 16.0).abs() < 1e-9);
     assert_eq!(edge_look_climb_m(7.5, 30.0, 0.5), 0.0);
     assert_eq!(edge_look_climb_m(100.0, 8.0, 0.5), EDGE_MAX_CLIMB_M);
     assert_eq!(edge_look_climb_m(f64::NAN, 8.0, 0.5), 0.0);
