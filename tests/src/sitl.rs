@@ -109,6 +109,8 @@ pub struct FlightScore {
     /// Rows over which most scored samples were nearer another true row
     /// than the one the mission meant.
     pub neighbour_rows: usize,
+    /// Each row flown, in the order flown: which one went wrong.
+    pub per_row: Vec<RowScore>,
     /// The agent stopped commanding because the autopilot left OFFBOARD
     /// (its offboard-loss failsafe) or a command failed; the flight ends
     /// there and is scored up to it.
@@ -120,6 +122,19 @@ pub struct FlightScore {
     /// Camera frames due and published by the SITL.
     pub frames_due: u64,
     pub frames_published: u64,
+}
+
+/// One mission row of a flight, scored over its own samples.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RowScore {
+    /// The mission row's index.
+    pub row: usize,
+    pub samples: usize,
+    pub xtrack_rms_m: f64,
+    /// Signed, right of the row's start -> end positive.
+    pub xtrack_mean_m: f64,
+    /// Most samples were nearer another true row than this one.
+    pub neighbour: bool,
 }
 
 /// A scored flight with its cross-track over time (sim s, m), for plots.
@@ -429,6 +444,9 @@ pub(crate) struct Scorer {
     row_since: Option<(usize, f64)>,
     /// Of the row's scored samples: (scored, nearer another true row).
     row_nearer: (usize, usize),
+    /// Where the row's samples start in `xtrack`.
+    row_from: usize,
+    per_row: Vec<RowScore>,
     neighbour_rows: usize,
     lost_s: f64,
     last_tm: Option<(f64, bool)>,
@@ -445,6 +463,7 @@ pub struct Scores {
     pub line_lost_s: f64,
     pub samples: usize,
     pub neighbour_rows: usize,
+    pub per_row: Vec<RowScore>,
     /// The cross-track scored over time (sim s, m).
     pub trace: Vec<(f64, f64)>,
 }
@@ -453,8 +472,21 @@ impl Scorer {
     /// Closes the row flown: was it mostly nearer another row?
     fn end_row(&mut self) {
         let (n, other) = std::mem::take(&mut self.row_nearer);
-        if n > 0 && other * 2 > n {
+        let neighbour = n > 0 && other * 2 > n;
+        if neighbour {
             self.neighbour_rows += 1;
+        }
+        let from = std::mem::replace(&mut self.row_from, self.xtrack.len());
+        if let (Some((row, _)), Some(x)) = (self.row_since, self.xtrack.get(from..)) {
+            if !x.is_empty() {
+                self.per_row.push(RowScore {
+                    row,
+                    samples: x.len(),
+                    xtrack_rms_m: rms(x),
+                    xtrack_mean_m: x.iter().sum::<f64>() / x.len() as f64,
+                    neighbour,
+                });
+            }
         }
     }
 
@@ -520,6 +552,7 @@ impl Scorer {
             line_lost_s: self.lost_s,
             samples: self.xtrack.len(),
             neighbour_rows: self.neighbour_rows,
+            per_row: self.per_row,
             trace: self.trace,
         }
     }
@@ -668,6 +701,7 @@ fn ground_station(
         proposals: n_prop,
         corrections_applied: n_applied,
         neighbour_rows: sc.neighbour_rows,
+        per_row: sc.per_row,
         failsafe,
         real_time_factor: None,
         sim_slips: 0,
@@ -678,4 +712,78 @@ fn ground_station(
         score,
         xtrack: sc.trace,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(id: &str, east: f64) -> Row {
+        Row {
+            id: id.into(),
+            start: [0.0, east],
+            end: [100.0, east],
+            width_m: 2.0,
+            panel_height_m: 1.0,
+        }
+    }
+
+    fn progress(time_s: f64, row: Option<usize>) -> Progress {
+        Progress {
+            v: 1,
+            time_s,
+            mission_id: None,
+            state: if row.is_some() {
+                MissionState::OnRow
+            } else {
+                MissionState::Transit
+            },
+            row_index: row,
+            row_id: None,
+            rows_total: 2,
+            rows_done: 0,
+            along_m: None,
+        }
+    }
+
+    fn truth(time_s: f64, north: f64, east: f64, nearest: &str) -> Truth {
+        Truth {
+            v: 1,
+            time_s,
+            true_ned: [north, east, -8.0],
+            true_rpy_deg: [0.0; 3],
+            est_ned: [north, east, -8.0],
+            nearest_row: Some(nearest.into()),
+            cross_track_m: None,
+            heading_error_deg: Some(0.0),
+        }
+    }
+
+    #[test]
+    fn each_row_flown_is_scored_on_its_own_and_a_neighbours_is_named() {
+        let rows = [row("A", 0.0), row("B", 8.0)];
+        let planned = |i: usize| rows.get(i);
+        let mut sc = Scorer::default();
+        // Row A flown 0.5 m right of it, row B flown over row A (8 m left).
+        sc.progress(&progress(0.0, Some(0)));
+        for k in 0..40 {
+            let t = SETTLE_S + f64::from(k);
+            sc.truth(&truth(t, 2.0 * f64::from(k), 0.5, "A"), planned);
+        }
+        sc.progress(&progress(50.0, None));
+        sc.progress(&progress(60.0, Some(1)));
+        for k in 0..20 {
+            let t = 60.0 + SETTLE_S + f64::from(k);
+            sc.truth(&truth(t, 90.0 - 4.0 * f64::from(k), 0.0, "A"), planned);
+        }
+        let s = sc.finish();
+        assert_eq!(s.neighbour_rows, 1);
+        assert_eq!(s.per_row.len(), 2, "{:?}", s.per_row);
+        let (a, b) = (&s.per_row[0], &s.per_row[1]);
+        assert_eq!((a.row, a.samples, a.neighbour), (0, 40, false));
+        assert!((a.xtrack_rms_m - 0.5).abs() < 1e-9, "{a:?}");
+        assert_eq!((b.row, b.samples, b.neighbour), (1, 20, true));
+        assert!((b.xtrack_mean_m + 8.0).abs() < 1e-9, "{b:?}");
+        assert_eq!(s.samples, 60);
+    }
 }
