@@ -37,6 +37,8 @@ fn vision_keeps_the_vehicle_over_the_true_rows_and_the_map_alone_does_not() {
     let mut o = FlightOptions::new(example_scenario());
     o.speed = 2.0;
     o.timeout = Duration::from_secs(600);
+    // The agent's events, printed with the test's output when it fails.
+    o.verbose = true;
     let on = fly(&o).expect("vision flight");
     eprintln!("vision on: {on:?}");
     o.vision = false;
@@ -86,7 +88,8 @@ fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
         on_rows: Some(3),
         off_rows: Some(1),
         timeout: Duration::from_secs(300),
-        verbose: false,
+        // The agent's events, printed with the test's output when it fails.
+        verbose: true,
         guidance: None,
         pacing: FramePacing::Drop,
     };

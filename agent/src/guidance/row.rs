@@ -220,6 +220,8 @@ pub struct RowGuidance {
     /// not (message time): a row is in view, even if not yet this one.
     seen_s: Option<f64>,
     pattern: Option<RowPattern>,
+    /// The rows flown placed this one ([`Self::with_place_learnt`]).
+    place_learnt: bool,
     entry: Entry,
 }
 
@@ -277,6 +279,7 @@ impl RowGuidance {
             far_since: None,
             seen_s: None,
             pattern: None,
+            place_learnt: false,
             entry: if cfg.entry_hold_s > 0.0 {
                 Entry::Waiting {
                     reached_s: None,
@@ -308,6 +311,17 @@ impl RowGuidance {
         self
     }
 
+    /// The row's place comes from the rows flown (a map correction or the
+    /// shift carried from the last row), not from the map alone: it is
+    /// known to within the GNSS drift since, well under half the pitch, so
+    /// a line nearer a neighbour's place is that neighbour and is never
+    /// taken for this row, however long it stays alone in view (at a row's
+    /// end the row just flown may be the only one the camera sees).
+    pub fn with_place_learnt(mut self) -> Self {
+        self.place_learnt = true;
+        self
+    }
+
     /// Where the plant's other rows lie from this one (see
     /// [`ExpectedRow::choose`]): only when the mission knows every row
     /// beside its own.
@@ -322,7 +336,8 @@ impl RowGuidance {
     /// rows start from the correction the rows flown have learnt.
     /// `climb_m`: how much higher the camera sees a pitch past the row;
     /// `search_climb_m`: how much higher it climbs when nothing is in view
-    /// at the wait ([`EdgeLook::Searching`]), at least `climb_m`.
+    /// at the wait ([`EdgeLook::Searching`]); a row found from there is
+    /// looked past from `climb_m`, higher or lower.
     pub fn with_edge_look(mut self, climb_m: f64, search_climb_m: f64) -> Self {
         let Some(p) = self.pattern else {
             return self;
@@ -355,7 +370,7 @@ impl RowGuidance {
             *edge = EdgeLook::Pending {
                 outward,
                 climb_m: up(climb_m),
-                search_climb_m: up(search_climb_m).max(up(climb_m)),
+                search_climb_m: up(search_climb_m),
             };
         }
         self
@@ -478,6 +493,9 @@ impl RowGuidance {
                 None => self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0),
             };
             let along_m = self.line.along_of(vehicle_ne);
+            if nearer && self.place_learnt {
+                return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
+            }
             if nearer {
                 let since = *self.far_since.get_or_insert(time_s);
                 if time_s - since < FAR_ACQUIRE_S {

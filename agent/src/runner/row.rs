@@ -37,6 +37,11 @@ impl Runner {
             m.run_out_m,
             init,
         );
+        // Once a row has been flown on vision, this one's place is learnt.
+        let learnt = self.carry_ne != [0.0, 0.0] || self.applied.is_some();
+        if learnt {
+            g = g.with_place_learnt();
+        }
         let beside = self.rows_beside(i);
         if let Some(p) = beside.iter().map(|o| o.abs()).min_by(f64::total_cmp) {
             g = g.with_row_pitch(p);
@@ -48,7 +53,7 @@ impl Runner {
             // With nothing learnt yet the row taken may be one over: an
             // edge row is checked by looking past the plant's edge, from as
             // high as the camera needs to see a pitch away.
-            if self.carry_ne == [0.0, 0.0] && self.applied.is_none() {
+            if !learnt {
                 let half_width_per_m = self.cfg.camera_model().footprint_m(1.0).0 / 2.0;
                 let pitch = p.pitch_m();
                 // Below the fence's ceiling (heights above home and above
@@ -56,8 +61,12 @@ impl Runner {
                 let room = (self.cfg.safety.max_height_m - m.height_m - 2.0).max(0.0);
                 let climb = edge_look_climb_m(pitch, m.height_m, half_width_per_m).min(room);
                 // With no row in view at the wait, twice as high: the
-                // camera sees twice as far ahead and either side.
-                let search = climb.max(m.height_m).min(room);
+                // camera sees twice as far ahead and either side, enough
+                // for a map off by its usual error. Not the look's own
+                // climb: a camera with a narrow view would climb to the
+                // look's ceiling (30 m) for every row start it cannot see,
+                // where a 1280x960 camera's frames come slowest.
+                let search = m.height_m.min(room);
                 g = g.with_edge_look(climb, search);
             }
         }
