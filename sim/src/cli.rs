@@ -552,7 +552,9 @@ pub fn run_sim_with(
                 }
             }
         }
-        feed.observe(&sitl, &mut || link.keepalive(&sitl, &mut autopilot));
+        // While a lockstep frame is awaited the clock stands, and the link is
+        // served meanwhile (commands answered, HEARTBEATs in wall time).
+        feed.observe(&sitl, &mut || link.service(&sitl, &mut autopilot));
         link.service(&sitl, &mut autopilot);
         autopilot.step(&mut sitl, LOOP_STEP_S);
         pacer.wait_until(sitl.time_s());

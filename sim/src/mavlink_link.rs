@@ -66,8 +66,8 @@ pub const LOOP_STEP_S: f64 = 0.01;
 /// How often the reader threads look at the stop flag.
 const READ_TIMEOUT: Duration = Duration::from_millis(50);
 
-/// Wall time between the HEARTBEATs of [`MavlinkLink::keepalive`]: the
-/// stream's own 1 Hz.
+/// Longest wall time between two HEARTBEATs, however slowly the sim clock
+/// runs: the stream's own 1 Hz.
 const KEEPALIVE_PERIOD: Duration = Duration::from_secs(1);
 
 /// One UDP link: where the vehicle listens and where it sends until a peer
@@ -161,8 +161,8 @@ pub struct MavlinkLink {
     buf: Vec<u8>,
     peer_heartbeat_s: Option<f64>,
     warned_frame: bool,
-    /// Wall time of the last HEARTBEAT sent by [`Self::keepalive`].
-    keepalive_at: Option<Instant>,
+    /// Wall time of the last HEARTBEAT sent.
+    heartbeat_at: Option<Instant>,
 }
 
 impl MavlinkLink {
@@ -200,7 +200,7 @@ impl MavlinkLink {
             buf: Vec::with_capacity(300),
             peer_heartbeat_s: None,
             warned_frame: false,
-            keepalive_at: None,
+            heartbeat_at: None,
         })
     }
 
@@ -235,7 +235,12 @@ impl MavlinkLink {
     }
 
     /// One service of the links without stepping: handles what arrived,
-    /// then sends the STATUSTEXTs and the telemetry that is due.
+    /// then sends the STATUSTEXTs and the telemetry that is due, and a
+    /// HEARTBEAT when none went out for [`KEEPALIVE_PERIOD`] of wall time.
+    /// The agent judges the link in wall time, and the sim clock may run
+    /// slower than it (a 1280x960 camera drawn from 30 m up takes the
+    /// loop to a third of real time): a slow sim must not look like a
+    /// lost autopilot.
     pub fn service(&mut self, sitl: &Sitl, autopilot: &mut Autopilot) {
         while let Ok(inc) = self.rx.try_recv() {
             self.ports[inc.port].remote = inc.from;
@@ -272,26 +277,13 @@ impl MavlinkLink {
                 self.broadcast(&msg);
             }
         }
-    }
-
-    /// The link served while the sim clock stands still (the loop waits for
-    /// a lockstep camera frame): what arrived is handled and answered at
-    /// the vehicle's present time (a command's COMMAND_ACK, a set-point),
-    /// and a HEARTBEAT goes out at most once a wall second. The agent
-    /// judges the link, and waits for its acknowledgements, in wall time: a
-    /// slow renderer must not look like a lost or deaf autopilot (a real
-    /// camera never stops one).
-    pub fn keepalive(&mut self, sitl: &Sitl, autopilot: &mut Autopilot) {
-        self.service(sitl, autopilot);
         if self
-            .keepalive_at
-            .is_some_and(|at| at.elapsed() < KEEPALIVE_PERIOD)
+            .heartbeat_at
+            .is_none_or(|at| at.elapsed() >= KEEPALIVE_PERIOD)
         {
-            return;
-        }
-        self.keepalive_at = Some(Instant::now());
-        if let Some(msg) = telemetry(HEARTBEAT_DATA::ID, sitl, autopilot) {
-            self.broadcast(&msg);
+            if let Some(msg) = telemetry(HEARTBEAT_DATA::ID, sitl, autopilot) {
+                self.broadcast(&msg);
+            }
         }
     }
 
@@ -385,6 +377,9 @@ impl MavlinkLink {
     }
 
     fn broadcast(&mut self, msg: &MavMessage) {
+        if matches!(msg, MavMessage::HEARTBEAT(_)) {
+            self.heartbeat_at = Some(Instant::now());
+        }
         for i in 0..self.ports.len() {
             self.send(i, msg);
         }

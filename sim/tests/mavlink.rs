@@ -266,7 +266,7 @@ fn a_sim_clock_standing_still_still_answers_and_sends_heartbeats_in_wall_time() 
     // What the client hears: HEARTBEATs, and COMMAND_ACK results.
     let hear = |calls: usize, link: &mut MavlinkLink, ap: &mut Autopilot| {
         for _ in 0..calls {
-            link.keepalive(&sitl, ap);
+            link.service(&sitl, ap);
             std::thread::sleep(Duration::from_millis(5));
         }
         let (mut beats, mut acks) = (0, Vec::new());
