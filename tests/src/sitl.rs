@@ -30,8 +30,8 @@ use rowpilot_agent::guidance::GuidanceConfig;
 use rowpilot_bus::zenoh::{Session, Wait};
 use rowpilot_bus::BusConfig;
 use rowpilot_core::protocol::{
-    Command, CommandKind, Decision, Event, EventKind, MissionMsg, MissionState, Payload, Progress,
-    Proposal, Telemetry, Topic, Truth, VehicleId,
+    Command, CommandKind, Decision, DetectionMsg, Event, EventKind, MissionMsg, MissionState,
+    Payload, Progress, Proposal, Telemetry, Topic, Truth, VehicleId,
 };
 use rowpilot_core::{EndAction, Mission, MissionRow, Row};
 use rowpilot_sim::cli::{RunArgs, RunReport};
@@ -58,7 +58,10 @@ pub struct FlightOptions {
     pub timeout: Duration,
     /// Rows to fly (from the first); `None`: all.
     pub rows: Option<usize>,
-    /// Print the agent's events and progress to stderr.
+    /// Print the agent's events and progress to stderr, and on the first
+    /// row what the detector saw twice a second (rows seen, the row chosen,
+    /// its offset): the first row is where a flight is put on its row or
+    /// one over.
     pub verbose: bool,
     /// The agent's guidance (its default when `None`).
     pub guidance: Option<GuidanceConfig>,
@@ -572,6 +575,12 @@ fn ground_station(
     let events = sub(vehicle.key(Topic::Event))?;
     let proposals = sub(vehicle.key(Topic::Proposal))?;
     let telemetry = sub(vehicle.key(Topic::Telemetry))?;
+    let detections = if o.verbose {
+        Some(sub(vehicle.key(Topic::Detection))?)
+    } else {
+        None
+    };
+    let mut detection_printed_s = f64::NEG_INFINITY;
     let alive = session
         .liveliness()
         .declare_subscriber(vehicle.key(Topic::Alive))
@@ -667,6 +676,22 @@ fn ground_station(
             state = p.state;
             sc.progress(&p);
             row_index = p.row_index;
+        }
+        while let Some(Ok(Some(s))) = detections.as_ref().map(|d| d.try_recv()) {
+            let d: DetectionMsg = rowpilot_bus::decode_sample(&s)?;
+            if row_index == Some(0) && d.time_s - detection_printed_s >= 0.5 {
+                detection_printed_s = d.time_s;
+                eprintln!(
+                    "[{:7.2}] detection: {} rows seen; chosen x {:?} px, angle {:?} deg, \
+                     confidence {:.2}, offset {:?} m",
+                    d.time_s,
+                    d.rows_seen,
+                    d.x_px.map(|x| x.round()),
+                    d.angle_deg.map(|a| (a * 10.0).round() / 10.0),
+                    d.confidence,
+                    d.offset_m.map(|o| (o * 100.0).round() / 100.0),
+                );
+            }
         }
         while let Ok(Some(s)) = telemetry.try_recv() {
             let t: Telemetry = rowpilot_bus::decode_sample(&s)?;

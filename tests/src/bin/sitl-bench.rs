@@ -67,7 +67,8 @@ struct Args {
     /// Leave proposals that need approval undecided (default: approve).
     #[arg(long)]
     no_approve: bool,
-    /// Print the agent's events and progress to stderr.
+    /// Print the agent's events and progress to stderr, and on the first row
+    /// what the detector saw twice a second.
     #[arg(long)]
     verbose: bool,
     /// Wall-clock limit, seconds (per flight in a sweep).
