@@ -336,8 +336,7 @@ impl RowGuidance {
     /// rows start from the correction the rows flown have learnt.
     /// `climb_m`: how much higher the camera sees a pitch past the row;
     /// `search_climb_m`: how much higher it climbs when nothing is in view
-    /// at the wait ([`EdgeLook::Searching`]); a row found from there is
-    /// looked past from `climb_m`, higher or lower.
+    /// at the wait ([`EdgeLook::Searching`]), at least `climb_m`.
     pub fn with_edge_look(mut self, climb_m: f64, search_climb_m: f64) -> Self {
         let Some(p) = self.pattern else {
             return self;
@@ -370,7 +369,7 @@ impl RowGuidance {
             *edge = EdgeLook::Pending {
                 outward,
                 climb_m: up(climb_m),
-                search_climb_m: up(search_climb_m),
+                search_climb_m: up(search_climb_m).max(up(climb_m)),
             };
         }
         self

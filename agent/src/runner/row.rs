@@ -61,12 +61,8 @@ impl Runner {
                 let room = (self.cfg.safety.max_height_m - m.height_m - 2.0).max(0.0);
                 let climb = edge_look_climb_m(pitch, m.height_m, half_width_per_m).min(room);
                 // With no row in view at the wait, twice as high: the
-                // camera sees twice as far ahead and either side, enough
-                // for a map off by its usual error. Not the look's own
-                // climb: a camera with a narrow view would climb to the
-                // look's ceiling (30 m) for every row start it cannot see,
-                // where a 1280x960 camera's frames come slowest.
-                let search = m.height_m.min(room);
+                // camera sees twice as far ahead and either side.
+                let search = climb.max(m.height_m).min(room);
                 g = g.with_edge_look(climb, search);
             }
         }

@@ -792,7 +792,7 @@ fn fly_edge(edge_at: f64, pitch: f64, view: f64, look: bool) -> (f64, EdgeLook) 
     let per_m = view / 16.0;
     if look {
         let climb = edge_look_climb_m(pitch, 16.0, per_m);
-        g = g.with_edge_look(climb, 16.0);
+        g = g.with_edge_look(climb, climb.max(16.0));
     }
     let rows: Vec<f64> = (0..5).map(|k| edge_at + f64::from(k) * pitch).collect();
     let (mut v, mut sp) = ([-5.0, 0.0], [-5.0, 0.0]);
@@ -877,40 +877,6 @@ fn a_row_beside_the_view_at_the_first_entry_is_found_from_higher_up() {
     assert!(
         matches!(edge, EdgeLook::Pending { search_climb_m, .. } if search_climb_m == 0.0),
         "{edge:?}"
-    );
-}
-
-#[test]
-fn the_search_climbs_its_own_height_not_the_looks() {
-    // A narrow camera: the look needs 25 m more, the search (twice the
-    // row's height) 16 m. Nothing in view at the wait: the search climbs
-    // 16 m, not 25.
-    let pattern = RowPattern::new(&[7.5, 15.0]).expect("a pattern");
-    let mut g = RowGuidance::new(
-        &GuidanceConfig::default(),
-        [0.0, 0.0],
-        [50.0, 0.0],
-        -16.0,
-        3.0,
-        5.0,
-        5.0,
-        0.0,
-    )
-    .with_row_pitch(7.5)
-    .with_row_pattern(pattern)
-    .with_edge_look(25.0, 16.0);
-    let v = [-5.0, 0.0];
-    let mut highest: f64 = 16.0;
-    let mut searched = false;
-    for k in 0..400 {
-        let out = g.setpoint(0.05 * f64::from(k), v);
-        highest = highest.max(-out.down_m);
-        searched |= matches!(g.edge_look(), EdgeLook::Searching { climb_m, .. } if climb_m == 16.0);
-    }
-    assert!(searched, "no search climb: {:?}", g.edge_look());
-    assert!(
-        (highest - 32.0).abs() < 1e-9,
-        "searched from {highest:.1} m, not 32 m"
     );
 }
 
@@ -1225,7 +1191,7 @@ fn fly_first_row(start: f64, across: f64, per_m: f64) -> (f64, f64) {
     )
     .with_row_pitch(pitch)
     .with_row_pattern(pattern)
-    .with_edge_look(climb, 16.0);
+    .with_edge_look(climb, climb.max(16.0));
     let (mut v, mut sp) = ([-run_in, 0.0], [-run_in, 0.0]);
     let (mut height, mut height_sp) = (16.0, 16.0);
     let (h, mut t, mut next_frame, mut next_sp) = (0.005, 0.0, 0.0, 0.0);
