@@ -678,8 +678,11 @@ fn ground_station(
             row_index = p.row_index;
         }
         while let Some(Ok(Some(s))) = detections.as_ref().map(|d| d.try_recv()) {
+            if row_index != Some(0) {
+                continue;
+            }
             let d: DetectionMsg = rowpilot_bus::decode_sample(&s)?;
-            if row_index == Some(0) && d.time_s - detection_printed_s >= 0.5 {
+            if d.time_s - detection_printed_s >= 0.5 {
                 detection_printed_s = d.time_s;
                 eprintln!(
                     "[{:7.2}] detection: {} rows seen; chosen x {:?} px, angle {:?} deg, \

@@ -492,10 +492,10 @@ impl RowGuidance {
                 None => self.row_pitch_m.is_some_and(|p| miss.abs() > p / 2.0),
             };
             let along_m = self.line.along_of(vehicle_ne);
-            if nearer && self.place_learnt {
-                return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
-            }
             if nearer {
+                if self.place_learnt {
+                    return SightingUse::Rejected(NearerNeighbour { miss_m: miss });
+                }
                 let since = *self.far_since.get_or_insert(time_s);
                 if time_s - since < FAR_ACQUIRE_S {
                     // Weighed where it was first seen, not a metre on.
