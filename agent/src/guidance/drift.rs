@@ -141,7 +141,18 @@ impl OffsetFilter {
     /// The offset predicted at `t` (seconds, the same clock as the
     /// sightings'; before the last sighting, the last estimate).
     pub fn predict(&self, t: f64) -> f64 {
-        let dt = t - self.t;
+        self.predict_within(t, f64::INFINITY)
+    }
+
+    /// The offset predicted at `t`, the rate carried at most `horizon_s`
+    /// past the last sighting and the offset held from there. The rate is
+    /// a random walk only over times shorter than the estimate's lag, and
+    /// part of it is the map row's slope times the speed along, which
+    /// stops when the vehicle stops: carried on through a long gap (the
+    /// row out of view while the camera looks from higher up) it walks the
+    /// correction off a row that has not moved.
+    pub fn predict_within(&self, t: f64, horizon_s: f64) -> f64 {
+        let dt = (t - self.t).min(horizon_s);
         if !(dt.is_finite() && dt > 0.0) {
             return self.x[0];
         }
@@ -279,6 +290,24 @@ pub(crate) mod tests {
             rate * (t + 0.2)
         );
         assert!(f.sigma_at(t + 0.2) > f.sigma_at(t));
+    }
+
+    #[test]
+    fn the_rate_is_carried_over_the_horizon_only() {
+        let rate = 0.3;
+        let mut f = OffsetFilter::new(DriftConfig::default(), 0.0, 0.0);
+        for k in 1..150 {
+            let t = k as f64 / 15.0;
+            f.update(t, rate * t);
+        }
+        let t = 149.0 / 15.0;
+        let held = f.predict_within(t + 1.0, 1.0);
+        assert!((held - rate * (t + 1.0)).abs() < 0.02, "{held}");
+        // Fourteen seconds without a sighting: held where the horizon
+        // ends, not walked on by the rate (4.2 m further).
+        assert_eq!(f.predict_within(t + 14.0, 1.0), held);
+        assert!((f.predict(t + 14.0) - rate * (t + 14.0)).abs() < 0.1);
+        assert_eq!(f.predict_within(t - 1.0, 1.0), f.offset_m());
     }
 
     #[test]

@@ -542,7 +542,7 @@ impl RowGuidance {
         if time_s.is_finite() && (self.clock_from.is_some() || sv >= 0.0) {
             self.tick(time_s);
         }
-        self.lateral.at_setpoint(time_s);
+        self.lateral.at_setpoint(time_s, self.cfg.line_lost_s);
         let c = self.lateral.output();
         self.update_entry(time_s, sv, self.line.right_of(vehicle_ne) - c);
         let (stop_at, search) = match self.entry {

@@ -86,8 +86,11 @@ impl Lateral {
     }
 
     /// At a set-point (vehicle time `time_s`): the Kalman law's correction
-    /// is the offset predicted to now, saturated and rate limited.
-    pub(super) fn at_setpoint(&mut self, time_s: f64) {
+    /// is the offset predicted to now, saturated and rate limited. The
+    /// prediction runs at most `horizon_s` past the last sighting: past the
+    /// line-lost time the correction is held, whether or not the loss is
+    /// reported (the look from higher up keeps it from being).
+    pub(super) fn at_setpoint(&mut self, time_s: f64, horizon_s: f64) {
         if let Lateral::Kalman {
             filter: Some(f),
             limits,
@@ -100,7 +103,7 @@ impl Lateral {
             if !time_s.is_finite() {
                 return;
             }
-            let target = f.predict(time_s);
+            let target = f.predict_within(time_s, horizon_s);
             let sat = clamp_finite(target, limits.max_correction_m);
             let dt = at.map_or(0.0, |a| (time_s - a).max(0.0));
             let step = limits.max_rate_m_s * dt;

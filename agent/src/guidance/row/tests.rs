@@ -945,6 +945,51 @@ fn the_look_past_the_plants_edge_tells_the_edge_row_from_its_neighbour() {
 }
 
 #[test]
+fn the_correction_holds_while_the_look_sees_no_row() {
+    // The row taken in the wait's first second, its offset seen moving at
+    // 0.3 m/s (the camera climbing, the vehicle settling), then out of
+    // view for the whole look: the correction stays where the row was
+    // last seen, not walked on by that rate for the look's 14 s.
+    let pitch = 7.5;
+    let pattern = RowPattern::new(&[pitch, 2.0 * pitch]).expect("a pattern");
+    let mut g = RowGuidance::new(
+        &GuidanceConfig::default(),
+        [0.0, 0.0],
+        [60.0, 0.0],
+        -16.0,
+        3.0,
+        5.0,
+        5.0,
+        0.0,
+    )
+    .with_row_pitch(pitch)
+    .with_row_pattern(pattern)
+    .with_edge_look(10.0, 10.0);
+    // Where the first row waits: its run-in's start.
+    let v = [-5.0, 0.0];
+    let mut last_seen = 0.0;
+    for k in 0..400 {
+        let t = f64::from(k) * 0.05;
+        if k <= 20 && k % 2 == 0 {
+            last_seen = 1.0 + 0.3 * t;
+            g.on_sighting(t, v, &sighting(v, [0.0, last_seen], 0.0), 0.9);
+        }
+        let sp = g.setpoint(t, v);
+        assert!(
+            (sp.correction_m - last_seen).abs() < 0.4,
+            "{:.2} m at {t:.2} s, the row last seen at {last_seen:.2} m ({:?})",
+            sp.correction_m,
+            g.edge_look()
+        );
+    }
+    assert!(
+        matches!(g.edge_look(), EdgeLook::Done { .. }),
+        "{:?}",
+        g.edge_look()
+    );
+}
+
+#[test]
 fn the_search_stands_while_a_row_is_in_view_but_not_yet_taken() {
     let cfg = GuidanceConfig {
         entry_search_across_m: 3.0,
