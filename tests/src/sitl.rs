@@ -453,6 +453,13 @@ pub(crate) struct Scorer {
     neighbour_rows: usize,
     lost_s: f64,
     last_tm: Option<(f64, bool)>,
+    /// With `ROWPILOT_TRACE` set: every scored sample, with the autopilot's
+    /// estimate's error across the row and the agent's correction then, to
+    /// tell the loop's error from the estimate's.
+    detail: Option<Vec<serde_json::Value>>,
+    correction_m: f64,
+    /// The mission's (map's) rows, for the trace.
+    map_rows: Vec<Row>,
 }
 
 /// What a [`Scorer`] found over a flight.
@@ -519,6 +526,7 @@ impl Scorer {
             }
         }
         self.last_tm = Some((t.time_s, t.line_lost));
+        self.correction_m = t.correction_m;
     }
 
     /// A truth sample; `planned(i)` is the TRUE row mission row `i` meant.
@@ -534,6 +542,19 @@ impl Scorer {
             self.xtrack.push(x);
             self.heading.push(h);
             self.trace.push((t.time_s, x));
+            if let Some(d) = self.detail.as_mut() {
+                let est = row.cross_track_m(t.est_ned[0], t.est_ned[1]);
+                d.push(serde_json::json!({
+                    "time_s": t.time_s,
+                    "row": i,
+                    "xtrack_m": x,
+                    "estimate_across_m": est - x,
+                    "map_xtrack_m": self.map_rows.get(i)
+                        .map(|m| m.cross_track_m(t.true_ned[0], t.true_ned[1])),
+                    "correction_m": self.correction_m,
+                    "line_lost": self.last_tm.is_some_and(|l| l.1),
+                }));
+            }
             self.row_nearer.0 += 1;
             if t.nearest_row.as_deref() != Some(row.id.as_str()) {
                 self.row_nearer.1 += 1;
@@ -605,7 +626,17 @@ fn ground_station(
     let mut accepted = false;
     let mut started = false;
     let mut last_put = Instant::now() - Duration::from_secs(10);
-    let mut sc = Scorer::default();
+    let trace_to = std::env::var_os("ROWPILOT_TRACE").map(|p| {
+        let mut p = PathBuf::from(p);
+        p.as_mut_os_string()
+            .push(if o.vision { ".on" } else { ".off" });
+        p
+    });
+    let mut sc = Scorer {
+        detail: trace_to.is_some().then(Vec::new),
+        map_rows: mission.rows.iter().map(|r| r.row.clone()).collect(),
+        ..Scorer::default()
+    };
     let mut state = MissionState::Idle;
     let mut row_index: Option<usize> = None;
     let mut sim_s = 0.0;
@@ -712,6 +743,11 @@ fn ground_station(
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
+    }
+    if let (Some(path), Some(d)) = (&trace_to, &sc.detail) {
+        let lines: Vec<String> = d.iter().map(|v| v.to_string()).collect();
+        std::fs::write(path, lines.join("\n"))
+            .with_context(|| format!("cannot write the trace {}", path.display()))?;
     }
     let sc = sc.finish();
     let score = FlightScore {

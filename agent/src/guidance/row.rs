@@ -97,9 +97,14 @@ pub struct RowSetpoint {
     /// The vehicle waits at the entry for the corrected line
     /// ([`GuidanceConfig::entry_settle_m`]).
     pub waiting_at_entry: bool,
-    /// Velocity feed-forward along the row, (north, east) m/s: `speed`
-    /// along the flight direction, ramping to zero over the last carrot
-    /// distance before exit + run_out. The runner may send it or not.
+    /// Speed along the flight direction, m/s: the row's speed, ramping to
+    /// zero over the last carrot distance before exit + run_out (or the
+    /// wait at the entry).
+    pub speed_m_s: f64,
+    /// Velocity feed-forward, (north, east) m/s: `speed_m_s` along the
+    /// flight direction and, across it, the rate at which the row seen
+    /// runs away from the line (the row's direction seen against the
+    /// line's). The runner may send it or not.
     pub velocity_ne: [f64; 2],
 }
 
@@ -578,6 +583,22 @@ impl RowGuidance {
         let stop = stop_at.unwrap_or(end);
         let ramp = ((stop - sv) / carrot_dist).clamp(0.0, 1.0);
         let v = self.speed_m_s * ramp;
+        // The row's own direction, as the camera sees it, against the
+        // line's: flown on at `v` the corrected line moves across at this
+        // rate, and fed forward the autopilot's position loop does not
+        // trail it by rate / gain (a 3-degree map error at 3 m/s: 0.16 m
+        // at PX4's MPC_XY_P). Not the Kalman law's rate: most of that is
+        // the GNSS bias moving the autopilot's position estimate, which its
+        // velocity estimate does not carry (Doppler), so the position loop
+        // already rejects it once the correction follows the bias; fed
+        // forward it would push the vehicle by the bias's rate.
+        let across_rate = match self.heading_filtered {
+            Some(h) if !self.line_lost => {
+                let lim = self.cfg.max_heading_offset_deg.to_radians();
+                v * wrap_pi(h - self.line.course_rad).clamp(-lim, lim).tan()
+            }
+            _ => 0.0,
+        };
         let climb = match self.edge_look() {
             EdgeLook::Looking { climb_m, .. } | EdgeLook::Searching { climb_m, .. } => climb_m,
             _ => 0.0,
@@ -592,7 +613,11 @@ impl RowGuidance {
             correction_m: c,
             carrot_along_m: carrot,
             waiting_at_entry: waiting,
-            velocity_ne: [self.line.along[0] * v, self.line.along[1] * v],
+            speed_m_s: v,
+            velocity_ne: [
+                self.line.along[0] * v + self.line.right[0] * across_rate,
+                self.line.along[1] * v + self.line.right[1] * across_rate,
+            ],
         }
     }
 

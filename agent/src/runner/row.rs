@@ -192,7 +192,7 @@ impl Runner {
         // corrected line where the vehicle should be now: the autopilot's
         // position gain holds the line and the place along it, the speed is
         // not left to a carrot.
-        let v = (s.velocity_ne[0]).hypot(s.velocity_ne[1]);
+        let v = s.speed_m_s;
         let along_ref = match run.reference {
             Some((t0, a0)) if t >= t0 => a0 + v * (t - t0),
             _ => s.along_m,

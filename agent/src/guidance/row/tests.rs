@@ -523,6 +523,73 @@ fn carrot_yaw_and_finish() {
     assert!((g2.heading_error_deg().unwrap() + 2.0).abs() < 1e-9);
 }
 
+/// A row flown north at 3 m/s whose true row runs 2.9 degrees off the
+/// map's (1 m east at the entry, 0.05 m more per metre along): the
+/// corrected line moves across at 0.15 m/s. The autopilot's loop is
+/// `x' = K (r - x) + v_ff`, its set-point at the vehicle's place along
+/// the corrected line, as the runner sends it; a 15 fps camera, no GNSS
+/// error. Returns the mean true cross-track from 20 s to 50 s.
+fn fly_rotated_row(feed_forward: bool) -> f64 {
+    let cfg = GuidanceConfig::default();
+    let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [200.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0);
+    let slope = 0.05;
+    let true_e = |n: f64| 1.0 + slope * n;
+    let (h, mut t, mut next_frame, mut next_sp) = (0.005, 0.0, 0.0, 0.0);
+    let mut v = [-5.0, 0.0];
+    let (mut sp, mut ff) = ([-5.0, 0.0], [0.0, 0.0]);
+    let mut scored = Vec::new();
+    while t < 50.0 {
+        if t >= next_frame - 1e-9 {
+            let psi = slope.atan();
+            g.on_sighting(t, v, &sighting(v, [0.0, true_e(0.0)], psi), 0.9);
+            next_frame += 1.0 / 15.0;
+        }
+        if t >= next_sp - 1e-9 {
+            let out = g.setpoint(t, v);
+            let back = out.carrot_along_m - out.along_m;
+            sp = [out.ne[0] - back, out.ne[1]];
+            ff = if feed_forward {
+                out.velocity_ne
+            } else {
+                [out.speed_m_s, 0.0]
+            };
+            assert!((out.velocity_ne[0] - out.speed_m_s).abs() < 1e-9);
+            next_sp += 0.05;
+        }
+        v = [
+            v[0] + (K * (sp[0] - v[0]) + ff[0]) * h,
+            v[1] + (K * (sp[1] - v[1]) + ff[1]) * h,
+        ];
+        if t >= 20.0 {
+            scored.push(v[1] - true_e(v[0]));
+        }
+        t += h;
+    }
+    scored.iter().sum::<f64>() / scored.len() as f64
+}
+
+#[test]
+fn a_line_moving_across_is_fed_forward() {
+    // Without the row's direction in the feed-forward the position loop
+    // trails the line by rate / K (0.15 / 0.95 = 0.16 m).
+    let trailing = fly_rotated_row(false);
+    assert!(trailing < -0.12, "{trailing:.3} m");
+    let fed = fly_rotated_row(true);
+    eprintln!("mean cross-track: {trailing:.3} m without, {fed:.3} m with the row's direction");
+    assert!(
+        fed.abs() < 0.03,
+        "{fed:.3} m with the row's direction fed forward"
+    );
+    // The line lost: nothing across is fed forward past the horizon.
+    let (mut g, t0) = steady_row();
+    let sp = g.setpoint(
+        t0 + 2.0 * GuidanceConfig::default().line_lost_s,
+        [3.0 * t0, 0.0],
+    );
+    assert!(sp.line_lost);
+    assert_eq!(sp.velocity_ne, [sp.speed_m_s, 0.0]);
+}
+
 /// A 200 s row flown north at 3 m/s, the true row 1 m east of the map
 /// row. The autopilot's estimate is the SITL's (docs/sim.md): GNSS
 /// fixes at 10 Hz with a Gauss-Markov bias (`sigma`, `tau`) across the
