@@ -29,6 +29,10 @@ use serde::{Deserialize, Serialize};
 /// seed (wind gusts, ...) get sequences independent of these.
 const GNSS_STREAM: u64 = 0x6e55;
 
+/// ChaCha stream of the fixes' velocity noise: its own, so that adding
+/// the velocity left every position draw of a seed as it was.
+const GNSS_VELOCITY_STREAM: u64 = 0x6e56;
+
 /// Highest GNSS rate accepted, Hz: faster is a configuration mistake for
 /// any receiver a multirotor carries.
 pub const MAX_RATE_HZ: f64 = 100.0;
@@ -49,6 +53,10 @@ pub struct GnssConfig {
     pub white_sigma_m: f64,
     /// Fixes per second.
     pub rate_hz: f64,
+    /// Standard deviation of each fix's velocity (Doppler), m/s per axis.
+    /// A receiver's velocity carries none of the position's bias: the
+    /// estimate's velocity follows the vehicle's, not the drift.
+    pub velocity_sigma_m_s: f64,
 }
 
 impl Default for GnssConfig {
@@ -58,6 +66,8 @@ impl Default for GnssConfig {
             correlation_time_s: 120.0,
             white_sigma_m: 0.2,
             rate_hz: 10.0,
+            // A u-blox M8/M9's speed accuracy.
+            velocity_sigma_m_s: 0.05,
         }
     }
 }
@@ -92,6 +102,13 @@ impl GnssConfig {
             rate.is_finite() && rate > 0.0 && rate <= MAX_RATE_HZ,
             "positive and at most 100",
             rate,
+        )?;
+        let vel = self.velocity_sigma_m_s;
+        check(
+            "velocity_sigma_m_s",
+            vel.is_finite() && (0.0..=10.0).contains(&vel),
+            "between 0 and 10",
+            vel,
         )
     }
 
@@ -142,6 +159,8 @@ pub struct GnssFix {
     pub random_walk_m: [f64; 3],
     /// The white noise in this fix, metres per axis.
     pub white_m: [f64; 3],
+    /// Reported velocity (Doppler), NED m/s: the truth plus white noise.
+    pub velocity_ned: [f64; 3],
 }
 
 /// The simulated receiver: truth in, fixes out at the GNSS rate.
@@ -149,6 +168,7 @@ pub struct GnssFix {
 pub struct Gnss {
     config: GnssConfig,
     rng: ChaCha8Rng,
+    velocity_rng: ChaCha8Rng,
     walk: [GaussMarkov; 3],
     /// Fixes issued so far; the next is due at `issued * period`, counted
     /// rather than summed so that a long flight keeps the exact rate.
@@ -167,9 +187,12 @@ impl Gnss {
             let start = config.random_walk_sigma_m * standard_normal(&mut rng);
             GaussMarkov::new(config.random_walk_sigma_m, config.correlation_time_s, start)
         });
+        let mut velocity_rng = ChaCha8Rng::seed_from_u64(seed);
+        velocity_rng.set_stream(GNSS_VELOCITY_STREAM);
         Ok(Self {
             config,
             rng,
+            velocity_rng,
             walk,
             issued: 0,
             last_fix_s: None,
@@ -185,11 +208,16 @@ impl Gnss {
         self.issued as f64 * self.config.period_s()
     }
 
-    /// Called at every simulation step with the true position: a fix when
-    /// one is due at `time_s`, else `None`. A caller stepping slower than the
-    /// GNSS rate gets one fix per call, with the bias advanced by the real
-    /// elapsed time.
-    pub fn poll(&mut self, time_s: f64, truth_ned: [f64; 3]) -> Option<GnssFix> {
+    /// Called at every simulation step with the true position and
+    /// velocity: a fix when one is due at `time_s`, else `None`. A caller
+    /// stepping slower than the GNSS rate gets one fix per call, with the
+    /// bias advanced by the real elapsed time.
+    pub fn poll(
+        &mut self,
+        time_s: f64,
+        truth_ned: [f64; 3],
+        truth_velocity_ned: [f64; 3],
+    ) -> Option<GnssFix> {
         // Tolerance: a step sum like 10 x 0.01 lands a hair short of 0.1.
         if time_s + 1e-9 < self.next_fix_s() {
             return None;
@@ -198,21 +226,23 @@ impl Gnss {
         let period = self.config.period_s();
         self.issued = ((time_s + 1e-9) / period).floor() as u64 + 1;
         self.last_fix_s = Some(time_s);
-        Some(self.draw(time_s, dt, truth_ned))
+        Some(self.draw(time_s, dt, truth_ned, truth_velocity_ned))
     }
 
-    /// The next fix, one period after the previous one, at the truth given:
-    /// for runs that need only fixes (statistics, replays).
+    /// The next fix, one period after the previous one, of a vehicle
+    /// standing at `truth_ned`: for runs that need only fixes (statistics,
+    /// replays).
     pub fn next_fix(&mut self, truth_ned: [f64; 3]) -> GnssFix {
         let t = self.next_fix_s();
-        self.poll(t, truth_ned)
+        self.poll(t, truth_ned, [0.0; 3])
             .expect("a fix is due at its own time")
     }
 
-    fn draw(&mut self, time_s: f64, dt: f64, truth: [f64; 3]) -> GnssFix {
+    fn draw(&mut self, time_s: f64, dt: f64, truth: [f64; 3], velocity: [f64; 3]) -> GnssFix {
         let mut random_walk_m = [0.0; 3];
         let mut white_m = [0.0; 3];
         let mut position_ned = truth;
+        let mut velocity_ned = velocity;
         for k in 0..3 {
             let w = standard_normal(&mut self.rng);
             random_walk_m[k] = if dt > 0.0 {
@@ -222,12 +252,15 @@ impl Gnss {
             };
             white_m[k] = self.config.white_sigma_m * standard_normal(&mut self.rng);
             position_ned[k] += random_walk_m[k] + white_m[k];
+            velocity_ned[k] +=
+                self.config.velocity_sigma_m_s * standard_normal(&mut self.velocity_rng);
         }
         GnssFix {
             time_s,
             position_ned,
             random_walk_m,
             white_m,
+            velocity_ned,
         }
     }
 }
@@ -244,11 +277,13 @@ pub fn standard_normal(rng: &mut impl Rng) -> f64 {
 /// Gains of the position estimator, as a second-order complementary filter:
 /// from the fixes to the estimate it is a low-pass of natural frequency
 /// `bandwidth_rad_s` and damping `damping`; above it the estimate follows
-/// the vehicle's acceleration instead.
+/// the vehicle's acceleration instead. `velocity_gain_per_s` pulls the
+/// velocity towards each fix's velocity (0: position fixes only).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EstimatorConfig {
     pub bandwidth_rad_s: f64,
     pub damping: f64,
+    pub velocity_gain_per_s: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -258,6 +293,11 @@ impl Default for EstimatorConfig {
         Self {
             bandwidth_rad_s: 0.5,
             damping: 0.7,
+            // PX4's EKF2 and ArduPilot's EKF3 fuse the receiver's velocity
+            // by default (EKF2_GPS_CTRL, EK3_SRC1_VELXY); fused within half
+            // a second, the velocity estimate is the vehicle's, and the
+            // position's bias does not leak into it.
+            velocity_gain_per_s: 2.0,
         }
     }
 }
@@ -270,6 +310,7 @@ impl Default for EstimatorConfig {
 pub struct PositionEstimator {
     k1: f64,
     k2: f64,
+    kv: f64,
     position_ned: [f64; 3],
     velocity_ned: [f64; 3],
     last_fix_s: Option<f64>,
@@ -281,6 +322,7 @@ impl PositionEstimator {
         Self {
             k1: 2.0 * config.damping * w,
             k2: w * w,
+            kv: config.velocity_gain_per_s.max(0.0),
             position_ned: [0.0; 3],
             velocity_ned: [0.0; 3],
             last_fix_s: None,
@@ -302,22 +344,22 @@ impl PositionEstimator {
     }
 
     /// At a fix: pull the estimate towards it. The first fix initialises the
-    /// position (and the velocity to `velocity_ned`, typically zero on the
-    /// ground).
-    pub fn correct(&mut self, fix: &GnssFix, velocity_ned: [f64; 3]) {
+    /// position and the velocity.
+    pub fn correct(&mut self, fix: &GnssFix) {
         let Some(last) = self.last_fix_s else {
             self.position_ned = fix.position_ned;
-            self.velocity_ned = velocity_ned;
+            self.velocity_ned = fix.velocity_ned;
             self.last_fix_s = Some(fix.time_s);
             return;
         };
         // The gains integrate the correction over the time since the last
         // fix; capped so that a long gap cannot overshoot the fix.
-        let dt = (fix.time_s - last).clamp(0.0, 0.5 / self.k1.max(1e-9));
+        let dt = (fix.time_s - last).clamp(0.0, 0.5 / self.k1.max(self.kv).max(1e-9));
         for k in 0..3 {
             let r = fix.position_ned[k] - self.position_ned[k];
+            let rv = fix.velocity_ned[k] - self.velocity_ned[k];
             self.position_ned[k] += self.k1 * dt * r;
-            self.velocity_ned[k] += self.k2 * dt * r;
+            self.velocity_ned[k] += self.k2 * dt * r + self.kv * dt * rv;
         }
         self.last_fix_s = Some(fix.time_s);
     }
@@ -413,7 +455,7 @@ mod tests {
             let mut g = Gnss::new(config, seed).unwrap();
             // A 400 Hz physics loop for 10 s.
             (0..4000)
-                .filter_map(|i| g.poll(i as f64 / 400.0, [1.0, 2.0, -30.0]))
+                .filter_map(|i| g.poll(i as f64 / 400.0, [1.0, 2.0, -30.0], [0.0; 3]))
                 .collect::<Vec<_>>()
         };
         let a = run(3);
@@ -452,6 +494,13 @@ mod tests {
                     ..Default::default()
                 },
                 "rate_hz must be positive and at most 100, got NaN",
+            ),
+            (
+                GnssConfig {
+                    velocity_sigma_m_s: 1e12,
+                    ..Default::default()
+                },
+                "velocity_sigma_m_s must be between 0 and 10, got 1000000000000",
             ),
         ];
         for (c, msg) in bad {
@@ -492,15 +541,16 @@ mod tests {
                 est.predict(1.0 / hz, truth(t - 1.0 / hz).2);
                 white_only.predict(1.0 / hz, [0.0; 3]);
             }
-            let Some(fix) = gnss.poll(t, p) else {
+            let Some(fix) = gnss.poll(t, p, v) else {
                 continue;
             };
-            est.correct(&fix, v);
+            est.correct(&fix);
             let white_fix = GnssFix {
                 position_ned: fix.white_m,
+                velocity_ned: [0.0; 3],
                 ..fix
             };
-            white_only.correct(&white_fix, [0.0; 3]);
+            white_only.correct(&white_fix);
             // Skip the first minute: the filter settles from its start.
             if t > 60.0 {
                 fix_err.push(fix.position_ned[0] - p[0]);
@@ -545,5 +595,56 @@ mod tests {
         );
         assert!(slag < 0.3, "the estimate keeps up with the bias");
         assert!(sv < 0.2, "velocity error std {sv}");
+    }
+
+    /// A vehicle standing still under the sweep's fastest drift (3 m,
+    /// 30 s): with the fixes' velocity fused the velocity estimate stays
+    /// the vehicle's (zero); with position fixes only it carries the
+    /// bias's rate, and an autopilot holding its estimated velocity then
+    /// moves the vehicle by it.
+    #[test]
+    fn the_fixes_velocity_keeps_the_bias_out_of_the_velocity_estimate() {
+        let config = GnssConfig {
+            random_walk_sigma_m: 3.0,
+            correlation_time_s: 30.0,
+            ..GnssConfig::default()
+        };
+        let run = |velocity_gain_per_s| {
+            let mut gnss = Gnss::new(config, 5).unwrap();
+            let mut est = PositionEstimator::new(EstimatorConfig {
+                velocity_gain_per_s,
+                ..EstimatorConfig::default()
+            });
+            let mut vel = Vec::new();
+            let mut pos = Vec::new();
+            for i in 0..(3600 * 50) {
+                let t = f64::from(i) / 50.0;
+                if i > 0 {
+                    est.predict(0.02, [0.0; 3]);
+                }
+                if let Some(fix) = gnss.poll(t, [0.0; 3], [0.0; 3]) {
+                    est.correct(&fix);
+                    if t > 60.0 {
+                        vel.push(est.velocity_ned()[1]);
+                        pos.push(est.position_ned()[1] - fix.random_walk_m[1]);
+                    }
+                }
+            }
+            (std(&vel), std(&pos))
+        };
+        let (fused, lag_fused) = run(EstimatorConfig::default().velocity_gain_per_s);
+        let (position_only, lag_position_only) = run(0.0);
+        eprintln!(
+            "velocity estimate std {fused:.3} m/s with the fixes' velocity, \
+             {position_only:.3} m/s without; position behind the bias {lag_fused:.3} / \
+             {lag_position_only:.3} m"
+        );
+        assert!(fused < 0.4 * position_only, "{fused} vs {position_only}");
+        // The position still follows the bias as closely (nothing onboard
+        // sees the bias).
+        assert!(
+            lag_fused < 1.1 * lag_position_only,
+            "{lag_fused} vs {lag_position_only}"
+        );
     }
 }

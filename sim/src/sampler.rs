@@ -137,6 +137,7 @@ pub fn draw(sweep_seed: u64, index: u32) -> DrawnFlight {
         ),
         white_sigma_m: milli(uniform(&mut rng, g.gnss_white_m)),
         rate_hz: milli(uniform(&mut rng, g.gnss_rate_hz)),
+        ..GnssConfig::default()
     };
     let map_error = MapError {
         north_m: milli(uniform(&mut rng, r(-g.map_shift_m, g.map_shift_m))),

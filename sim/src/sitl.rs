@@ -196,9 +196,13 @@ impl Sitl {
         let mut estimator = PositionEstimator::new(EstimatorConfig::default());
         // The receiver has a fix at boot: the estimate is never uninitialised
         // when the controller first reads it.
-        let last_fix = gnss.poll(0.0, state.position_ned_m.into());
+        let last_fix = gnss.poll(
+            0.0,
+            state.position_ned_m.into(),
+            state.velocity_ned_mps.into(),
+        );
         if let Some(fix) = &last_fix {
-            estimator.correct(fix, state.velocity_ned_mps.into());
+            estimator.correct(fix);
         }
         Ok(Self {
             wind: WindModel::new(scenario),
@@ -288,8 +292,11 @@ impl Sitl {
         self.ticks += 1;
         let t = self.time_s();
         let s = self.vehicle.state();
-        if let Some(fix) = self.gnss.poll(t, s.position_ned_m.into()) {
-            self.estimator.correct(&fix, s.velocity_ned_mps.into());
+        if let Some(fix) = self
+            .gnss
+            .poll(t, s.position_ned_m.into(), s.velocity_ned_mps.into())
+        {
+            self.estimator.correct(&fix);
             self.last_fix = Some(fix);
         }
     }

@@ -52,7 +52,7 @@ fn derived_models_follow_the_file() {
     assert!((p.rows[3].cross_track_m(0.0, 0.0) + 3.0 * 7.5).abs() < 1e-9);
     assert_eq!(p.rows[2].panel_height_m, 1.2);
     let mut g = s.gnss_receiver();
-    assert!(g.poll(0.0, [0.0; 3]).is_some());
+    assert!(g.poll(0.0, [0.0; 3], [0.0; 3]).is_some());
 }
 
 #[test]
