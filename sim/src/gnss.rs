@@ -10,10 +10,14 @@
 //!   its correlation time;
 //! - white noise of standard deviation `white_sigma_m`, fresh at every fix.
 //!
+//! Each fix also reports the velocity (the receiver's Doppler: the truth
+//! plus white noise), which carries none of the position's bias.
+//!
 //! Fixes come at the GNSS rate (5-10 Hz), and every draw is deterministic
 //! from a seed (ChaCha8). [`PositionEstimator`] then smooths the fixes as the
 //! autopilot's EKF would: it follows the vehicle's acceleration between
-//! fixes and pulls towards each fix, so the white noise is filtered out but
+//! fixes and pulls towards each fix's position and velocity, so the white
+//! noise is filtered out and the velocity stays the vehicle's, but
 //! the Gauss-Markov bias, which no onboard sensor can observe, goes straight
 //! into the estimate. That bias is the error the vision loop exists to
 //! remove.

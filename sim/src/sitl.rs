@@ -549,6 +549,7 @@ mod tests {
         s.wind.gust_m_s = 0.0;
         s.gnss.random_walk_sigma_m = 0.0;
         s.gnss.white_sigma_m = 0.0;
+        s.gnss.velocity_sigma_m_s = 0.0;
         s.vehicle.start_ned = start_ned;
         s
     }

@@ -25,6 +25,7 @@ fn example() -> Scenario {
 fn without_gnss_noise(mut s: Scenario) -> Scenario {
     s.gnss.random_walk_sigma_m = 0.0;
     s.gnss.white_sigma_m = 0.0;
+    s.gnss.velocity_sigma_m_s = 0.0;
     s
 }
 

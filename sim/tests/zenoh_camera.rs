@@ -42,7 +42,7 @@ fn free_port() -> u16 {
 /// the vehicle hovering 12 m up, 1 m right of the middle of row R1.
 fn hover_scenario(format: CameraFormat) -> Scenario {
     let mut s = Scenario::from_toml_str(
-        "seed = 5\n[gnss]\nrandom_walk_sigma_m = 0.0\nwhite_sigma_m = 0.0\n\
+        "seed = 5\n[gnss]\nrandom_walk_sigma_m = 0.0\nwhite_sigma_m = 0.0\nvelocity_sigma_m_s = 0.0\n\
          [wind]\nmean_m_s = 0.0\ngust_m_s = 0.0\n\
          [camera]\nwidth = 160\nheight = 120\nhfov_deg = 60.0\nfps = 10\n",
     )
