@@ -130,6 +130,11 @@ fn impossible_values_are_refused_naming_their_field() {
         ),
         ("[gnss]\nrate_hz = 0.0", "gnss.rate_hz", ""),
         ("[gnss]\nrate_hz = -10.0", "gnss.rate_hz", ""),
+        (
+            "[gnss]\nvelocity_sigma_m_s = 1e300",
+            "gnss.velocity_sigma_m_s",
+            "between 0 and 10",
+        ),
         ("[camera]\nfps = 0", "camera.fps", "positive"),
         ("[camera]\nfps = -15", "camera.fps", "positive"),
         ("[camera]\nwidth = 0", "camera.width", "pixels"),

@@ -458,7 +458,8 @@ pub(crate) struct Scorer {
     /// tell the loop's error from the estimate's.
     detail: Option<Vec<serde_json::Value>>,
     correction_m: f64,
-    /// The mission's (map's) rows, for the trace.
+    /// The mission's rows as sent (the map's), for the trace: a
+    /// correction applied later moves the agent's line off them.
     map_rows: Vec<Row>,
 }
 
@@ -582,6 +583,18 @@ impl Scorer {
     }
 }
 
+/// Where a flight's trace goes: `$ROWPILOT_TRACE` with `.on` or `.off`
+/// (vision on or off), when that is set. The benches write every scored
+/// sample there, to look at where the error is.
+pub(crate) fn trace_path(vision: bool) -> Option<PathBuf> {
+    std::env::var_os("ROWPILOT_TRACE").map(|p| {
+        let mut p = PathBuf::from(p);
+        p.as_mut_os_string()
+            .push(if vision { ".on" } else { ".off" });
+        p
+    })
+}
+
 fn ground_station(
     o: &FlightOptions,
     vehicle: &VehicleId,
@@ -626,12 +639,7 @@ fn ground_station(
     let mut accepted = false;
     let mut started = false;
     let mut last_put = Instant::now() - Duration::from_secs(10);
-    let trace_to = std::env::var_os("ROWPILOT_TRACE").map(|p| {
-        let mut p = PathBuf::from(p);
-        p.as_mut_os_string()
-            .push(if o.vision { ".on" } else { ".off" });
-        p
-    });
+    let trace_to = trace_path(o.vision);
     let mut sc = Scorer {
         detail: trace_to.is_some().then(Vec::new),
         map_rows: mission.rows.iter().map(|r| r.row.clone()).collect(),

@@ -216,14 +216,11 @@ pub fn fly(o: &ApFlight, agent_binary: &Path) -> anyhow::Result<ApScore> {
         );
     }
     let score = rig.station.score(o, &mission, t0.elapsed().as_secs_f64());
-    if let Some(path) = std::env::var_os("ROWPILOT_TRACE") {
+    if let Some(mut path) = crate::sitl::trace_path(o.vision) {
         // Every scored sample, for a look at where the error is.
         let lines: Vec<String> = (rig.station.scored.iter())
             .map(|s| serde_json::to_string(s).unwrap_or_default())
             .collect();
-        let mut path = PathBuf::from(path);
-        path.as_mut_os_string()
-            .push(if o.vision { ".on" } else { ".off" });
         std::fs::write(&path, lines.join("\n"))?;
         // And the agent's own log (RUST_LOG=rowpilot_agent=debug for each
         // sighting and what guidance did with it).
