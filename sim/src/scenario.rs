@@ -16,7 +16,7 @@
 
 use std::path::{Path, PathBuf};
 
-use rowpilot_core::{CameraModel, GeoPoint, GeodesyError, LocalFrame, Plant};
+use rowpilot_core::{CameraConfig, CameraModel, GeoPoint, GeodesyError, LocalFrame, Plant};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -459,6 +459,25 @@ impl Scenario {
         let c = &self.camera;
         CameraModel::from_hfov(c.width, c.height, c.hfov_deg)
             .expect("the camera of a validated scenario")
+    }
+
+    /// The downward camera as an agent's configuration names it
+    /// (`[camera.intrinsics]`): the agent flying this scenario must be told
+    /// the camera it flies with, or every sighting is scaled by the wrong
+    /// focal length and the roll it removes is wrong by as much.
+    pub fn camera_config(&self) -> CameraConfig {
+        let c = &self.camera;
+        CameraConfig {
+            width: c.width,
+            height: c.height,
+            focal_px: None,
+            focal_mm: None,
+            hfov_deg: Some(c.hfov_deg),
+            pixel_pitch_um: 3.0,
+            principal_px: None,
+            k1: 0.0,
+            k2: 0.0,
+        }
     }
 
     /// The local NED frame about the plant origin.

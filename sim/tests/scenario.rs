@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use rowpilot_core::{GeoPoint, Plant};
+use rowpilot_core::{CameraModel, GeoPoint, Plant};
 use rowpilot_sim::scenario::{Scenario, ScenarioError};
 
 fn example_path() -> std::path::PathBuf {
@@ -37,6 +37,18 @@ fn derived_models_follow_the_file() {
     let cam = s.camera();
     assert_eq!((cam.width, cam.height), (640, 480));
     assert!((cam.hfov_deg() - 60.0).abs() < 1e-9);
+    // The camera as an agent is configured with it is the same camera, at
+    // any field of view (an agent told 60 degrees of a 75-degree camera
+    // puts every row 30 % too near and leaves a quarter of the roll in).
+    for (w, h, hfov) in [(640, 480, 60.0), (1280, 960, 74.664), (640, 480, 88.0)] {
+        let s = Scenario::from_toml_str(&format!(
+            "[camera]\nwidth = {w}\nheight = {h}\nhfov_deg = {hfov}\n"
+        ))
+        .unwrap();
+        let told = CameraModel::from_config(&s.camera_config()).unwrap();
+        assert_eq!(told, s.camera(), "{w}x{h} at {hfov} deg");
+        assert!((told.hfov_deg() - hfov).abs() < 1e-9);
+    }
     let f = s.local_frame();
     assert_eq!(f.origin(), GeoPoint::new(45.4642, 9.19, 120.0).unwrap());
     assert!(f.to_ned(&f.origin()).iter().all(|v| v.abs() < 1e-9));

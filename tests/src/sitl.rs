@@ -363,6 +363,12 @@ impl Vehicle {
             },
         };
         cfg.camera.enabled = vision;
+        // The camera the SITL renders with, as a user configures the one
+        // on the vehicle. A scenario that does not read is the SITL's error
+        // to report, when its thread starts.
+        if let Ok(s) = Scenario::from_file(scenario) {
+            cfg.camera.intrinsics = s.camera_config();
+        }
         if let Some(g) = guidance {
             cfg.guidance = g;
         }
@@ -553,6 +559,9 @@ impl Scorer {
                     "map_xtrack_m": self.map_rows.get(i)
                         .map(|m| m.cross_track_m(t.true_ned[0], t.true_ned[1])),
                     "correction_m": self.correction_m,
+                    "roll_deg": t.true_rpy_deg[0],
+                    "yaw_deg": t.true_rpy_deg[2],
+                    "row_heading_deg": row.heading_rad().to_degrees(),
                     "line_lost": self.last_tm.is_some_and(|l| l.1),
                 }));
             }
@@ -609,7 +618,8 @@ fn ground_station(
     let events = sub(vehicle.key(Topic::Event))?;
     let proposals = sub(vehicle.key(Topic::Proposal))?;
     let telemetry = sub(vehicle.key(Topic::Telemetry))?;
-    let detections = if o.verbose {
+    let trace_to = trace_path(o.vision);
+    let detections = if o.verbose || trace_to.is_some() {
         Some(sub(vehicle.key(Topic::Detection))?)
     } else {
         None
@@ -639,7 +649,6 @@ fn ground_station(
     let mut accepted = false;
     let mut started = false;
     let mut last_put = Instant::now() - Duration::from_secs(10);
-    let trace_to = trace_path(o.vision);
     let mut sc = Scorer {
         detail: trace_to.is_some().then(Vec::new),
         map_rows: mission.rows.iter().map(|r| r.row.clone()).collect(),
@@ -717,10 +726,18 @@ fn ground_station(
             row_index = p.row_index;
         }
         while let Some(Ok(Some(s))) = detections.as_ref().map(|d| d.try_recv()) {
-            if row_index != Some(0) {
+            let d: DetectionMsg = rowpilot_bus::decode_sample(&s)?;
+            if let (Some(detail), Some(i)) = (sc.detail.as_mut(), row_index) {
+                detail.push(serde_json::json!({
+                    "detection_s": d.time_s,
+                    "row": i,
+                    "offset_m": d.offset_m,
+                    "rows_seen": d.rows_seen,
+                }));
+            }
+            if !o.verbose || row_index != Some(0) {
                 continue;
             }
-            let d: DetectionMsg = rowpilot_bus::decode_sample(&s)?;
             if d.time_s - detection_printed_s >= 0.5 {
                 detection_printed_s = d.time_s;
                 eprintln!(

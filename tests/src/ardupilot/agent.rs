@@ -55,7 +55,7 @@ pub fn agent_toml(
     vision: bool,
     s: &Scenario,
 ) -> String {
-    let cam = s.camera;
+    let intrinsics = toml::to_string(&s.camera_config()).expect("a camera serialises");
     format!(
         r#"vehicle = "{vehicle}"
 [mavlink]
@@ -67,10 +67,6 @@ connect = ["{zenoh}"]
 [camera]
 enabled = {vision}
 [camera.intrinsics]
-width = {}
-height = {}
-hfov_deg = {}
-"#,
-        cam.width, cam.height, cam.hfov_deg
+{intrinsics}"#
     )
 }
