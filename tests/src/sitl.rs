@@ -759,6 +759,14 @@ fn ground_station(
         while let Ok(Some(s)) = truth.try_recv() {
             let t: Truth = rowpilot_bus::decode_sample(&s)?;
             sim_s = t.time_s;
+            if let Some(detail) = sc.detail.as_mut() {
+                detail.push(serde_json::json!({
+                    "truth_s": t.time_s,
+                    "true_ned": t.true_ned,
+                    "true_rpy_deg": t.true_rpy_deg,
+                    "est_ned": t.est_ned,
+                }));
+            }
             sc.truth(&t, planned);
         }
         if failsafe {

@@ -71,6 +71,12 @@ pub enum RejectReason {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SightingUse {
     Accepted,
+    /// Accepted, and the row taken there: it was seen steadily `jump_m`
+    /// from where the loop held it, by more than the jump gate, and not at
+    /// the held place (the GNSS bias moved it while out of view).
+    Moved {
+        jump_m: f64,
+    },
     Rejected(RejectReason),
 }
 
@@ -119,6 +125,24 @@ pub const FINISH_TOLERANCE_M: f64 = 0.5;
 /// 15 frames at the SITL's rate: the row nearer its expected place, when in
 /// view, is seen in that time.
 const FAR_ACQUIRE_S: f64 = 1.0;
+
+/// A row seen beyond the jump gate from where the loop holds it, but
+/// nearer that place than any neighbour's, is taken there once it has been
+/// seen this long (message time) and [`MOVED_SIGHTINGS`] times, agreeing to
+/// [`MOVED_AGREE_M`], with nothing seen at the held place meanwhile. The
+/// GNSS bias moves the row in the autopilot's frame while it is out of view
+/// (a climb, the move over to the row past the plant's edge, a gap in the
+/// panels): a sweep draw traced 2.9 m in the 8 s of such a move. The row
+/// itself, steady under the camera, is the row; gated forever, the loop
+/// would fly on at the old place, the row out of view at the row's height.
+const MOVED_S: f64 = 1.0;
+
+/// See [`MOVED_S`]: a second's frames at the slowest cameras (8 fps).
+const MOVED_SIGHTINGS: u32 = 8;
+
+/// See [`MOVED_S`], metres: the detector's spread over a second, and what the
+/// bias moves the row by in it.
+const MOVED_AGREE_M: f64 = 0.5;
 
 /// Bandwidth of the first-order filter on the observed row offset used to
 /// gate jumps, 1/s: a few frames, enough to smooth detector noise while
@@ -227,7 +251,20 @@ pub struct RowGuidance {
     pattern: Option<RowPattern>,
     /// The rows flown placed this one ([`Self::with_place_learnt`]).
     place_learnt: bool,
+    /// Sightings beyond the jump gate that agree among themselves, with
+    /// none at the held place since (see [`MOVED_S`]).
+    moved: Option<MovedRow>,
     entry: Entry,
+}
+
+/// A row seen steadily away from where the loop holds it (see [`MOVED_S`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct MovedRow {
+    /// When the first of the agreeing sightings was seen (message time).
+    since_s: f64,
+    /// The latest one's offset from the row line, right positive, metres.
+    offset_m: f64,
+    count: u32,
 }
 
 impl RowGuidance {
@@ -282,6 +319,7 @@ impl RowGuidance {
             last_direction: None,
             row_pitch_m: None,
             far_since: None,
+            moved: None,
             seen_s: None,
             pattern: None,
             place_learnt: false,
@@ -452,6 +490,7 @@ impl RowGuidance {
         self.seen_s = Some(self.seen_s.map_or(time_s, |s| s.max(time_s)));
         let (dir, offset, d) = (m.direction_rad, m.offset_m, m.cross_track_m);
         let was_lost = self.line_lost;
+        let mut retaken = None;
         let dt = match self.last_accepted {
             // After a loss, or a frame older than the last used, restart
             // the integration step rather than integrate across the gap.
@@ -467,11 +506,17 @@ impl RowGuidance {
             });
             if jump.abs() > gate {
                 // The edge look's row beyond takes the row's place (taken
-                // there); the sighting is then used as any other.
-                if !self.edge_row_seen(time_s, offset, confidence) {
+                // there), and so does the row seen steadily where the GNSS
+                // bias moved it; the sighting is then used as any other.
+                if self.edge_row_seen(time_s, offset, confidence) {
+                    self.moved = None;
+                } else if self.row_moved(time_s, offset, jump) {
+                    retaken = Some(jump);
+                } else {
                     return SightingUse::Rejected(Jump { jump_m: jump });
                 }
             } else {
+                self.moved = None;
                 let a = 1.0 - (-OFFSET_FILTER_GAIN * dt).exp();
                 self.offset_filtered = Some(f + a * jump);
             }
@@ -534,7 +579,44 @@ impl RowGuidance {
         self.cross_track = Some(d);
         self.observed_offset = Some(offset);
         self.last_direction = Some(dir);
-        SightingUse::Accepted
+        match retaken {
+            Some(jump_m) => SightingUse::Moved { jump_m },
+            None => SightingUse::Accepted,
+        }
+    }
+
+    /// A sighting `jump` metres from the held offset, beyond the gate:
+    /// counted towards taking the row at `offset` (see [`MOVED_S`]). Only
+    /// a jump under half the pitch, nearer the held place than where any
+    /// row of the plant beside it lies; without the pitch, never. True when
+    /// this sighting took the row there.
+    fn row_moved(&mut self, time_s: f64, offset: f64, jump: f64) -> bool {
+        let own = self.row_pitch_m.is_some_and(|p| jump.abs() < p / 2.0)
+            && !self.pattern.is_some_and(|p| p.nearer_row_than_this(jump));
+        if !own {
+            return false;
+        }
+        let m = match self.moved {
+            Some(m) if (offset - m.offset_m).abs() <= MOVED_AGREE_M && time_s >= m.since_s => {
+                MovedRow {
+                    offset_m: offset,
+                    count: m.count + 1,
+                    ..m
+                }
+            }
+            _ => MovedRow {
+                since_s: time_s,
+                offset_m: offset,
+                count: 1,
+            },
+        };
+        if m.count >= MOVED_SIGHTINGS && time_s - m.since_s >= MOVED_S {
+            self.moved = None;
+            self.take_row(time_s, offset);
+            return true;
+        }
+        self.moved = Some(m);
+        false
     }
 
     /// The set-point at `time_s` (vehicle time; call at the set-point rate,

@@ -112,7 +112,7 @@ impl Runner {
         };
         let used = run.guidance.on_sighting(time_s, vehicle_ne, s, confidence);
         let observed = match (used, run.guidance.observed_offset_m()) {
-            (SightingUse::Accepted, Some(offset)) => {
+            (SightingUse::Accepted | SightingUse::Moved { .. }, Some(offset)) => {
                 // Where the vehicle was when the frame was taken, not where
                 // the last tick found it.
                 let along = run.guidance.along_m(vehicle_ne);
@@ -128,6 +128,17 @@ impl Runner {
         };
         if let Some((row, along, offset, correction)) = observed {
             self.add_map_observation(row, along, offset, correction.as_ref());
+        }
+        if let (SightingUse::Moved { jump_m }, Phase::OnRow(run)) = (used, &self.phase) {
+            let id = self.rows[run.row].id.clone();
+            self.event(
+                EventKind::Info,
+                format!(
+                    "row {id}: the row seen steadily {jump_m:+.1} m across from where \
+                     it was held, and not there: following it"
+                ),
+                Some(id),
+            );
         }
         Some(used)
     }

@@ -1369,3 +1369,97 @@ fn the_first_row_is_found_before_its_first_panels_wherever_it_starts() {
         );
     }
 }
+
+/// A row on pitch 8 m, steady 2 m east of the map row (see [`steady_row`]).
+fn steady_row_on_pitch(pattern: Option<RowPattern>) -> (RowGuidance, f64) {
+    let cfg = GuidanceConfig::default();
+    let mut g = RowGuidance::new(&cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0)
+        .with_row_pitch(8.0);
+    if let Some(p) = pattern {
+        g = g.with_row_pattern(p);
+    }
+    let mut t = 0.0;
+    for k in 0..60 {
+        t = k as f64 / 15.0;
+        let v = [3.0 * t, 0.0];
+        let s = sighting(v, [0.0, 2.0], 0.0);
+        assert_eq!(g.on_sighting(t, v, &s, 0.9), SightingUse::Accepted);
+        g.setpoint(t, v);
+    }
+    (g, t)
+}
+
+/// Feeds the row at `east` m for `secs` at 15 fps from `t0`; the uses.
+fn feed_row_at(g: &mut RowGuidance, t0: f64, secs: f64, east: f64) -> Vec<SightingUse> {
+    (1..=(secs * 15.0) as usize)
+        .map(|k| {
+            let t = t0 + k as f64 / 15.0;
+            let v = [3.0 * t, 0.0];
+            let used = g.on_sighting(t, v, &sighting(v, [0.0, east], 0.0), 0.9);
+            g.setpoint(t, v);
+            used
+        })
+        .collect()
+}
+
+#[test]
+fn a_row_seen_steadily_where_the_bias_moved_it_is_taken_there() {
+    // The row held at 2 m now seen at 5.2 m (3.2 m over, beyond the 2.5 m
+    // gate, nearer this row's place than the neighbour's 8 m away), and
+    // never at 2 m: after a second of agreeing sightings it is the row.
+    let (mut g, t) = steady_row_on_pitch(None);
+    let uses = feed_row_at(&mut g, t, 2.0, 5.2);
+    let first = uses
+        .iter()
+        .position(|u| matches!(u, SightingUse::Moved { .. }))
+        .expect("the row was never taken where it is seen");
+    assert!(
+        uses[..first]
+            .iter()
+            .all(|u| matches!(u, SightingUse::Rejected(RejectReason::Jump { .. }))),
+        "{uses:?}"
+    );
+    // Not before a second, nor much later.
+    assert!((15..=17).contains(&first), "taken at sighting {first}");
+    if let SightingUse::Moved { jump_m } = uses[first] {
+        assert!((jump_m - 3.2).abs() < 0.1, "{jump_m}");
+    }
+    assert!(uses[first + 1..]
+        .iter()
+        .all(|u| *u == SightingUse::Accepted));
+    assert!((g.correction_m() - 5.2).abs() < 0.3, "{}", g.correction_m());
+}
+
+#[test]
+fn a_neighbour_or_a_flicker_beyond_the_gate_is_not_taken() {
+    // The neighbour, a pitch over: rejected however long it is seen.
+    let (mut g, t) = steady_row_on_pitch(None);
+    let c = g.correction_m();
+    let uses = feed_row_at(&mut g, t, 5.0, 10.0);
+    assert!(uses
+        .iter()
+        .all(|u| matches!(u, SightingUse::Rejected(RejectReason::Jump { .. }))));
+    assert_eq!(g.correction_m(), c);
+    // Past half the pitch (4.5 m over, nearer where a neighbour would be):
+    // not taken either.
+    let (mut g, t) = steady_row_on_pitch(None);
+    let uses = feed_row_at(&mut g, t, 5.0, 6.5);
+    assert!(!uses.iter().any(|u| matches!(u, SightingUse::Moved { .. })));
+    // 3.2 m over towards a row of the plant 6 m away (the pattern): nearer
+    // that row's place, never taken.
+    let (mut g, t) = steady_row_on_pitch(RowPattern::new(&[-6.0, 8.0]));
+    let uses = feed_row_at(&mut g, t, 5.0, 2.0 - 3.2);
+    assert!(!uses.iter().any(|u| matches!(u, SightingUse::Moved { .. })));
+    // The row seen at its place between the far sightings: the count
+    // starts again each time, and the far line is never taken.
+    let (mut g, mut t) = steady_row_on_pitch(None);
+    for _ in 0..6 {
+        let far = feed_row_at(&mut g, t, 0.5, 5.2);
+        assert!(!far.iter().any(|u| matches!(u, SightingUse::Moved { .. })));
+        t += 0.5;
+        let near = feed_row_at(&mut g, t, 0.2, 2.0);
+        assert!(near.iter().all(|u| *u == SightingUse::Accepted));
+        t += 0.2;
+    }
+    assert!((g.correction_m() - 2.0).abs() < 0.3);
+}
