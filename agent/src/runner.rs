@@ -180,6 +180,10 @@ pub struct Runner {
     /// The last physical lateral shift (true minus map, NED) the in-row
     /// loop found, carried to the next row.
     carry_ne: [f64; 2],
+    /// The row whose loop found `carry_ne`: the shift holds at that row's
+    /// exit, where its loop last measured the row (a serpentine's next
+    /// entry is beside it).
+    carry_from: Option<usize>,
     /// The plant-level correction in force, and the proposal waiting.
     applied: Option<MapCorrection>,
     pending: Option<Pending>,
@@ -215,6 +219,7 @@ impl Runner {
             placed: None,
             rows_done: 0,
             carry_ne: [0.0; 2],
+            carry_from: None,
             applied: None,
             pending: None,
             last_proposed: None,

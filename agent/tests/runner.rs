@@ -103,7 +103,10 @@ struct Sim {
     /// Where the vehicle holds in Hold/Position.
     hold: [f64; 3],
     last_sp: Option<(f64, PositionTarget)>,
-    /// The true rows are the map rows moved east by this, metres.
+    /// The true rows are the map rows turned by this about the origin
+    /// (radians, clockwise seen from above) ...
+    true_rotation_rad: f64,
+    /// ... and moved east by this, metres.
     true_east_m: f64,
     vision: bool,
     next_frame: f64,
@@ -137,6 +140,7 @@ impl Sim {
             home: Some((origin(), [0.0; 3])),
             hold: [0.0; 3],
             last_sp: None,
+            true_rotation_rad: 0.0,
             true_east_m,
             vision: true,
             next_frame: 0.0,
@@ -347,16 +351,24 @@ impl Sim {
         let r = &self.mission.rows[i];
         let (a, b) = (r.entry(), r.exit());
         let course = r.course_rad();
-        let true_a = [a[0], a[1] + self.true_east_m];
+        let (sr, cr) = self.true_rotation_rad.sin_cos();
+        let true_a = [
+            a[0] * cr - a[1] * sr,
+            a[0] * sr + a[1] * cr + self.true_east_m,
+        ];
+        let true_course = course + self.true_rotation_rad;
         let v = [self.pos[0], self.pos[1]];
         let along = (v[0] - a[0]) * course.cos() + (v[1] - a[1]) * course.sin();
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         if along > 0.0 && along < len {
-            self.xtrack.push((self.t, i, v[1] - true_a[1]));
+            // East of the true row (the rows run north), whichever way flown.
+            let heading = r.row.heading_rad() + self.true_rotation_rad;
+            let east = -(v[0] - true_a[0]) * heading.sin() + (v[1] - true_a[1]) * heading.cos();
+            self.xtrack.push((self.t, i, east));
         }
         if self.vision {
             self.runner
-                .on_sighting(self.t, v, &sighting(v, true_a, course), 0.9);
+                .on_sighting(self.t, v, &sighting(v, true_a, true_course), 0.9);
         }
     }
 
@@ -733,6 +745,51 @@ fn a_large_correction_waits_for_the_operator_then_applies() {
     // No further proposal: the rows flown after the approval, referred
     // back to the map, agree with the first estimate.
     assert_eq!(s.proposals.len(), 1, "{:?}", s.proposals);
+}
+
+#[test]
+fn a_correction_that_turns_the_plant_keeps_the_next_entry_where_the_loop_left_it() {
+    // The true rows are the map's turned by 2 degrees about the first row's
+    // start and 4 m east: at the north ends, where row 1 ends and row 2
+    // starts, 5.4 m east of the map. The correction applied after row 1
+    // moves row 2's north end by as much, its middle by 0.7 m less. The
+    // loop's shift carried from row 1's exit (5.4 m) must be kept the same
+    // there, not at a middle: row 2 starts on the true row.
+    let mut cfg = AgentConfig::default();
+    cfg.corrections.mode = CorrectionMode::Auto;
+    let m = mission(3);
+    let mut s = Sim::new(&cfg, m, 4.0);
+    s.true_rotation_rad = 2f64.to_radians();
+    s.start();
+    assert!(s.run_until(60.0, |s| s.runner.applied_correction().is_some()));
+    let c = *s.runner.applied_correction().unwrap();
+    assert!((c.rotation_deg - 2.0).abs() < 0.3, "{c:?}");
+    let from = s.setpoints.len();
+    s.on_row_for(1, 0.0);
+    // Where the transit brought the vehicle for row 2's entry (its north
+    // end, row 2 flown south), against the true row 2 there: before any
+    // sighting of it, the carried shift alone.
+    let sp = s.setpoints[from..]
+        .iter()
+        .rev()
+        .find(|sp| sp.state == MissionState::Transit)
+        .expect("a transit to row 2");
+    let (sr, cr) = s.true_rotation_rad.sin_cos();
+    let a = [0.0, 7.5];
+    let true_a = [a[0] * cr - a[1] * sr, a[0] * sr + a[1] * cr + 4.0];
+    let [n, e, _] = sp.target.ned;
+    let off = -(n - true_a[0]) * sr + (e - true_a[1]) * cr;
+    // 5 m of run-out past row 1's exit at 2 degrees: 0.17 m; kept at the
+    // middle instead, 0.7 m more.
+    assert!(
+        off.abs() < 0.25,
+        "row 2 entered {off:.2} m off the true row"
+    );
+    assert!(s.run_until(120.0, |s| s.runner.state() == MissionState::Done));
+    for row in 1..3 {
+        let w = s.worst_xtrack_second_half(row);
+        assert!(w < 0.25, "row {row}: true cross-track up to {w:.2} m");
+    }
 }
 
 #[test]

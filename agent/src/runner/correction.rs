@@ -76,16 +76,15 @@ impl Runner {
             if mag > max { ", scaled down to max_correction_m" } else { "" }
         );
         // The in-row loop's carried shift was measured against the old
-        // line: keep the physical line the same.
-        if let Some((i, _)) = self.current_row().or(Some((
-            self.rows_done.min(self.rows.len().saturating_sub(1)),
-            String::new(),
-        ))) {
-            let before = self.row_line(i);
-            self.applied = Some(c);
-            let after = self.row_line(i);
-            let mid = |l: ([f64; 2], [f64; 2])| [(l.0[0] + l.1[0]) / 2.0, (l.0[1] + l.1[1]) / 2.0];
-            let (m0, m1) = (mid(before), mid(after));
+        // line, at the exit of the row it was found on: keep the physical
+        // line the same there (see `finish_guidance`). A row being flown
+        // carries its own shift, measured against the line now in force,
+        // when it ends.
+        let exit_of = |r: &Self, i: usize| r.row_line(i).1;
+        let before = self.carry_from.map(|i| (i, exit_of(self, i)));
+        self.applied = Some(c);
+        if let Some((i, m0)) = before {
+            let m1 = exit_of(self, i);
             self.carry_ne = [
                 self.carry_ne[0] - (m1[0] - m0[0]),
                 self.carry_ne[1] - (m1[1] - m0[1]),

@@ -190,6 +190,7 @@ impl Runner {
         });
         self.rows_done = 0;
         self.carry_ne = [0.0; 2];
+        self.carry_from = None;
         self.offboard_asked_s = None;
         self.boot = self.now.boot;
         Ok(())

@@ -84,18 +84,22 @@ impl Runner {
         let Some(run) = self.row_run() else {
             return;
         };
-        // The loop's correction is across the line it was started on; a
-        // correction applied since moved the row line: carry the physical
-        // shift, measured from the line now in force.
-        let mid = |l: ([f64; 2], [f64; 2])| [(l.0[0] + l.1[0]) / 2.0, (l.0[1] + l.1[1]) / 2.0];
-        let flown = mid(self.row_line_with(run.row, run.correction.as_ref()));
-        let now = mid(self.row_line(run.row));
+        // The loop's correction is across the line it was started on, as
+        // measured last, at the row's exit; a correction applied since
+        // moved the row line: carry the physical shift there, from the line
+        // now in force. At the exit, not the middle: a correction that
+        // turns the plant moves a row's ends across by half its length
+        // times the angle more than its middle (2.4 m on 100 m rows at 2.8
+        // degrees, a sweep draw's whole half pitch).
+        let flown = self.row_line_with(run.row, run.correction.as_ref()).1;
+        let now = self.row_line(run.row).1;
         let course = run.guidance.course_rad();
-        let c = run.guidance.correction_m();
+        let (c, row) = (run.guidance.correction_m(), run.row);
         self.carry_ne = [
             -c * course.sin() + flown[0] - now[0],
             c * course.cos() + flown[1] - now[1],
         ];
+        self.carry_from = Some(row);
     }
 
     /// A sighting of the row at frame time `time_s`, the vehicle then at
