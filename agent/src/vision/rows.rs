@@ -123,7 +123,28 @@ struct Candidate {
     score: f32,
     /// [`band_coherence`] of the band.
     coherence: f32,
+    /// Sure only for its smooth interior (neither the pattern nor the colour
+    /// would have made it a row): a row only beside another like it
+    /// ([`has_sibling`]).
+    by_smoothness: bool,
     row: RowInView,
+}
+
+/// Whether another band of `pairs` beside `c` (not overlapping it) has its
+/// polarity and about its width and is at least a weak row: rows of a plant
+/// repeat, a smooth road or a pond beside rough ground does not.
+fn has_sibling(pairs: &[Candidate], c: &Candidate, cfg: &RowConfig) -> bool {
+    let r = &c.row;
+    let tol = cfg.smooth_sibling_width_tolerance;
+    let alike = (1.0 - tol)..=(1.0 + tol);
+    pairs.iter().any(|o| {
+        let q = &o.row;
+        (q.contrast > 0.0) == (r.contrast > 0.0)
+            && q.confidence >= cfg.min_confidence * cfg.weak_confidence_factor
+            && alike.contains(&(q.width_px / r.width_px))
+            && (q.left.rho >= r.right.rho - SHARED_EDGE_PX
+                || q.right.rho <= r.left.rho + SHARED_EDGE_PX)
+    })
 }
 
 impl RowGrouper {
@@ -236,6 +257,9 @@ impl RowGrouper {
                 if !fits_polarity(row, bright, cfg)
                     || row.confidence < cfg.min_confidence
                     || !admits(self.prior, row)
+                    || (c.by_smoothness
+                        && cfg.smooth_needs_sibling
+                        && !has_sibling(&self.pairs, c, cfg))
                 {
                     continue;
                 }

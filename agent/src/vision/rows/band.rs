@@ -97,6 +97,11 @@ pub(super) struct Coherence {
     pub(super) b_span: f32,
     pub(super) left_out: Option<f32>,
     pub(super) right_out: Option<f32>,
+    /// Root mean square of the band-passed profiles inside, and just beyond
+    /// each edge (None: off the image), grey levels.
+    pub(super) rough_in: f32,
+    pub(super) rough_left: Option<f32>,
+    pub(super) rough_right: Option<f32>,
 }
 
 #[allow(clippy::needless_range_loop)] // six profiles filled per sample
@@ -165,6 +170,21 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
         Some(sxy / (sxx * syy).sqrt())
     };
     let corr = |x: &[f32; N], y: &[f32; N]| corr_in(&x[..count], &y[..count]);
+    let rms = |x: &[f32; N]| -> Option<f32> {
+        let (mut sq, mut cnt) = (0f32, 0usize);
+        for &p in x[..count].iter().filter(|p| !p.is_nan()) {
+            sq += p * p;
+            cnt += 1;
+        }
+        (cnt >= MIN_PROFILE_SAMPLES).then(|| (sq / cnt as f32).sqrt())
+    };
+    let inside_rms = hp[1..5].iter().filter_map(rms);
+    let (mut rough_in, mut n_in) = (0f32, 0f32);
+    for r in inside_rms {
+        rough_in += r;
+        n_in += 1.0;
+    }
+    let rough_in = rough_in / n_in.max(1.0);
     // The pattern must repeat along the row: correlation in each quarter of
     // the length, the second lowest of the four kept (one quarter may be
     // lost to glare). A road crossed by a track or two is coherent at those
@@ -192,6 +212,9 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
         b_span,
         left_out: corr(&hp[0], &hp[1]),
         right_out: corr(&hp[4], &hp[5]),
+        rough_in,
+        rough_left: rms(&hp[0]),
+        rough_right: rms(&hp[5]),
     }
 }
 
@@ -445,6 +468,22 @@ pub(super) fn evaluate_band(
     let texture_q = ((coh.inside - cfg.texture_zero_coherence)
         / (cfg.texture_full_coherence - cfg.texture_zero_coherence))
         .clamp(cfg.texture_min_factor, 1.0);
+    // Or their smoothness, where the pattern is not resolved: a row of
+    // modules the camera cannot resolve is a flat surface, the ground beside
+    // it (grass, soil, gravel) is not; the strip of ground between two such
+    // rows is the rougher band of the two.
+    let rough_out = match (coh.rough_left, coh.rough_right) {
+        (Some(l), Some(r)) => Some(l.max(r)),
+        (l, r) => l.or(r),
+    };
+    let smooth_q = match rough_out {
+        Some(o) if o >= cfg.smooth_min_ground_rms && texture_q < 1.0 => {
+            let s = 1.0 - coh.rough_in / o;
+            cfg.smooth_max_factor
+                * ((s - cfg.smooth_zero) / (cfg.smooth_full - cfg.smooth_zero)).clamp(0.0, 1.0)
+        }
+        _ => 0.0,
+    };
     // Or their colour, where the pattern is not resolved: blue, and bluer
     // than the ground on every side seen across all its width (a band of
     // two rows and the ground between is not; a grey road on brown soil is
@@ -464,8 +503,9 @@ pub(super) fn evaluate_band(
         }
         _ => texture_q,
     };
-    let conf =
-        (contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q * texture_q).clamp(0.0, 1.0);
+    let others = contrast_q.sqrt() * cover_q * overlap_q.sqrt() * uniform_q;
+    let by_smoothness = smooth_q > texture_q && others * texture_q < cfg.min_confidence;
+    let conf = (others * texture_q.max(smooth_q)).clamp(0.0, 1.0);
     let th = 0.5 * (a.theta + b.theta);
     let rho = 0.5 * (a.rho + b.rho);
     let midline = line_to_midline(th, rho, gray.width as u32, gray.height as u32)?;
@@ -484,6 +524,7 @@ pub(super) fn evaluate_band(
     Some(Candidate {
         score: conf * side_min.min(cfg.score_max_contrast),
         coherence: coh.inside,
+        by_smoothness,
         row,
     })
 }

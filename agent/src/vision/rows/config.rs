@@ -116,6 +116,27 @@ pub struct RowConfig {
     /// `(B - R) / 2` inside at least this (blue-violet cells 15-50; black
     /// cells 2-7 and asphalt about 1, which the pattern must tell).
     pub colour_min_blueness: f32,
+    /// Where neither the pattern nor the colour is seen, a row of modules
+    /// is a flat surface and the ground beside it is not: the texture factor
+    /// is at least `smooth_max_factor` times the smoothness, which rises
+    /// from 0 where the band's band-passed grey level varies
+    /// `1 - smooth_zero` times as much as the rougher side's to full at
+    /// `1 - smooth_full` times ...
+    pub smooth_zero: f32,
+    pub smooth_full: f32,
+    pub smooth_max_factor: f32,
+    /// ... when that side varies by at least this many grey levels (RMS):
+    /// next to flat ground a flat band is nothing special.
+    pub smooth_min_ground_rms: f32,
+    /// A band sure only for its smoothness is a row only beside another
+    /// band of its polarity and width (a plant's rows repeat; a road or a
+    /// pond does not).
+    pub smooth_needs_sibling: bool,
+    /// ... of its width within this fraction: looser than
+    /// `same_width_tolerance`, since a band without the pattern has its edges
+    /// from the grey steps alone, which glare and shadows move by a few
+    /// pixels.
+    pub smooth_sibling_width_tolerance: f32,
     /// Bands are ranked by confidence times their weakest grey step, the
     /// step capped at this many levels: beyond it a stronger step is glare
     /// or a road's edge, not more of a row.
@@ -246,6 +267,12 @@ impl Default for RowConfig {
             colour_zero_step: 4.0,
             colour_full_step: 20.0,
             colour_min_blueness: 8.0,
+            smooth_zero: 0.3,
+            smooth_full: 0.7,
+            smooth_max_factor: 0.8,
+            smooth_min_ground_rms: 1.5,
+            smooth_needs_sibling: true,
+            smooth_sibling_width_tolerance: 0.25,
             score_max_contrast: 60.0,
             min_confidence: 0.33,
             either_polarity_max_contrast: 20.0,
@@ -402,6 +429,27 @@ impl RowConfig {
             r.colour_min_blueness,
         )?;
         fraction("rows.texture_min_factor", r.texture_min_factor)?;
+        check(
+            "rows.smooth_zero",
+            (-1.0..1.0).contains(&r.smooth_zero) && r.smooth_zero < r.smooth_full,
+            "in [-1, 1) and below rows.smooth_full",
+            r.smooth_zero,
+        )?;
+        check(
+            "rows.smooth_full",
+            r.smooth_full <= 1.0,
+            "at most 1",
+            r.smooth_full,
+        )?;
+        fraction("rows.smooth_max_factor", r.smooth_max_factor)?;
+        grey("rows.smooth_min_ground_rms", r.smooth_min_ground_rms)?;
+        within(
+            "rows.smooth_sibling_width_tolerance",
+            r.smooth_sibling_width_tolerance,
+            0.0,
+            0.9,
+            "in [0, 0.9]",
+        )?;
         check(
             "rows.score_max_contrast",
             r.score_max_contrast > 0.0 && r.score_max_contrast <= 255.0,

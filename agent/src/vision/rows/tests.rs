@@ -259,3 +259,44 @@ fn a_grey_road_on_brown_soil_is_not_taken_for_its_colour() {
     let mut det = detector(RowConfig::default());
     assert!(det.detect_image(&img).rows.is_empty());
 }
+
+/// Rough ground (random grey from 115 to 146 per pixel) with flat dark
+/// bands `width` px wide starting at each of `starts`: rows whose module
+/// pattern the camera does not resolve.
+fn flat_rows_on_rough_ground(starts: &[u32], width: u32) -> GrayImage {
+    GrayImage::from_fn(320, 240, |x, y| {
+        if starts.iter().any(|&s| x >= s && x < s + width) {
+            return Luma([60]);
+        }
+        let cell = x.wrapping_mul(7_919) ^ y.wrapping_mul(104_729);
+        let n = (cell.wrapping_mul(2_654_435_761) >> 27) as u8; // 0..31
+        Luma([115 + n])
+    })
+}
+
+#[test]
+fn flat_rows_on_rough_ground_are_rows_by_their_smoothness() {
+    let img = flat_rows_on_rough_ground(&[80, 190], 30);
+    let found = widths(RowConfig::default(), &img);
+    assert_eq!(found.len(), 2, "{found:?}");
+    assert!(found.iter().all(|w| (w - 30.0).abs() < 2.0), "{found:?}");
+    // Without the smoothness cue neither band reaches the confidence floor.
+    let patternless = RowConfig {
+        smooth_max_factor: 0.0,
+        ..Default::default()
+    };
+    assert!(widths(patternless, &img).is_empty());
+}
+
+#[test]
+fn a_lone_flat_band_on_rough_ground_is_no_row() {
+    // A road or a pond: smooth, but nothing beside it repeats it.
+    let img = flat_rows_on_rough_ground(&[140], 30);
+    assert!(widths(RowConfig::default(), &img).is_empty());
+    let alone = RowConfig {
+        smooth_needs_sibling: false,
+        ..Default::default()
+    };
+    let found = widths(alone, &img);
+    assert_eq!(found.len(), 1, "{found:?}");
+}
