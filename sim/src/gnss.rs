@@ -370,8 +370,8 @@ impl PositionEstimator {
         // The gains integrate the correction over the time since the last
         // fix; capped so that a long gap cannot overshoot the fix.
         let dt = (fix.time_s - last).clamp(0.0, 0.5 / self.k1.max(self.kv).max(1e-9));
-        for (k, zk) in z.iter().enumerate() {
-            let r = zk - self.position_ned[k];
+        for k in 0..3 {
+            let r = z[k] - self.position_ned[k];
             let rv = fix.velocity_ned[k] - self.velocity_ned[k];
             self.position_ned[k] += self.k1 * dt * r;
             self.velocity_ned[k] += self.k2 * dt * r + self.kv * dt * rv;
