@@ -210,9 +210,22 @@ fn steady_row() -> (RowGuidance, f64) {
 }
 
 fn steady_row_with(cfg: &GuidanceConfig) -> (RowGuidance, f64) {
-    let mut g = RowGuidance::new(cfg, [0.0, 0.0], [100.0, 0.0], -15.0, 3.0, 5.0, 5.0, 0.0);
-    // The true row 2 m east of the map row (to the right going north),
-    // the vehicle on the map row.
+    steady(RowGuidance::new(
+        cfg,
+        [0.0, 0.0],
+        [100.0, 0.0],
+        -15.0,
+        3.0,
+        5.0,
+        5.0,
+        0.0,
+    ))
+}
+
+/// `g` (a map row north from the origin) after 4 s of sightings of the
+/// true row 2 m east of it (to the right going north), the vehicle on the
+/// map row; and the time then.
+fn steady(mut g: RowGuidance) -> (RowGuidance, f64) {
     let mut t = 0.0;
     for k in 0..60 {
         t = k as f64 / 15.0;
@@ -1378,15 +1391,7 @@ fn steady_row_on_pitch(pattern: Option<RowPattern>) -> (RowGuidance, f64) {
     if let Some(p) = pattern {
         g = g.with_row_pattern(p);
     }
-    let mut t = 0.0;
-    for k in 0..60 {
-        t = k as f64 / 15.0;
-        let v = [3.0 * t, 0.0];
-        let s = sighting(v, [0.0, 2.0], 0.0);
-        assert_eq!(g.on_sighting(t, v, &s, 0.9), SightingUse::Accepted);
-        g.setpoint(t, v);
-    }
-    (g, t)
+    steady(g)
 }
 
 /// Feeds the row at `east` m for `secs` at 15 fps from `t0`; the uses.
