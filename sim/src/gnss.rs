@@ -15,7 +15,8 @@
 //!
 //! Fixes come at the GNSS rate (5-10 Hz), and every draw is deterministic
 //! from a seed (ChaCha8). [`PositionEstimator`] then smooths the fixes as the
-//! autopilot's EKF would: it follows the vehicle's acceleration between
+//! autopilot's EKF would (its height from the barometer when given, as
+//! PX4 and ArduPilot take it by default, not from the fix's down): it follows the vehicle's acceleration between
 //! fixes and pulls towards each fix's position and velocity, so the white
 //! noise is filtered out and the velocity stays the vehicle's, but
 //! the Gauss-Markov bias, which no onboard sensor can observe, goes straight
@@ -348,10 +349,20 @@ impl PositionEstimator {
     }
 
     /// At a fix: pull the estimate towards it. The first fix initialises the
-    /// position and the velocity.
-    pub fn correct(&mut self, fix: &GnssFix) {
+    /// position and the velocity. `baro_down_m`: the barometer's height
+    /// (NED down) at the fix's time, when the autopilot takes its height
+    /// from it, as PX4's EKF2 and ArduPilot's EKF3 do by default
+    /// (EKF2_HGT_REF, EK3_SRC1_POSZ): the down position is then pulled
+    /// towards it instead of the fix's, whose down carries the receiver's
+    /// bias (and the vehicle, holding its height on it, would fly metres
+    /// too low or high over the panels).
+    pub fn correct(&mut self, fix: &GnssFix, baro_down_m: Option<f64>) {
+        let mut z = fix.position_ned;
+        if let Some(d) = baro_down_m.filter(|d| d.is_finite()) {
+            z[2] = d;
+        }
         let Some(last) = self.last_fix_s else {
-            self.position_ned = fix.position_ned;
+            self.position_ned = z;
             self.velocity_ned = fix.velocity_ned;
             self.last_fix_s = Some(fix.time_s);
             return;
@@ -359,8 +370,8 @@ impl PositionEstimator {
         // The gains integrate the correction over the time since the last
         // fix; capped so that a long gap cannot overshoot the fix.
         let dt = (fix.time_s - last).clamp(0.0, 0.5 / self.k1.max(self.kv).max(1e-9));
-        for k in 0..3 {
-            let r = fix.position_ned[k] - self.position_ned[k];
+        for (k, zk) in z.iter().enumerate() {
+            let r = zk - self.position_ned[k];
             let rv = fix.velocity_ned[k] - self.velocity_ned[k];
             self.position_ned[k] += self.k1 * dt * r;
             self.velocity_ned[k] += self.k2 * dt * r + self.kv * dt * rv;
@@ -548,13 +559,13 @@ mod tests {
             let Some(fix) = gnss.poll(t, p, v) else {
                 continue;
             };
-            est.correct(&fix);
+            est.correct(&fix, None);
             let white_fix = GnssFix {
                 position_ned: fix.white_m,
                 velocity_ned: [0.0; 3],
                 ..fix
             };
-            white_only.correct(&white_fix);
+            white_only.correct(&white_fix, None);
             // Skip the first minute: the filter settles from its start.
             if t > 60.0 {
                 fix_err.push(fix.position_ned[0] - p[0]);
@@ -601,6 +612,49 @@ mod tests {
         assert!(sv < 0.2, "velocity error std {sv}");
     }
 
+    /// Under the sweep's largest bias (3 m, 53 s), the height taken from
+    /// the barometer stays the vehicle's while the fix's down wanders by
+    /// metres; north still carries the bias (nothing onboard sees it).
+    #[test]
+    fn the_height_comes_from_the_barometer_not_the_fixes_down() {
+        let config = GnssConfig {
+            random_walk_sigma_m: 3.0,
+            correlation_time_s: 53.0,
+            ..GnssConfig::default()
+        };
+        let run = |baro: bool| {
+            let mut gnss = Gnss::new(config, 4).unwrap();
+            let mut est = PositionEstimator::new(EstimatorConfig::default());
+            let (mut down, mut north) = (Vec::new(), Vec::new());
+            let true_down = -9.0;
+            for i in 0..(1800 * 50) {
+                let t = f64::from(i) / 50.0;
+                if i > 0 {
+                    est.predict(0.02, [0.0; 3]);
+                }
+                let truth = [0.0, 0.0, true_down];
+                if let Some(fix) = gnss.poll(t, truth, [0.0; 3]) {
+                    est.correct(&fix, baro.then_some(true_down));
+                    if t > 60.0 {
+                        down.push((est.position_ned()[2] - true_down).abs());
+                        north.push(est.position_ned()[0]);
+                    }
+                }
+            }
+            let worst = down.iter().copied().fold(0.0, f64::max);
+            (worst, std(&north))
+        };
+        let (baro_worst, baro_north) = run(true);
+        let (gnss_worst, gnss_north) = run(false);
+        eprintln!(
+            "height error at most {baro_worst:.3} m from the barometer, {gnss_worst:.2} m \
+             from the fixes; north std {baro_north:.2} / {gnss_north:.2} m"
+        );
+        assert!(baro_worst < 0.1, "{baro_worst}");
+        assert!(gnss_worst > 3.0, "{gnss_worst}");
+        assert!((baro_north - gnss_north).abs() < 1e-9 && baro_north > 1.0);
+    }
+
     /// A vehicle standing still under the sweep's fastest drift (3 m,
     /// 30 s): with the fixes' velocity fused the velocity estimate stays
     /// the vehicle's (zero); with position fixes only it carries the
@@ -627,7 +681,7 @@ mod tests {
                     est.predict(0.02, [0.0; 3]);
                 }
                 if let Some(fix) = gnss.poll(t, [0.0; 3], [0.0; 3]) {
-                    est.correct(&fix);
+                    est.correct(&fix, None);
                     if t > 60.0 {
                         vel.push(est.velocity_ned()[1]);
                         pos.push(est.position_ned()[1] - fix.random_walk_m[1]);

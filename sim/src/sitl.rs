@@ -202,7 +202,7 @@ impl Sitl {
             state.velocity_ned_mps.into(),
         );
         if let Some(fix) = &last_fix {
-            estimator.correct(fix);
+            estimator.correct(fix, Some(state.position_ned_m.z));
         }
         Ok(Self {
             wind: WindModel::new(scenario),
@@ -296,7 +296,10 @@ impl Sitl {
             .gnss
             .poll(t, s.position_ned_m.into(), s.velocity_ned_mps.into())
         {
-            self.estimator.correct(&fix);
+            // The barometer, taken as exact like the IMU: a real one drifts
+            // by a metre or so over a flight, under a receiver's vertical
+            // bias, and the error the vision loop exists for is across.
+            self.estimator.correct(&fix, Some(s.position_ned_m.z));
             self.last_fix = Some(fix);
         }
     }

@@ -16,10 +16,10 @@
 //! the answers are exactly what goes on the wire.
 //!
 //! Differences from PX4, still to remove:
-//! - "disarmed" after a first arming (and a vehicle armed on the ground
-//!   before takeoff) is a descend set-point that drives the collective
-//!   thrust to its minimum, below the weight; `Sitl::set_motors_enabled`
-//!   now gives a real motor cut, not yet used here;
+//! - a vehicle armed on the ground before takeoff idles on a descend
+//!   set-point that drives the collective thrust to its minimum, below the
+//!   weight, where PX4 spins its motors at idle (disarmed, the motors are
+//!   cut with `Sitl::set_motors_enabled`);
 //! - MANUAL and POSCTL have no sticks to read: both hold position.
 //!
 //! AUTO.MISSION flies the mission stored by [`crate::mission`] item by item
@@ -622,6 +622,15 @@ impl Autopilot {
         }
         self.land_detector(sitl, now);
         self.auto_disarm(now);
+        // A disarmed vehicle's motors are stopped, as PX4's are: no
+        // controller runs, so nothing its integrators wound up against the
+        // ground can lift the thrust to the weight, and re-arming starts
+        // them from zero. Before the first arming the Sitl has no set-point
+        // and its motors are off anyway.
+        let motors = self.armed || !self.ever_armed;
+        if sitl.motors_enabled() != motors {
+            sitl.set_motors_enabled(motors);
+        }
         if self.mission.take_jump().is_some() {
             // A new mission, a clear or MISSION_SET_CURRENT.
             self.exec.started = false;

@@ -287,6 +287,13 @@ fn land_lands_and_auto_disarms() {
     );
     ap.step(&mut sitl, 3.0);
     assert!(sitl.state().on_ground);
+    // Disarmed, the motors are cut, as PX4's: no thrust is left.
+    assert!(!sitl.motors_enabled());
+    assert!(
+        sitl.state().total_thrust_n() < 1e-3,
+        "{}",
+        sitl.state().total_thrust_n()
+    );
 }
 
 #[test]
