@@ -101,17 +101,7 @@ impl Default for CameraSection {
             enabled: true,
             source: SourceConfig::Zenoh,
             // The SITL example scenario's camera.
-            intrinsics: CameraConfig {
-                width: 640,
-                height: 480,
-                focal_px: None,
-                focal_mm: None,
-                hfov_deg: Some(60.0),
-                pixel_pitch_um: 3.0,
-                principal_px: None,
-                k1: 0.0,
-                k2: 0.0,
-            },
+            intrinsics: CameraConfig::from_hfov(640, 480, 60.0),
             yaw_offset_deg: 0.0,
         }
     }

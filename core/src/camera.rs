@@ -65,6 +65,25 @@ fn default_pitch_um() -> f64 {
     3.0
 }
 
+impl CameraConfig {
+    /// A distortion-free camera with the principal point at the image
+    /// centre, from its horizontal field of view (the pixel pitch is the
+    /// default: it has no effect on a field-of-view focal length).
+    pub fn from_hfov(width: u32, height: u32, hfov_deg: f64) -> Self {
+        Self {
+            width,
+            height,
+            focal_px: None,
+            focal_mm: None,
+            hfov_deg: Some(hfov_deg),
+            pixel_pitch_um: default_pitch_um(),
+            principal_px: None,
+            k1: 0.0,
+            k2: 0.0,
+        }
+    }
+}
+
 /// A validated pinhole camera with square pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraModel {
@@ -87,17 +106,7 @@ impl CameraModel {
     /// A distortion-free camera with the principal point at the image centre,
     /// from its horizontal field of view.
     pub fn from_hfov(width: u32, height: u32, hfov_deg: f64) -> Result<Self, CameraError> {
-        Self::from_config(&CameraConfig {
-            width,
-            height,
-            focal_px: None,
-            focal_mm: None,
-            hfov_deg: Some(hfov_deg),
-            pixel_pitch_um: default_pitch_um(),
-            principal_px: None,
-            k1: 0.0,
-            k2: 0.0,
-        })
+        Self::from_config(&CameraConfig::from_hfov(width, height, hfov_deg))
     }
 
     pub fn from_config(c: &CameraConfig) -> Result<Self, CameraError> {

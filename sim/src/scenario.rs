@@ -467,17 +467,7 @@ impl Scenario {
     /// focal length and the roll it removes is wrong by as much.
     pub fn camera_config(&self) -> CameraConfig {
         let c = &self.camera;
-        CameraConfig {
-            width: c.width,
-            height: c.height,
-            focal_px: None,
-            focal_mm: None,
-            hfov_deg: Some(c.hfov_deg),
-            pixel_pitch_um: 3.0,
-            principal_px: None,
-            k1: 0.0,
-            k2: 0.0,
-        }
+        CameraConfig::from_hfov(c.width, c.height, c.hfov_deg)
     }
 
     /// The local NED frame about the plant origin.
