@@ -592,16 +592,49 @@ impl Scorer {
     }
 }
 
-/// Where a flight's trace goes: `$ROWPILOT_TRACE` with `.on` or `.off`
-/// (vision on or off), when that is set. The benches write every scored
-/// sample there, to look at where the error is.
-pub(crate) fn trace_path(vision: bool) -> Option<PathBuf> {
-    std::env::var_os("ROWPILOT_TRACE").map(|p| {
-        let mut p = PathBuf::from(p);
-        p.as_mut_os_string()
+/// A flight's trace: `$ROWPILOT_TRACE` with `.on` or `.off` (vision on or
+/// off), when that is set. The benches write every scored sample there, to
+/// look at where the error is. The file is created before the flight, so a
+/// path that cannot be written fails at once, naming it, and not after
+/// minutes of flying.
+pub(crate) struct Trace {
+    path: PathBuf,
+    file: std::fs::File,
+}
+
+impl Trace {
+    /// The trace `$ROWPILOT_TRACE` asks for, created; `None` when unset.
+    pub(crate) fn open(vision: bool) -> anyhow::Result<Option<Self>> {
+        Self::open_at(std::env::var_os("ROWPILOT_TRACE"), vision)
+    }
+
+    fn open_at(base: Option<std::ffi::OsString>, vision: bool) -> anyhow::Result<Option<Self>> {
+        let Some(base) = base else {
+            return Ok(None);
+        };
+        let mut path = PathBuf::from(base);
+        path.as_mut_os_string()
             .push(if vision { ".on" } else { ".off" });
-        p
-    })
+        let file = std::fs::File::create(&path)
+            .with_context(|| format!("ROWPILOT_TRACE: cannot write {}", path.display()))?;
+        Ok(Some(Self { path, file }))
+    }
+
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes one line per record and closes the file.
+    pub(crate) fn write<T: Serialize>(self, records: &[T]) -> anyhow::Result<()> {
+        use std::io::Write;
+        let mut out = std::io::BufWriter::new(self.file);
+        for r in records {
+            serde_json::to_writer(&mut out, r)?;
+            out.write_all(b"\n")?;
+        }
+        out.flush()
+            .with_context(|| format!("ROWPILOT_TRACE: cannot write {}", self.path.display()))
+    }
 }
 
 fn ground_station(
@@ -618,7 +651,7 @@ fn ground_station(
     let events = sub(vehicle.key(Topic::Event))?;
     let proposals = sub(vehicle.key(Topic::Proposal))?;
     let telemetry = sub(vehicle.key(Topic::Telemetry))?;
-    let trace_to = trace_path(o.vision);
+    let trace_to = Trace::open(o.vision)?;
     let detections = if o.verbose || trace_to.is_some() {
         Some(sub(vehicle.key(Topic::Detection))?)
     } else {
@@ -777,10 +810,8 @@ fn ground_station(
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    if let (Some(path), Some(d)) = (&trace_to, &sc.detail) {
-        let lines: Vec<String> = d.iter().map(|v| v.to_string()).collect();
-        std::fs::write(path, lines.join("\n"))
-            .with_context(|| format!("cannot write the trace {}", path.display()))?;
+    if let (Some(trace), Some(d)) = (trace_to, &sc.detail) {
+        trace.write(d)?;
     }
     let sc = sc.finish();
     let score = FlightScore {
@@ -814,6 +845,29 @@ fn ground_station(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trace_path_that_cannot_be_written_fails_before_the_flight_naming_it() {
+        assert!(Trace::open_at(None, true).unwrap().is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("no-such-dir").join("t");
+        let e = Trace::open_at(Some(bad.clone().into()), true)
+            .err()
+            .expect("a trace in a missing directory");
+        let msg = format!("{e:#}");
+        assert!(msg.contains("ROWPILOT_TRACE"), "{msg}");
+        assert!(msg.contains(&format!("{}.on", bad.display())), "{msg}");
+        // A good one holds one JSON line per record.
+        let good = dir.path().join("t");
+        let t = Trace::open_at(Some(good.clone().into()), false)
+            .unwrap()
+            .unwrap();
+        assert_eq!(t.path(), dir.path().join("t.off"));
+        t.write(&[serde_json::json!({"a": 1}), serde_json::json!({"b": 2})])
+            .unwrap();
+        let text = std::fs::read_to_string(dir.path().join("t.off")).unwrap();
+        assert_eq!(text, "{\"a\":1}\n{\"b\":2}\n");
+    }
 
     fn row(id: &str, east: f64) -> Row {
         Row {

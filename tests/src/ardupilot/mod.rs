@@ -196,6 +196,7 @@ impl Rig {
 /// Flies the whole mission and scores it against the truth.
 pub fn fly(o: &ApFlight, agent_binary: &Path) -> anyhow::Result<ApScore> {
     let t0 = Instant::now();
+    let trace = crate::sitl::Trace::open(o.vision)?;
     let mut rig = Rig::start(o, agent_binary)?;
     let mission = rig.mission.clone();
     rig.station
@@ -216,16 +217,14 @@ pub fn fly(o: &ApFlight, agent_binary: &Path) -> anyhow::Result<ApScore> {
         );
     }
     let score = rig.station.score(o, &mission, t0.elapsed().as_secs_f64());
-    if let Some(mut path) = crate::sitl::trace_path(o.vision) {
-        // Every scored sample, for a look at where the error is.
-        let lines: Vec<String> = (rig.station.scored.iter())
-            .map(|s| serde_json::to_string(s).unwrap_or_default())
-            .collect();
-        std::fs::write(&path, lines.join("\n"))?;
+    if let Some(trace) = trace {
         // And the agent's own log (RUST_LOG=rowpilot_agent=debug for each
         // sighting and what guidance did with it).
-        path.as_mut_os_string().push(".agent.log");
-        std::fs::copy(&rig.agent.log, path)?;
+        let mut log = trace.path().to_path_buf();
+        log.as_mut_os_string().push(".agent.log");
+        // Every scored sample, for a look at where the error is.
+        trace.write(&rig.station.scored)?;
+        std::fs::copy(&rig.agent.log, log)?;
     }
     rig.camera.stop().map(|_| score)
 }
