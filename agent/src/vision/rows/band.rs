@@ -315,6 +315,16 @@ pub(super) fn tighten(r: &mut RowInView, cfg: &RowConfig, g: &Gray) {
         r.left.t_min.max(r.right.t_min),
         r.left.t_max.min(r.right.t_max),
     );
+    if r.coherence < cfg.pattern_min_coherence {
+        if let Some((from_a, cut)) = trim_to_smoothness(&r.left, &r.right, t0, t1, cfg, g) {
+            let (a, b) = if from_a {
+                (cut, r.right)
+            } else {
+                (r.left, cut)
+            };
+            set_edges(r, a, b, g);
+        }
+    }
     let before = band_coherence(&r.left, &r.right, t0, t1, g).inside;
     for from_left in [true, false] {
         let Some(cut) = trim_to_pattern(&r.left, &r.right, t0, t1, cfg, g, from_left) else {
@@ -334,19 +344,24 @@ pub(super) fn tighten(r: &mut RowInView, cfg: &RowConfig, g: &Gray) {
         if band_coherence(&a, &b, t0, t1, g).inside < before - cfg.tighten_max_coherence_loss {
             continue;
         }
-        let (w, h) = (g.width as u32, g.height as u32);
-        let Some(midline) = line_to_midline(0.5 * (a.theta + b.theta), 0.5 * (a.rho + b.rho), w, h)
-        else {
-            continue;
-        };
-        r.midline = midline;
-        r.left = a;
-        r.right = b;
-        r.left_midline = a.midline(w, h);
-        r.right_midline = b.midline(w, h);
-        r.width_px = width;
-        r.centre_distance_px = (0.5 * (a.rho + b.rho)).abs();
+        set_edges(r, a, b, g);
     }
+}
+
+/// Give a row new edges, and the mid-line and width they make.
+fn set_edges(r: &mut RowInView, a: EdgeLine, b: EdgeLine, g: &Gray) {
+    let (w, h) = (g.width as u32, g.height as u32);
+    let Some(midline) = line_to_midline(0.5 * (a.theta + b.theta), 0.5 * (a.rho + b.rho), w, h)
+    else {
+        return;
+    };
+    r.midline = midline;
+    r.left = a;
+    r.right = b;
+    r.left_midline = a.midline(w, h);
+    r.right_midline = b.midline(w, h);
+    r.width_px = b.rho - a.rho;
+    r.centre_distance_px = (0.5 * (a.rho + b.rho)).abs();
 }
 
 /// Whether the band `lo..hi` (offsets along the rows' normal) overlaps a

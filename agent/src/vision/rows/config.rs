@@ -238,6 +238,15 @@ pub struct RowConfig {
     /// cutting away a strip without the pattern keeps it, within the noise
     /// of the measure.
     pub tighten_max_coherence_loss: f32,
+    /// A chosen row without the module pattern is cut where its roughness
+    /// across changes (its shadow on the ground beside it, of the panels'
+    /// grey, keeps the ground's texture) when the smooth part varies at
+    /// most `1 - smooth_cut_min_smoothness` times as much as the rough one
+    /// ...
+    pub smooth_cut_min_smoothness: f32,
+    /// ... and the rough part is at most this fraction of the band (a
+    /// shadow is narrower than the row that casts it at these sun heights).
+    pub smooth_cut_max_frac: f32,
 }
 
 impl Default for RowConfig {
@@ -299,6 +308,8 @@ impl Default for RowConfig {
             tighten_min_cut_px: 2.0,
             tighten_max_cut_frac: 0.25,
             tighten_max_coherence_loss: 0.05,
+            smooth_cut_min_smoothness: 0.4,
+            smooth_cut_max_frac: 0.45,
         }
     }
 }
@@ -559,6 +570,16 @@ impl RowConfig {
             0.0,
             2.0,
             "in [0, 2]",
+        )?;
+        fraction(
+            "rows.smooth_cut_min_smoothness",
+            r.smooth_cut_min_smoothness,
+        )?;
+        check(
+            "rows.smooth_cut_max_frac",
+            r.smooth_cut_max_frac >= 0.0 && r.smooth_cut_max_frac < 1.0,
+            "in [0, 1)",
+            r.smooth_cut_max_frac,
         )?;
         Ok(())
     }

@@ -279,3 +279,166 @@ pub(super) fn aligned(l: &EdgeLine, theta_ref: f32) -> EdgeLine {
         *l
     }
 }
+
+/// Samples along a row for its roughness across ([`trim_to_smoothness`]):
+/// enough for a band-passed RMS, few enough to measure many offsets.
+const ROUGH_SAMPLES: usize = 128;
+
+/// Offsets across a band at which its roughness is measured, at most: a
+/// pixel apart up to this width, evenly spread beyond.
+const ROUGH_OFFSETS: usize = 64;
+
+/// A band's roughness across is split into a smooth and a rough part only
+/// where two levels fit it with at most this fraction of the squared
+/// error a straight slope leaves: a step, not a gradual change.
+const STEP_NOT_SLOPE: f32 = 0.5;
+
+/// Root mean square of the grey level along the line parallel to `keep` at
+/// distance `d` on its `dir` side, band-passed along it like
+/// [`band_coherence`](super::band_coherence)'s profiles: how rough the
+/// surface is there (`None`: mostly off the image).
+fn rough_along(keep: &EdgeLine, dir: f32, d: f32, t0: f32, t1: f32, g: &Gray) -> Option<f32> {
+    const LAG: usize = 4;
+    let (s, c) = keep.theta.sin_cos();
+    let r = keep.rho + dir * d;
+    let mut p = [f32::NAN; ROUGH_SAMPLES];
+    for (i, v) in p.iter_mut().enumerate() {
+        let t = t0 + (t1 - t0) * (i as f32 + 0.5) / ROUGH_SAMPLES as f32;
+        if let Some(x) = g.at(r * c - t * s, r * s + t * c) {
+            *v = x;
+        }
+    }
+    let (mut sq, mut n) = (0f32, 0usize);
+    for i in LAG..ROUGH_SAMPLES - LAG {
+        let h = p[i] - 0.5 * (p[i - LAG] + p[i + LAG]);
+        if !h.is_nan() {
+            sq += h * h;
+            n += 1;
+        }
+    }
+    (n >= ROUGH_SAMPLES / 4).then(|| (sq / n as f32).sqrt())
+}
+
+/// Where a row whose module pattern the camera does not resolve ends beside
+/// a strip of its own grey level (its shadow on the ground): the panels are
+/// smooth, the shadowed ground keeps its texture. The band between `a` and
+/// `b` is split where its roughness across changes most (the split that
+/// leaves each part most uniform); when the rough part lies along one
+/// edge, is rougher than the rest by `smooth_cut_min_smoothness` and no
+/// wider than `smooth_cut_max_frac` of the band, the new edge is the
+/// strongest grey step near the split. Returns whether the cut is on `a`'s
+/// side, and the new edge.
+pub(super) fn trim_to_smoothness(
+    a: &EdgeLine,
+    b: &EdgeLine,
+    t0: f32,
+    t1: f32,
+    cfg: &RowConfig,
+    g: &Gray,
+) -> Option<(bool, EdgeLine)> {
+    let width = b.rho - a.rho;
+    if width < cfg.shadow_cut_min_width_px {
+        return None;
+    }
+    // Past the edges' blur on either side, and a pixel more: a fitted edge
+    // may be a pixel off the panels' own.
+    let margin = FAR_EDGE_BLUR_PX + 1.0;
+    let (lo, hi) = (margin, width - margin);
+    let n = ((hi - lo) as usize + 1).min(ROUGH_OFFSETS);
+    let step = (hi - lo) / (n - 1) as f32;
+    let mut rough = [0f32; ROUGH_OFFSETS];
+    for (k, r) in rough.iter_mut().enumerate().take(n) {
+        *r = rough_along(a, 1.0, lo + k as f32 * step, t0, t1, g)?;
+    }
+    // The split k (parts 0..k and k..n) with the least squared deviation
+    // of each part from its mean.
+    let (mut sum, mut sq) = ([0f32; ROUGH_OFFSETS + 1], [0f32; ROUGH_OFFSETS + 1]);
+    for k in 0..n {
+        sum[k + 1] = sum[k] + rough[k];
+        sq[k + 1] = sq[k] + rough[k] * rough[k];
+    }
+    let cost = |i: usize, j: usize| {
+        let m = (j - i) as f32;
+        sq[j] - sq[i] - (sum[j] - sum[i]).powi(2) / m
+    };
+    // A part of fewer samples is an edge's blur, not a strip.
+    let min_part = 3usize;
+    let (k, _) = (min_part..=n - min_part)
+        .map(|k| (k, cost(0, k) + cost(k, n)))
+        .min_by(|x, y| x.1.total_cmp(&y.1))?;
+    let mean = |i: usize, j: usize| (sum[j] - sum[i]) / (j - i) as f32;
+    let (m0, m1) = (mean(0, k), mean(k, n));
+    let from_a = m0 > m1;
+    let (smooth, rough_m, cut) = if from_a {
+        (m1, m0, k as f32 / n as f32)
+    } else {
+        (m0, m1, (n - k) as f32 / n as f32)
+    };
+    let split = lo + (k as f32 - 0.5) * step;
+    // A step, not a slope: each part lies on its side of the midway level
+    // but for one sample (noise, or an edge's blur); a band rougher towards
+    // one side throughout is split anywhere along the slope.
+    let mid = 0.5 * (m0 + m1);
+    let wrong = |i: usize, j: usize, above: bool| {
+        rough[i..j].iter().filter(|&&v| (v > mid) != above).count()
+    };
+    let stray = wrong(0, k, m0 > m1) + wrong(k, n, m1 > m0);
+    // ... and a step explains the profile better than a slope by far.
+    let line_cost = {
+        let nf = n as f32;
+        let (mut sx, mut sxx, mut sxy) = (0f32, 0f32, 0f32);
+        for (i, &v) in rough[..n].iter().enumerate() {
+            let x = i as f32;
+            sx += x;
+            sxx += x * x;
+            sxy += x * v;
+        }
+        let cov = sxy - sx * sum[n] / nf;
+        let var = sxx - sx * sx / nf;
+        (sq[n] - sum[n] * sum[n] / nf) - cov * cov / var
+    };
+    let step_cost = cost(0, k) + cost(k, n);
+    if stray > 1
+        || step_cost > STEP_NOT_SLOPE * line_cost
+        || 1.0 - smooth / rough_m < cfg.smooth_cut_min_smoothness
+        || cut > cfg.smooth_cut_max_frac
+    {
+        return None;
+    }
+    // The edge: the strongest grey step within a few pixels of the split,
+    // measured from the edge that is kept.
+    let (keep, dir, d) = if from_a {
+        (b, -1.0, width - split)
+    } else {
+        (a, 1.0, split)
+    };
+    // Or, where the shadow is of the panels' grey to the level, where the
+    // roughness crosses its midway level nearest the split.
+    let search = cfg.shadow_cut_edge_search_px;
+    let edge = match strongest_step(
+        keep,
+        dir,
+        (d - search).max(FAR_EDGE_BLUR_PX),
+        (d + search).min(width - FAR_EDGE_BLUR_PX),
+        t0,
+        t1,
+        g,
+    ) {
+        Some((e, strength)) if strength >= cfg.shadow_cut_min_step => e,
+        _ => {
+            let (v0, v1) = (rough[k - 1], rough[k]);
+            let f = if (v1 - v0).abs() > f32::EPSILON {
+                ((mid - v0) / (v1 - v0)).clamp(0.0, 1.0)
+            } else {
+                0.5
+            };
+            let at = lo + (k as f32 - 1.0 + f) * step;
+            if from_a {
+                width - at
+            } else {
+                at
+            }
+        }
+    };
+    Some((from_a, parallel_edge(keep, dir, edge, t0, t1, cfg, g)?))
+}

@@ -300,3 +300,42 @@ fn a_lone_flat_band_on_rough_ground_is_no_row() {
     let found = widths(alone, &img);
     assert_eq!(found.len(), 1, "{found:?}");
 }
+
+/// As [`flat_rows_on_rough_ground`], with a strip `shadow` px wide beside
+/// each row's right edge of rough ground in shade, of the panels' mean
+/// grey (44 to 75).
+fn flat_rows_with_shadows(starts: &[u32], width: u32, shadow: u32) -> GrayImage {
+    let mut img = flat_rows_on_rough_ground(starts, width);
+    for (x, y, p) in img.enumerate_pixels_mut() {
+        if starts
+            .iter()
+            .any(|&s| x >= s + width && x < s + width + shadow)
+        {
+            let cell = x.wrapping_mul(7_919) ^ y.wrapping_mul(104_729);
+            let n = (cell.wrapping_mul(2_654_435_761) >> 27) as u8;
+            *p = Luma([44 + n]);
+        }
+    }
+    img
+}
+
+#[test]
+fn a_flat_row_is_cut_from_the_rough_shadow_of_its_grey_beside_it() {
+    let img = flat_rows_with_shadows(&[60, 190], 36, 10);
+    let uncut = RowConfig {
+        smooth_cut_max_frac: 0.0,
+        ..Default::default()
+    };
+    let found = widths(uncut, &img);
+    assert!(
+        !found.is_empty() && found.iter().all(|w| (w - 46.0).abs() < 2.5),
+        "{found:?}"
+    );
+    let found = widths(RowConfig::default(), &img);
+    assert_eq!(found.len(), 2, "{found:?}");
+    assert!(found.iter().all(|w| (w - 36.0).abs() < 2.0), "{found:?}");
+    // Flat rows without a shadow keep their width.
+    let img = flat_rows_on_rough_ground(&[80, 190], 30);
+    let found = widths(RowConfig::default(), &img);
+    assert!(found.iter().all(|w| (w - 30.0).abs() < 2.0), "{found:?}");
+}
