@@ -439,7 +439,10 @@ impl RowGrouper {
     /// or to ground of the panels' own grey level, the edge is too weak for
     /// the Hough transform, but where a sure row gives the width, the
     /// strongest grey step about one width from a long edge is looked for
-    /// and the band tested like any other.
+    /// and the band tested like any other. Its polarity must be the frame's
+    /// (`bright`), unless every row so far would go with either (grey levels
+    /// close to the ground's, a clear pattern): then the frame's polarity is
+    /// not known yet, and the first completed row of a sure polarity sets it.
     fn complete_by_width(
         &mut self,
         cfg: &RowConfig,
@@ -447,6 +450,12 @@ impl RowGrouper {
         blueness: Option<&Gray>,
         bright: bool,
     ) {
+        let either = |r: &RowInView| fits_polarity(r, true, cfg) && fits_polarity(r, false, cfg);
+        let mut polarity = if self.rows.iter().all(either) {
+            None
+        } else {
+            Some(bright)
+        };
         let Some(w_ref) = self
             .rows
             .iter()
@@ -500,12 +509,15 @@ impl RowGrouper {
                     continue;
                 };
                 let row = c.row;
-                if fits_polarity(&row, bright, cfg)
+                if polarity.is_none_or(|b| fits_polarity(&row, b, cfg))
                     && row.coherence >= cfg.lone_edge_min_coherence
                     && row.confidence >= cfg.weak_confidence_factor * cfg.min_confidence
                     && admits(self.prior, &row)
                     && same.contains(&(row.width_px / w_ref))
                 {
+                    if polarity.is_none() && !either(&row) {
+                        polarity = Some(row.contrast > 0.0);
+                    }
                     self.rows.push(row);
                     break;
                 }
