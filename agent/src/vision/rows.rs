@@ -153,7 +153,7 @@ impl RowGrouper {
     }
 
     /// Group `lines` into rows; the rows, ordered left to right by `x_px`,
-    /// are left in `self.rows`. Both candidate orientations are tried and
+    /// are left in `self.rows`. Each candidate orientation is tried and
     /// the one whose rows score higher wins.
     ///
     /// `blueness`, for a natural-colour frame, is its blue-minus-red at the
@@ -180,8 +180,11 @@ impl RowGrouper {
                 .copied(),
         );
         let voters = std::mem::take(&mut self.near_prior);
-        for theta in dominant_thetas(&voters, tol, cfg.second_orientation_min_sep)
+        let thetas: [Option<f32>; 3] =
+            dominant_thetas(&voters, tol, cfg.second_orientation_min_sep);
+        for theta in thetas
             .into_iter()
+            .take(cfg.orientations_tried as usize)
             .flatten()
         {
             let score = self.group_at(theta, cfg, lines, gray, blueness);

@@ -21,6 +21,11 @@ pub struct RowConfig {
     /// perspective) from making the second candidate, while a road or fence
     /// more than 12 degrees off the rows still is one.
     pub second_orientation_min_sep: f32,
+    /// The rows are looked for at this many of the strongest orientations
+    /// (1 to 3), each this far from the others, and the orientation whose
+    /// rows score higher wins: a road's two long edges and a fence can
+    /// outvote the rows' edges, but not make rows of their own.
+    pub orientations_tried: u8,
     /// Row width bounds, as fractions of the image width.
     pub min_width_frac: f32,
     pub max_width_frac: f32,
@@ -254,6 +259,7 @@ impl Default for RowConfig {
         Self {
             orientation_tol_deg: 4.0,
             second_orientation_min_sep: 3.0,
+            orientations_tried: 3,
             min_width_frac: 0.02,
             max_width_frac: 0.7,
             min_width_px: 9.0,
@@ -344,6 +350,12 @@ impl RowConfig {
             1.0,
             20.0,
             "in [1, 20]",
+        )?;
+        check(
+            "rows.orientations_tried",
+            (1..=3).contains(&r.orientations_tried),
+            "in [1, 3]",
+            r.orientations_tried as f32,
         )?;
         check(
             "rows.min_width_frac",

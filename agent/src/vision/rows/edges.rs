@@ -1,7 +1,7 @@
 //! Edge lines beside a row: their dominant directions, an edge put in the
 //! row's direction, the edge parallel to one at a given distance, the
 //! strongest brightness step beside a line, and trimming a line to where
-//! the row's pattern runs along it.
+//! the row's pattern runs along it or its smooth panels end.
 
 use super::*;
 
@@ -209,13 +209,17 @@ pub(super) fn parallel_edge(
     })
 }
 
-/// Up to two orientations (theta in [0, pi)) around which the long edges
+/// Up to `N` orientations (theta in [0, pi)) around which the long edges
 /// lie, strongest first: a circular vote over the lines, each weighted by
 /// its support times its length, so that the many short module frames
-/// across a row weigh less than the two long edges along it. The second
-/// candidate lies well away from the first (a road, a fence, or the frames):
-/// at least `min_sep` times `tol`.
-pub fn dominant_thetas(lines: &[EdgeLine], tol: f32, min_sep: f32) -> [Option<f32>; 2] {
+/// across a row weigh less than the two long edges along it. Each further
+/// candidate lies well away from those before it (a road, a fence, or the
+/// frames): at least `min_sep` times `tol`.
+pub fn dominant_thetas<const N: usize>(
+    lines: &[EdgeLine],
+    tol: f32,
+    min_sep: f32,
+) -> [Option<f32>; N] {
     let vote = |centre: f32| {
         let (mut w, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
         for b in lines {
@@ -229,27 +233,26 @@ pub fn dominant_thetas(lines: &[EdgeLine], tol: f32, min_sep: f32) -> [Option<f3
         }
         (w, (0.5 * sy.atan2(sx)).rem_euclid(PI))
     };
-    let mut first: Option<(f32, f32)> = None;
-    for a in lines {
-        let v = vote(a.theta);
-        if first.is_none_or(|(bw, _)| v.0 > bw) {
-            first = Some(v);
+    let mut out = [None; N];
+    for k in 0..N {
+        let mut best: Option<(f32, f32)> = None;
+        for a in lines {
+            let taken = out[..k]
+                .iter()
+                .flatten()
+                .any(|&t: &f32| angle_diff(a.theta, t).abs() <= min_sep * tol);
+            if taken {
+                continue;
+            }
+            let v = vote(a.theta);
+            if best.is_none_or(|(bw, _)| v.0 > bw) {
+                best = Some(v);
+            }
         }
+        let Some((_, t)) = best else { break };
+        out[k] = Some(t);
     }
-    let Some((_, t1)) = first else {
-        return [None, None];
-    };
-    let mut second: Option<(f32, f32)> = None;
-    for a in lines {
-        if angle_diff(a.theta, t1).abs() <= min_sep * tol {
-            continue;
-        }
-        let v = vote(a.theta);
-        if second.is_none_or(|(bw, _)| v.0 > bw) {
-            second = Some(v);
-        }
-    }
-    [Some(t1), second.map(|(_, t)| t)]
+    out
 }
 
 /// Signed difference a - b of two line orientations, in (-pi/2, pi/2].
