@@ -70,9 +70,9 @@ fn check(s: &Summary, correct: f64, false_rate: f64, angle_p95: f64, x_p95: f64)
 
 #[test]
 fn detector_holds_its_measured_accuracy_on_the_rendered_set() {
-    // Measured 92.1% correct, 1.8% false (1 of 57), angle p95 0.37 deg,
-    // x p95 4.08 px (docs/perf.md).
-    check(summary(), 0.92, 0.02, 0.40, 4.2);
+    // Measured 93.6% correct, 1.8% false (1 of 57), angle p95 0.37 deg,
+    // x p95 3.34 px (docs/perf.md).
+    check(summary(), 0.93, 0.02, 0.40, 3.6);
 }
 
 #[test]
