@@ -18,10 +18,11 @@ use rowpilot_e2e::sweep::{self, SweepOptions};
 use rowpilot_sim::feed::FramePacing;
 
 /// The small sweep's levels, per flight whose camera the SITL fed: the
-/// sweep's (docs/perf.md, 0.29-0.36 m where fed) with margin for three
+/// issue's worst flight is 0.4 m; these three draws flew 0.06-0.15 m, 22-56
+/// times better than the map alone (docs/perf.md), with margin for three
 /// rows on a loaded machine.
-const SMALL_SWEEP_RMS_M: f64 = 0.5;
-const SMALL_SWEEP_RATIO: f64 = 3.0;
+const SMALL_SWEEP_RMS_M: f64 = 0.3;
+const SMALL_SWEEP_RATIO: f64 = 8.0;
 /// Share of its frames a flight's camera must have had to be judged: the
 /// SITL's one render worker at 5x gives draw 0 (11 fps) 76-82 % of its
 /// frames with the binary's other tests beside it (docs/perf.md), and
@@ -108,13 +109,9 @@ fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
     // per second at 1280x960 is more than the renderer draws at 5x on two
     // cores (docs/perf.md), and a starved camera is the sim's limit, not
     // the guidance's.
-    // A flight that followed a neighbouring row is counted and printed:
-    // the sweep measures 11 of 30 such flights (docs/perf.md), so at least
-    // one fed flight must follow its planned rows, and every flight that
-    // does is judged. A flight that followed the planned row but for
-    // moments is judged too.
+    // No fed flight may follow a neighbouring row: the 30-draw sweep has
+    // none (docs/perf.md).
     let mut judged = 0;
-    let mut neighbours = 0;
     for l in &lines[..4] {
         let v: serde_json::Value = serde_json::from_str(l).unwrap();
         let on = &v["on"];
@@ -127,11 +124,12 @@ fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
             );
             continue;
         }
-        if on["neighbour_rows"].as_u64() != Some(0) {
-            eprintln!("flight {}: followed a neighbouring row: {on}", v["flight"]);
-            neighbours += 1;
-            continue;
-        }
+        assert_eq!(
+            on["neighbour_rows"].as_u64(),
+            Some(0),
+            "flight {}: followed a neighbouring row: {on}",
+            v["flight"]
+        );
         judged += 1;
         let rms = on["xtrack_rms_m"].as_f64().unwrap();
         let ratio = v["ratio"].as_f64().unwrap();
@@ -146,8 +144,5 @@ fn a_small_sweep_holds_the_rows_the_camera_is_fed_for() {
             v["flight"]
         );
     }
-    assert!(
-        judged >= 1,
-        "no fed flight followed its planned rows ({neighbours} followed a neighbour)"
-    );
+    assert!(judged >= 2, "only {judged} flights had their camera fed");
 }
