@@ -15,8 +15,10 @@ use rowpilot_core::protocol::{DetectionMsg, ImageLine, Payload};
 use rowpilot_core::{CameraModel, MidLine};
 
 use crate::config::AgentConfig;
-use crate::guidance::{sight_row, Attitude, ExpectedRow, RowSighting};
-use crate::vision::{AnglePrior, ConfigError, Detection, Detector, RowTracker, TrackerConfig};
+use crate::guidance::{camera_to_level, sight_row, Attitude, ExpectedRow, RowSighting};
+use crate::vision::{
+    AnglePrior, ConfigError, Detection, Detector, LevelView, RowTracker, TrackerConfig,
+};
 
 /// How far from the expected direction a row in view may lie [deg]: the
 /// vehicle's yaw follows the row within a few degrees on it; in transit,
@@ -104,9 +106,13 @@ impl VisionPipeline {
             AnglePrior::new((c - a.yaw_rad).to_degrees(), ROW_ANGLE_TOLERANCE_DEG).ok()
         });
         let _ = self.detector.set_prior(prior);
+        let flipped = self.flipped;
+        self.detector.set_level_view(f.attitude.map(|a| LevelView {
+            camera: self.camera,
+            cam_to_level: camera_to_level(&a, flipped),
+        }));
         let d = self.detector.detect_image(f.image);
         let (w, h) = (d.width, d.height);
-        let flipped = self.flipped;
         let oriented = |m: MidLine| {
             if flipped {
                 MidLine {

@@ -30,7 +30,7 @@ pub use compensator::{Pi, PiConfig};
 pub use config::{GuidanceConfig, Law};
 pub use drift::{DriftConfig, OffsetFilter};
 pub use map_fit::{MapCorrection, MapFit, MapObservation};
-pub use observe::{sight_row, sight_row_small_angle, Attitude, RowSighting};
+pub use observe::{camera_to_level, sight_row, sight_row_small_angle, Attitude, RowSighting};
 pub use row::{
     edge_look_climb_m, EdgeLook, Entry, ExpectedRow, RejectReason, RowGuidance, RowPattern,
     RowSetpoint, SightingUse,

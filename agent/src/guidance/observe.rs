@@ -51,6 +51,19 @@ fn body_to_level(att: &Attitude) -> Matrix3<f64> {
     .into_inner()
 }
 
+/// Rotation from the camera's axes to those of the same camera held level
+/// (yaw kept): what turns the frame into the view straight down
+/// ([`crate::vision::LevelView`]). `flipped`: the camera is mounted turned
+/// by 180 degrees (image-up is the body's back).
+pub fn camera_to_level(att: &Attitude, flipped: bool) -> Matrix3<f64> {
+    let b = if flipped {
+        Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0)) * body_to_camera()
+    } else {
+        body_to_camera()
+    };
+    b * body_to_level(att) * b.transpose()
+}
+
 /// Where the ray through pixel `(u, v)` meets the plane `height_m` below the
 /// camera, in the level frame (x forward, y right, z down) relative to the
 /// camera. `None` when the ray does not point below the horizon.
@@ -244,6 +257,38 @@ mod tests {
         };
         let s2 = sight_row(&half, W / 2, H / 2, &cam(), 15.0, &att).unwrap();
         assert!((s2.right_m - s.right_m).abs() < 1e-9);
+    }
+
+    #[test]
+    fn camera_to_level_turns_a_tilted_frame_into_the_level_one() {
+        let cam = CameraModel::from_hfov(640, 480, 70.0).unwrap();
+        let k = cam.k();
+        for flipped in [false, true] {
+            for (roll, pitch) in [(10.0f64, 0.0f64), (0.0, -8.0), (12.0, 5.0)] {
+                let att = Attitude {
+                    roll_rad: roll.to_radians(),
+                    pitch_rad: pitch.to_radians(),
+                    yaw_rad: 0.3,
+                };
+                let b = if flipped {
+                    Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0)) * body_to_camera()
+                } else {
+                    body_to_camera()
+                };
+                // A point on the ground ahead and to the right, level frame.
+                let p = Vector3::new(3.0, 2.0, 15.0);
+                let tilted = k * (b * body_to_level(&att).transpose() * p);
+                let level = k * (b * p);
+                let mapped = k * camera_to_level(&att, flipped) * k.try_inverse().unwrap() * tilted;
+                let px = |v: Vector3<f64>| (v.x / v.z, v.y / v.z);
+                let (a, e) = (px(mapped), px(level));
+                assert!(
+                    (a.0 - e.0).abs() < 1e-6 && (a.1 - e.1).abs() < 1e-6,
+                    "roll {roll} pitch {pitch} flipped {flipped}: {a:?} vs {e:?}"
+                );
+                assert!((px(tilted).0 - e.0).abs() > 1.0, "the tilt moves the point");
+            }
+        }
     }
 
     #[test]

@@ -12,6 +12,7 @@
 pub mod canny;
 pub mod colour;
 pub mod hough;
+pub mod level;
 pub mod load;
 pub mod overlay;
 pub mod rows;
@@ -20,6 +21,7 @@ pub mod tracker;
 pub use canny::OtsuOn;
 pub use colour::{GreyChoice, GreyMethod, KnownPalette, ToGrey};
 pub use hough::{EdgeLine, HoughConfig};
+pub use level::LevelView;
 pub use rows::{RowConfig, RowInView};
 pub use tracker::{RowTracker, TrackerConfig};
 
@@ -239,6 +241,9 @@ impl Detection {
 pub struct Detector {
     cfg: DetectorConfig,
     prior: Option<AnglePrior>,
+    level_view: Option<LevelView>,
+    /// The level view's map for the frame being worked on.
+    level: Option<level::Level>,
     to_grey: ToGrey,
     gray: GrayImage,
     edges: canny::EdgeStage,
@@ -276,6 +281,21 @@ impl Detector {
         self.prior
     }
 
+    /// The camera's tilt for the frames to come (`None`: taken as level,
+    /// the default): the rows' module pattern is then measured in the level
+    /// view ([`level`]), where a frame flown at 10 degrees of roll shows it
+    /// as a level one does.
+    pub fn set_level_view(&mut self, view: Option<LevelView>) {
+        self.level_view = view;
+    }
+
+    /// The map of the level view for a frame of `frame` pixels worked
+    /// reduced by `factor` to `work`.
+    fn level_for(&mut self, frame: (u32, u32), factor: u32, work: (u32, u32)) {
+        self.level =
+            (self.level_view.as_ref()).and_then(|v| level::Level::new(v, frame, factor, work));
+    }
+
     /// The frames to come are one camera's stream (in flight): how colour
     /// becomes grey is kept from frame to frame ([`ToGrey::keep_for_stream`]).
     pub fn keep_for_stream(&mut self, on: bool) {
@@ -295,6 +315,7 @@ impl Detector {
             let mut gray = std::mem::take(&mut self.gray);
             self.to_grey.want_blueness(true);
             let method = self.to_grey.convert_with(img, &mut gray, self.cfg.grey);
+            self.level_for((img.width(), img.height()), 1, gray.dimensions());
             self.detect_work(&gray);
             self.scale_up(1, img.width(), img.height());
             self.gray = gray;
@@ -311,6 +332,7 @@ impl Detector {
             let method = self
                 .to_grey
                 .convert_reduced(img, f, &mut work, &mut gray, self.cfg.grey);
+            self.level_for((img.width(), img.height()), f, work.dimensions());
             self.detect_work(&work);
             self.scale_up(f, img.width(), img.height());
             (self.work, self.gray) = (work, gray);
@@ -351,10 +373,12 @@ impl Detector {
         self.to_grey.forget_blueness();
         let f = self.work_factor(fw);
         if f == 1 {
+            self.level_for(gray.dimensions(), 1, gray.dimensions());
             self.detect_work(gray);
         } else {
             let mut work = std::mem::take(&mut self.work);
             downsample(gray, f, &mut work);
+            self.level_for(gray.dimensions(), f, work.dimensions());
             self.detect_work(&work);
             self.work = work;
         }
@@ -426,6 +450,7 @@ impl Detector {
             px: &self.edges.blurred,
             width: w,
             height: h,
+            level: self.level,
         };
         let prior = self.prior.map(|p| rows::Prior {
             theta: (p.angle_deg as f32)
@@ -441,6 +466,7 @@ impl Detector {
                 px: b.as_raw(),
                 width: w,
                 height: h,
+                level: None,
             });
         self.grouper
             .run(&self.cfg.rows, &out.lines, &g, blueness.as_ref(), prior);

@@ -9,6 +9,7 @@
 //! differs from what lies beyond each edge.
 
 use super::hough::{line_to_midline, EdgeLine};
+use super::level::Level;
 use rowpilot_core::MidLine;
 use std::f32::consts::PI;
 
@@ -71,6 +72,9 @@ pub struct Gray<'a> {
     pub px: &'a [u8],
     pub width: usize,
     pub height: usize,
+    /// The frame's level view, when its tilt is known: the texture
+    /// profiles are sampled square to the row there ([`super::level`]).
+    pub level: Option<Level>,
 }
 
 impl Gray<'_> {
@@ -83,6 +87,19 @@ impl Gray<'_> {
             return None;
         }
         Some(self.px[y as usize * self.width + x as usize] as f32)
+    }
+
+    /// Grey level at a point of the level view (the frame's own centred
+    /// coordinates without one), `None` outside the image.
+    #[inline]
+    fn at_level(&self, xl: f32, yl: f32) -> Option<f32> {
+        match self.level {
+            None => self.at(xl, yl),
+            Some(l) => {
+                let (x, y) = l.to_image(xl, yl)?;
+                self.at(x, y)
+            }
+        }
     }
 
     /// Bilinear grey level at centred coordinates (pixel centres at

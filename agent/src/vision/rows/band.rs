@@ -106,6 +106,18 @@ pub(super) struct Coherence {
 
 #[allow(clippy::needless_range_loop)] // six profiles filled per sample
 pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &Gray) -> Coherence {
+    // In a tilted frame the module frames cross the row askew: sample the
+    // profiles in the level view, where they cross it square.
+    let level = g.level.and_then(|l| {
+        let (la, lb) = (l.line(a)?, l.line(b)?);
+        let (u0, u1) = l.span((a, b), (&la, &lb), t0, t1)?;
+        Some((la, lb, u0, u1))
+    });
+    let (a, b, t0, t1) = match level {
+        Some((la, lb, u0, u1)) => (la, lb, u0, u1),
+        None => (*a, *b, t0, t1),
+    };
+    let (a, b) = (&a, &b);
     let (na, nb) = (Normal::of(a), Normal::of(b));
     const N: usize = 256;
     // Band-pass: a sample against its neighbours this far along the band,
@@ -139,7 +151,7 @@ pub(super) fn band_coherence(a: &EdgeLine, b: &EdgeLine, t0: f32, t1: f32, g: &G
             sb + gap,
         ];
         for (k, d) in offsets.into_iter().enumerate() {
-            if let Some(v) = g.at(m.0 + d * n.0, m.1 + d * n.1) {
+            if let Some(v) = g.at_level(m.0 + d * n.0, m.1 + d * n.1) {
                 prof[k][i] = v;
             }
         }

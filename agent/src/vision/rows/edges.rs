@@ -35,8 +35,6 @@ pub(super) fn trim_to_pattern(
     g: &Gray,
     from_a: bool,
 ) -> Option<EdgeLine> {
-    const N: usize = 256;
-    const LAG: usize = 4;
     let (keep, other) = if from_a { (a, b) } else { (b, a) };
     let (s, c) = keep.theta.sin_cos();
     let n = (c, s);
@@ -49,6 +47,60 @@ pub(super) fn trim_to_pattern(
     if width < cfg.shadow_cut_min_width_px {
         return None;
     }
+    // In a tilted frame the pattern is followed in the level view, where
+    // the module frames cross the row square ([`super::super::level`]);
+    // where it stops is brought back as a distance in the frame.
+    let end_at = match g.level {
+        None => pattern_end(keep, other, t0, t1, cfg, &|x, y| g.at_bilinear(x, y)),
+        Some(l) => {
+            let (lk, lo) = (l.line(keep)?, l.line(other)?);
+            let (u0, u1) = l.span((keep, keep), (&lk, &lk), t0, t1)?;
+            let sample = |x: f32, y: f32| l.to_image(x, y).and_then(|(u, v)| g.at_bilinear(u, v));
+            pattern_end(&lk, &lo, u0, u1, cfg, &sample).and_then(|(x, y)| l.to_image(x, y))
+        }
+    }?;
+    let end = dir * (c * end_at.0 + s * end_at.1 - keep.rho);
+    // The edge: the strongest grey-level step within a few pixels short of
+    // where the pattern stopped (or a pixel past it, the profiles being a
+    // pixel apart), never on the far edge itself.
+    let hi = (end + 1.0).min(width - FAR_EDGE_BLUR_PX);
+    let (edge, strength) = strongest_step(
+        keep,
+        dir,
+        end - cfg.shadow_cut_edge_search_px,
+        hi,
+        t0,
+        t1,
+        g,
+    )?;
+    if strength < cfg.shadow_cut_min_step || edge >= width - 1.0 {
+        return None;
+    }
+    parallel_edge(keep, dir, edge, t0, t1, cfg, g)
+}
+
+/// Where, walking from `keep` towards `other` across the middle of the
+/// span, the pattern beside `keep` stops: the point at which a profile
+/// along the band no longer follows the one just inside `keep`; `None` when
+/// it follows to the search's end. `sample` reads the grey level at a
+/// point of the lines' coordinates.
+fn pattern_end(
+    keep: &EdgeLine,
+    other: &EdgeLine,
+    t0: f32,
+    t1: f32,
+    cfg: &RowConfig,
+    sample: &dyn Fn(f32, f32) -> Option<f32>,
+) -> Option<(f32, f32)> {
+    const N: usize = 256;
+    const LAG: usize = 4;
+    let (s, c) = keep.theta.sin_cos();
+    let n = (c, s);
+    let tm = 0.5 * (t0 + t1);
+    let m0 = (keep.rho * c - tm * s, keep.rho * s + tm * c);
+    let width = cross_at(other, m0, n);
+    let dir = width.signum();
+    let width = width.abs();
     let count = ((t1 - t0) as usize).clamp(16, N);
     let step = (t1 - t0) / count as f32;
     let profile = |d: f32, out: &mut [f32; N]| {
@@ -58,7 +110,7 @@ pub(super) fn trim_to_pattern(
                 keep.rho * c - t * s + dir * d * n.0,
                 keep.rho * s + t * c + dir * d * n.1,
             );
-            *o = g.at_bilinear(p.0, p.1).unwrap_or(f32::NAN);
+            *o = sample(p.0, p.1).unwrap_or(f32::NAN);
         }
     };
     let highpass = |p: &[f32; N], out: &mut [f32; N]| {
@@ -101,24 +153,7 @@ pub(super) fn trim_to_pattern(
         }
         d += 1.0;
     }
-    let end = end?;
-    // The edge: the strongest grey-level step within a few pixels short of
-    // where the pattern stopped (or a pixel past it, the profiles being a
-    // pixel apart), never on the far edge itself.
-    let hi = (end + 1.0).min(width - FAR_EDGE_BLUR_PX);
-    let (edge, strength) = strongest_step(
-        keep,
-        dir,
-        end - cfg.shadow_cut_edge_search_px,
-        hi,
-        t0,
-        t1,
-        g,
-    )?;
-    if strength < cfg.shadow_cut_min_step || edge >= width - 1.0 {
-        return None;
-    }
-    parallel_edge(keep, dir, edge, t0, t1, cfg, g)
+    end.map(|d| (m0.0 + dir * d * n.0, m0.1 + dir * d * n.1))
 }
 
 /// Mean grey level along the line parallel to `keep` at distance `d` on the
