@@ -151,25 +151,35 @@ fn rows_are_found_at_a_crosswinds_roll_when_the_detector_is_told_the_tilt() {
                 yaw_rad: pose.yaw,
             };
             let x_tol = TILTED_X_TOL_PX * width as f64 / 640.0;
+            // Whether the target is the truth's row, and its confidence
+            // and pattern coherence.
             let found_with = |view: Option<LevelView>| {
                 let mut det = Detector::new(DetectorConfig::default()).unwrap();
                 det.set_level_view(view);
                 let d = det.detect_image(&img);
-                let found = d
-                    .target_row()
-                    .map(|r| (r.midline.x_px, r.midline.angle_deg));
-                found.is_some_and(|(x, ang)| {
-                    (x - truth.midline.x_px).abs() <= x_tol
-                        && normalise_angle_deg(ang - truth.midline.angle_deg).abs() <= ANGLE_TOL_DEG
-                })
+                let target = d.target_row().copied();
+                let ok = target.is_some_and(|r| {
+                    (r.midline.x_px - truth.midline.x_px).abs() <= x_tol
+                        && normalise_angle_deg(r.midline.angle_deg - truth.midline.angle_deg).abs()
+                            <= ANGLE_TOL_DEG
+                });
+                let shown = target.map_or("none".to_string(), |r| {
+                    format!(
+                        "x {:+.1} px, confidence {:.2}, coherence {:.2}",
+                        r.midline.x_px - truth.midline.x_px,
+                        r.confidence,
+                        r.coherence
+                    )
+                });
+                (ok, shown)
             };
-            let with = found_with(Some(LevelView {
+            let (with, with_shown) = found_with(Some(LevelView {
                 camera: cam,
                 cam_to_level: camera_to_level(&attitude, false),
             }));
-            let without = found_with(None);
+            let (without, without_shown) = found_with(None);
             eprintln!(
-                "{width}x{height} {hfov_deg} deg, roll {roll_deg:.1} pitch {pitch_deg:.1}: told {with}, untold {without}"
+                "{width}x{height} {hfov_deg} deg, roll {roll_deg:+.1} pitch {pitch_deg:+.1}: told {with} ({with_shown}); untold {without} ({without_shown})"
             );
             told += with as usize;
             untold += without as usize;
