@@ -9,8 +9,10 @@
 //! 640 px wide frame so that resolutions compare.
 
 use anyhow::Context;
-use rowpilot_agent::vision::{Detector, DetectorConfig};
+use rowpilot_agent::guidance::{camera_to_level, Attitude};
+use rowpilot_agent::vision::{Detector, DetectorConfig, LevelView};
 use rowpilot_core::midline::normalise_angle_deg;
+use rowpilot_core::CameraModel;
 use rowpilot_sim::testset::{self, FrameTruth};
 use serde::Serialize;
 use std::time::Instant;
@@ -188,10 +190,30 @@ pub fn categories(truth: &FrameTruth, scene: Option<&testset::Scene>) -> Vec<Str
     c
 }
 
+/// Whether the detector is told each frame's tilt, as the agent tells it
+/// the attitude at the exposure in flight (`Detector::set_level_view`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tilt {
+    /// Each frame is taken as level, as `rowpilot-agent detect` takes files.
+    Untold,
+    /// The rendered frame's roll and pitch, from its truth.
+    Told,
+}
+
 /// Render samples `0..count` of set `seed` and run the detector on each.
 pub fn evaluate(seed: u64, count: u64, cfg: DetectorConfig) -> (Vec<SampleResult>, Summary) {
+    evaluate_with(seed, count, cfg, Tilt::Untold)
+}
+
+/// [`evaluate`], the detector told the frames' tilt or not.
+pub fn evaluate_with(
+    seed: u64,
+    count: u64,
+    cfg: DetectorConfig,
+    tilt: Tilt,
+) -> (Vec<SampleResult>, Summary) {
     let (mut results, summary) =
-        evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg);
+        evaluate_samples((0..count).map(|i| testset::sample(seed, i)), cfg, tilt);
     for r in &mut results {
         let sc = testset::scene(seed, r.index);
         r.categories = categories(&sc.truth, Some(&sc));
@@ -248,6 +270,7 @@ pub fn by_category(results: &[SampleResult]) -> Vec<CategoryLine> {
 pub fn evaluate_dir(
     dir: &std::path::Path,
     cfg: DetectorConfig,
+    tilt: Tilt,
 ) -> anyhow::Result<(Vec<SampleResult>, Summary)> {
     let text = std::fs::read_to_string(dir.join("truth.json"))?;
     let entries: Vec<testset::Entry> = serde_json::from_str(&text)?;
@@ -260,21 +283,41 @@ pub fn evaluate_dir(
         });
     }
     let cats: Vec<_> = samples.iter().map(|s| categories(&s.truth, None)).collect();
-    let (mut results, summary) = evaluate_samples(samples.into_iter(), cfg);
+    let (mut results, summary) = evaluate_samples(samples.into_iter(), cfg, tilt);
     for (r, c) in results.iter_mut().zip(cats) {
         r.categories = c;
     }
     Ok((results, summary))
 }
 
+/// The level view of a rendered frame, from the roll, pitch and field of
+/// view its truth records (`None` for a field of view no camera has).
+fn level_view(t: &FrameTruth) -> Option<LevelView> {
+    let camera = CameraModel::from_hfov(t.width, t.height, t.meta.hfov_deg).ok()?;
+    let attitude = Attitude {
+        roll_rad: t.meta.roll_deg.to_radians(),
+        pitch_rad: t.meta.pitch_deg.to_radians(),
+        yaw_rad: 0.0,
+    };
+    Some(LevelView {
+        camera,
+        cam_to_level: camera_to_level(&attitude, false),
+    })
+}
+
 fn evaluate_samples(
     samples: impl Iterator<Item = testset::Sample>,
     cfg: DetectorConfig,
+    tilt: Tilt,
 ) -> (Vec<SampleResult>, Summary) {
     let mut det = Detector::new(cfg).expect("valid detector config");
     let mut out = Vec::new();
     for s in samples {
         let index = s.truth.index;
+        det.set_level_view(match tilt {
+            Tilt::Untold => None,
+            Tilt::Told => level_view(&s.truth),
+        });
         let t0 = Instant::now();
         det.detect_image(&s.image);
         let d = det.last();
@@ -539,4 +582,25 @@ pub fn evaluate_labelled(
         x_err_p95_px: percentile(ok.iter().filter_map(|r| r.x_err_px).collect(), 0.95),
     };
     Ok((out, summary))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_rendered_frames_tilt_becomes_its_level_view_and_an_absurd_camera_none() {
+        let mut t = testset::scene(2026, 0).truth;
+        t.meta.roll_deg = 8.0;
+        t.meta.pitch_deg = -3.0;
+        let v = level_view(&t).expect("a level view");
+        assert_eq!((v.camera.width, v.camera.height), (t.width, t.height));
+        // Turning the camera back to level is a rotation by the tilt.
+        let angle = ((v.cam_to_level.trace() - 1.0) / 2.0).acos().to_degrees();
+        assert!((angle - 8.0f64.hypot(3.0)).abs() < 0.1, "{angle}");
+        for hfov in [0.0, 180.0, f64::NAN] {
+            t.meta.hfov_deg = hfov;
+            assert!(level_view(&t).is_none(), "hfov {hfov}");
+        }
+    }
 }

@@ -10,7 +10,9 @@ use clap::Parser;
 use rowpilot_agent::vision::{DetectorConfig, OtsuOn};
 use rowpilot_sim::camera::Palette;
 
-use crate::accuracy::{by_category, evaluate, evaluate_dir, evaluate_labelled, Recolour};
+use crate::accuracy::{
+    by_category, evaluate_dir, evaluate_labelled, evaluate_with, Recolour, Tilt,
+};
 
 /// Score the row detector on a labelled set of frames.
 #[derive(Debug, Parser)]
@@ -47,6 +49,11 @@ pub struct AccuracyArgs {
     /// Paint labelled ironbow frames again through this palette.
     #[arg(long, value_parser = palette, requires = "labels")]
     pub recolour: Option<Palette>,
+    /// Tell the detector each rendered frame's roll and pitch, as the agent
+    /// tells it the attitude in flight (rendered sets only: real frames
+    /// carry none).
+    #[arg(long, conflicts_with = "labels")]
+    pub told_tilt: bool,
     /// Detector parameters as the [detector] table of the agent's TOML
     /// file, e.g. 'rows.min_confidence = 0.2' ("\n" between lines).
     #[arg(long)]
@@ -99,9 +106,14 @@ pub fn run(a: &AccuracyArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
         return Ok(());
     }
+    let tilt = if a.told_tilt {
+        Tilt::Told
+    } else {
+        Tilt::Untold
+    };
     let (results, summary) = match &a.dir {
-        Some(d) => evaluate_dir(d, cfg)?,
-        None => evaluate(a.seed, a.count, cfg),
+        Some(d) => evaluate_dir(d, cfg, tilt)?,
+        None => evaluate_with(a.seed, a.count, cfg, tilt),
     };
     if failures {
         for r in results
@@ -168,6 +180,8 @@ mod tests {
         assert_eq!(cfg.otsu_on, OtsuOn::Intensity);
         let a = parse(&["--labels", "l.json", "--dir", "d", "--recolour", "plasma"]).unwrap();
         assert_eq!(a.recolour, Some(Palette::from_name("plasma").unwrap()));
+        assert!(!a.told_tilt);
+        assert!(parse(&["--seed", "1", "--told-tilt"]).unwrap().told_tilt);
     }
 
     #[test]
@@ -179,6 +193,9 @@ mod tests {
         assert!(refused(&["--otsu-on", "edges"]).contains("gradient or intensity"));
         assert!(refused(&["--labels", "l.json"]).contains("--dir"));
         assert!(refused(&["--recolour", "plasma"]).contains("--labels"));
+        // Real frames carry no attitude to tell.
+        let t = refused(&["--labels", "l", "--dir", "d", "--told-tilt"]);
+        assert!(t.contains("--told-tilt") && t.contains("--labels"), "{t}");
         let p = refused(&["--labels", "l", "--dir", "d", "--recolour", "sepia"]);
         assert!(p.contains("unknown palette sepia"), "{p}");
         assert!(refused(&["--k-low", "NaN"]).contains("k_low"));
