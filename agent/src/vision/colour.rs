@@ -359,15 +359,18 @@ impl ToGrey {
         if out.dimensions() != (w, h) {
             *out = GrayImage::new(w, h);
         }
+        // An image buffer may hold more samples than its pixels (the
+        // `image` crate accepts a longer buffer): only the pixels count.
+        let n = w as usize * h as usize;
         match img {
             DynamicImage::ImageLuma8(g) => {
-                out.copy_from_slice(g.as_raw());
+                out.copy_from_slice(&g.as_raw()[..n]);
                 GreyMethod::Grey
             }
-            DynamicImage::ImageRgb8(rgb) => self.colour(rgb.as_raw(), 3, out),
-            DynamicImage::ImageRgba8(rgba) => self.colour(rgba.as_raw(), 4, out),
+            DynamicImage::ImageRgb8(rgb) => self.colour(&rgb.as_raw()[..3 * n], 3, out),
+            DynamicImage::ImageRgba8(rgba) => self.colour(&rgba.as_raw()[..4 * n], 4, out),
             DynamicImage::ImageLuma16(g) => {
-                super::load::stretch16(g.as_raw(), out);
+                super::load::stretch16(&g.as_raw()[..n], out);
                 GreyMethod::Stretch16
             }
             DynamicImage::ImageRgb16(_)

@@ -575,6 +575,39 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn an_image_buffer_longer_than_its_pixels_is_read_as_its_pixels() {
+        // `image` accepts a buffer with more samples than the image has
+        // pixels; only the pixels are the frame.
+        let exact = band_image(640, 480, 300.5, 0.0, 80.0, true);
+        let mut long = exact.as_raw().clone();
+        long.resize(long.len() * 3, 255);
+        let long = GrayImage::from_raw(640, 480, long).unwrap();
+        let rgb = DynamicImage::ImageLuma8(exact.clone()).to_rgb8();
+        let mut long_rgb = rgb.as_raw().clone();
+        long_rgb.resize(long_rgb.len() * 2, 0);
+        let long_rgb = image::RgbImage::from_raw(640, 480, long_rgb).unwrap();
+        let mut det = Detector::new(DetectorConfig::default()).unwrap();
+        let want = det.detect_gray(&exact).target_row().map(|r| r.midline);
+        assert!(want.is_some());
+        for img in [
+            DynamicImage::ImageLuma8(long.clone()),
+            DynamicImage::ImageRgb8(long_rgb.clone()),
+        ] {
+            for max_work_width in [0, 400] {
+                let mut det = Detector::new(DetectorConfig {
+                    max_work_width,
+                    ..Default::default()
+                })
+                .unwrap();
+                let got = det.detect_image(&img).target_row().map(|r| r.midline.x_px);
+                let x = got.unwrap_or_else(|| panic!("no row at work width {max_work_width}"));
+                assert!((x - 300.5).abs() < 1.0, "{x}");
+            }
+        }
+        assert!(det.detect_gray(&long).target_row().is_some());
+    }
+
+    #[test]
     fn a_two_edge_band_gives_its_mid_line() {
         let mut det = Detector::new(DetectorConfig::default()).unwrap();
         for (x, a, wd, bright) in [
