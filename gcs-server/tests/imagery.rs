@@ -537,7 +537,10 @@ async fn hostile_tile_paths_and_requests_are_refused_clearly() {
 #[tokio::test(flavor = "multi_thread")]
 async fn hostile_upstreams_are_refused_and_nothing_bad_is_cached() {
     let ts = TileServer::start().await;
-    let dead = common::free_port();
+    // A port nothing listens on: below the ephemeral range, so no server
+    // another test binds to port 0 can be given it (a port found free and
+    // released can be, and then answers).
+    let dead = 1;
     for (route, status, says) in [
         ("huge", StatusCode::BAD_GATEWAY, "over 1024 KiB"),
         ("chunked", StatusCode::BAD_GATEWAY, "over 1024 KiB"),

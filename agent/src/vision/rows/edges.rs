@@ -37,13 +37,7 @@ pub(super) fn trim_to_pattern(
 ) -> Option<EdgeLine> {
     let (keep, other) = if from_a { (a, b) } else { (b, a) };
     let (s, c) = keep.theta.sin_cos();
-    let n = (c, s);
-    // Distance of `other` from `keep` along n at the middle of the span.
-    let tm = 0.5 * (t0 + t1);
-    let m0 = (keep.rho * c - tm * s, keep.rho * s + tm * c);
-    let width = cross_at(other, m0, n);
-    let dir = width.signum();
-    let width = width.abs();
+    let Across { dir, width, .. } = across(keep, other, t0, t1);
     if width < cfg.shadow_cut_min_width_px {
         return None;
     }
@@ -79,6 +73,30 @@ pub(super) fn trim_to_pattern(
     parallel_edge(keep, dir, edge, t0, t1, cfg, g)
 }
 
+/// `other` seen from `keep` at the middle of the span `t0..t1`: the point
+/// of `keep` there, its normal, the side `other` lies on (+1 along the
+/// normal, -1 against) and how far.
+struct Across {
+    m0: (f32, f32),
+    n: (f32, f32),
+    dir: f32,
+    width: f32,
+}
+
+fn across(keep: &EdgeLine, other: &EdgeLine, t0: f32, t1: f32) -> Across {
+    let (s, c) = keep.theta.sin_cos();
+    let n = (c, s);
+    let tm = 0.5 * (t0 + t1);
+    let m0 = (keep.rho * c - tm * s, keep.rho * s + tm * c);
+    let width = cross_at(other, m0, n);
+    Across {
+        m0,
+        n,
+        dir: width.signum(),
+        width: width.abs(),
+    }
+}
+
 /// Where, walking from `keep` towards `other` across the middle of the
 /// span, the pattern beside `keep` stops: the point at which a profile
 /// along the band no longer follows the one just inside `keep`; `None` when
@@ -95,12 +113,7 @@ fn pattern_end(
     const N: usize = 256;
     const LAG: usize = 4;
     let (s, c) = keep.theta.sin_cos();
-    let n = (c, s);
-    let tm = 0.5 * (t0 + t1);
-    let m0 = (keep.rho * c - tm * s, keep.rho * s + tm * c);
-    let width = cross_at(other, m0, n);
-    let dir = width.signum();
-    let width = width.abs();
+    let Across { m0, n, dir, width } = across(keep, other, t0, t1);
     let count = ((t1 - t0) as usize).clamp(16, N);
     let step = (t1 - t0) / count as f32;
     let profile = |d: f32, out: &mut [f32; N]| {
