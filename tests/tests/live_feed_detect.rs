@@ -90,9 +90,9 @@ fn detector_finds_the_rows_on_live_feed_frames() {
     );
 }
 
-/// A match at 6-15 degrees of tilt, at 640 px: the row's raised side and
-/// the shadow beside it move an edge by up to 3 px there; 6 px is 0.13 m at
-/// the example's height.
+/// A match at 6-15 degrees of tilt, at 640 px: told the tilt, the band's
+/// edge landed up to 3.4 working pixels out there (5.6 px at 640; not
+/// traced, docs/perf.md); 6 px is 0.13 m at the example's height.
 const TILTED_X_TOL_PX: f64 = 6.0;
 
 /// Rows flown in a gusty crosswind: 6-15 degrees of roll, up to 5 of pitch.
