@@ -40,8 +40,8 @@ pub struct LevelView {
 /// with the origin at the image centre, both ways.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Level {
-    to_image: [f32; 9],
-    to_level: [f32; 9],
+    to_image: Matrix3<f32>,
+    to_level: Matrix3<f32>,
 }
 
 impl Level {
@@ -76,16 +76,9 @@ impl Level {
         // the camera's.
         let to_image = s_inv * k * r.transpose() * k_inv * s;
         let to_level = s_inv * k * r * k_inv * s;
-        let flat = |m: Matrix3<f64>| {
-            let mut o = [0f32; 9];
-            for (i, v) in o.iter_mut().enumerate() {
-                *v = m[(i / 3, i % 3)] as f32;
-            }
-            o
-        };
         Some(Self {
-            to_image: flat(to_image),
-            to_level: flat(to_level),
+            to_image: to_image.cast(),
+            to_level: to_level.cast(),
         })
     }
 
@@ -108,10 +101,7 @@ impl Level {
     pub fn line(&self, l: &EdgeLine) -> Option<EdgeLine> {
         let (s, c) = l.theta.sin_cos();
         // x_image = H x_level, so a line's coefficients map by H^T.
-        let h = &self.to_image;
-        let li = Vector3::new(c, s, -l.rho);
-        let m = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
-        let ll = m.transpose() * li;
+        let ll = self.to_image.tr_mul(&Vector3::new(c, s, -l.rho));
         let n = ll.x.hypot(ll.y);
         if !n.is_finite() || n < 1e-9 {
             return None;
@@ -163,15 +153,12 @@ impl Level {
 }
 
 #[inline]
-fn apply(h: &[f32; 9], x: f32, y: f32) -> Option<(f32, f32)> {
-    let w = h[6] * x + h[7] * y + h[8];
-    if w <= 1e-6 {
+fn apply(h: &Matrix3<f32>, x: f32, y: f32) -> Option<(f32, f32)> {
+    let p = h * Vector3::new(x, y, 1.0);
+    if p.z <= 1e-6 {
         return None;
     }
-    Some((
-        (h[0] * x + h[1] * y + h[2]) / w,
-        (h[3] * x + h[4] * y + h[5]) / w,
-    ))
+    Some((p.x / p.z, p.y / p.z))
 }
 
 #[cfg(test)]
