@@ -100,6 +100,13 @@ fn bad_sweep_flags_are_named_before_anything_flies() {
             "--sweep-off-rows must be at least 1",
         ),
         (
+            &["--sweep", "2", "--sweep-on-rows", "0"][..],
+            2,
+            "--sweep-on-rows must be at least 1",
+        ),
+        (&["--sweep-on-rows", "1"][..], 2, "--sweep"),
+        (&["--sweep", "2", "--sweep-on-rows", "-1"][..], 2, "-1"),
+        (
             &["--sweep", "2", "--speed", "1e308"][..],
             2,
             "--speed must be in (0, 100]",

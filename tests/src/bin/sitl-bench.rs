@@ -94,6 +94,11 @@ struct Args {
     /// Rows flown on the map alone in a sweep (from the first).
     #[arg(long, default_value_t = 2, requires = "sweep")]
     sweep_off_rows: usize,
+    /// Rows flown with vision on in a sweep (from the first; default all).
+    /// With 1, the sweep measures the first row's choice and acquisition,
+    /// where nothing learnt helps, at a fraction of the time.
+    #[arg(long, requires = "sweep")]
+    sweep_on_rows: Option<usize>,
     /// The SITL's camera: drop frames it cannot render in time (a real
     /// camera), or lockstep (every frame, the sim slower than --speed when
     /// rendering cannot keep up).
@@ -202,6 +207,10 @@ fn run_sweep(a: &Args, n: u32) -> ExitCode {
         eprintln!("sitl-bench: --sweep-off-rows must be at least 1");
         return ExitCode::from(2);
     }
+    if a.sweep_on_rows == Some(0) {
+        eprintln!("sitl-bench: --sweep-on-rows must be at least 1");
+        return ExitCode::from(2);
+    }
     let o = SweepOptions {
         flights: n,
         first: a.sweep_from,
@@ -210,7 +219,7 @@ fn run_sweep(a: &Args, n: u32) -> ExitCode {
         dir: a.sweep_dir.clone().unwrap_or_else(|| {
             std::env::temp_dir().join(format!("rowpilot-sweep-{}", a.sweep_seed))
         }),
-        on_rows: None,
+        on_rows: a.sweep_on_rows,
         off_rows: Some(a.sweep_off_rows),
         timeout: Duration::from_secs(a.timeout_s),
         verbose: a.verbose,
