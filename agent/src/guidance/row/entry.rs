@@ -217,6 +217,15 @@ pub const ENTRY_SEARCH_S: f64 = 1.0;
 /// enough to cover a map's usual along-row error (5-10 m) within the wait.
 pub const ENTRY_CREEP_M_S: f64 = 1.0;
 
+/// ... and before the hold counts, it covers this far along, metres: the
+/// map's error along the row (its shift along, and its rotation times the
+/// distance across the plant) puts a row's entry up to this far before the
+/// true row's start, and a row flown the other way starts at the map row's
+/// far end. With nothing at all in view the vehicle creeps on until it has
+/// looked that far ahead, and flies over the first panels on the line
+/// rather than on the correction in force.
+pub const ENTRY_SEARCH_ALONG_M: f64 = 12.0;
+
 /// ... and across it at this speed, m/s, out to
 /// [`GuidanceConfig::entry_search_across_m`] right, then left, and back.
 pub const ENTRY_SWEEP_M_S: f64 = 2.0;
@@ -568,9 +577,11 @@ impl RowGuidance {
             *searched_s += step;
         }
         // The hold counts from the row's first sighting; without one, from
-        // the end of the sweep across.
+        // the end of the sweep across and the search along the map's error.
         let since = reached_s.unwrap_or(since);
-        let hold_from = acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s + *run_in_s);
+        let search_along_s = ENTRY_SEARCH_ALONG_M / ENTRY_CREEP_M_S;
+        let hold_from =
+            acquired_s.unwrap_or(since + ENTRY_SEARCH_S + sweep_s + *run_in_s + search_along_s);
         // A row never taken ends the wait as well, its look undone.
         let unseen = !acquired && matches!(edge, EdgeLook::Pending { .. });
         if (looked || unseen) && time_s - hold_from >= self.cfg.entry_hold_s {

@@ -732,6 +732,28 @@ fn the_vehicle_searches_forward_for_a_row_that_starts_past_the_maps_entry() {
 }
 
 #[test]
+fn the_search_along_covers_the_maps_error_before_the_hold_runs_out() {
+    // A row flown the other way starts at the map row's far end, where the
+    // map's error along the row may put its entry 10 m or more before the
+    // true row's start: more than the hold's while of creeping covers (the
+    // vehicle lags the creeping stop by a metre or two), so the row would
+    // be flown on the correction in force and met off the line.
+    let bias = [0.0, 1.0];
+    let cfg = GuidanceConfig::default();
+    let row_start = VIEW_AHEAD_M + cfg.entry_hold_s * ENTRY_CREEP_M_S + 2.0;
+    assert!(row_start <= VIEW_AHEAD_M + ENTRY_SEARCH_ALONG_M);
+    let trace = fly_case(&cfg, 60.0, bias, 2.0, row_start);
+    assert!(trace.finished_at.is_some(), "the row was never finished");
+    let over_row: Vec<f64> = (trace.samples.iter())
+        .filter(|s| s.2 >= row_start)
+        .map(|s| s.1.abs())
+        .collect();
+    let worst = over_row.iter().copied().fold(0.0f64, f64::max);
+    assert!(!over_row.is_empty());
+    assert!(worst < 0.4, "{worst:.3} m off the row over it");
+}
+
+#[test]
 fn the_search_sweeps_across_for_a_row_beside_the_cameras_view() {
     assert_eq!(sweep_across(0.0, 3.0), 0.0);
     assert!((sweep_across(1.5, 3.0) - 3.0).abs() < 1e-9);
@@ -1138,7 +1160,14 @@ fn the_wait_at_the_entry_ends_without_a_row_in_view() {
         "the search creeps at {ENTRY_CREEP_M_S} m/s: {}",
         search.carrot_along_m
     );
-    let later = g.setpoint(1.0 + ENTRY_SEARCH_S + sweep + cfg.entry_hold_s, [2.0, 0.0]);
+    // The hold counts once the search along has covered the map's error.
+    let along_s = ENTRY_SEARCH_ALONG_M / ENTRY_CREEP_M_S;
+    let held = g.setpoint(1.0 + ENTRY_SEARCH_S + sweep + cfg.entry_hold_s, [2.0, 0.0]);
+    assert!(held.waiting_at_entry);
+    let later = g.setpoint(
+        1.0 + ENTRY_SEARCH_S + sweep + along_s + cfg.entry_hold_s,
+        [2.0, 0.0],
+    );
     assert!(!later.waiting_at_entry);
     assert_eq!(
         g.entry(),
