@@ -1091,6 +1091,99 @@ fn the_correction_holds_while_the_look_sees_no_row() {
     );
 }
 
+/// The flight's first row at the plant's edge, waiting at its run-in's
+/// start 5 m before the entry, the camera seeing 4 m ahead at the row's
+/// height.
+fn first_row_seeing_ahead() -> RowGuidance {
+    let pitch = 7.5;
+    let pattern = RowPattern::new(&[pitch, 2.0 * pitch]).expect("a pattern");
+    RowGuidance::new(
+        &GuidanceConfig::default(),
+        [0.0, 0.0],
+        [60.0, 0.0],
+        -16.0,
+        3.0,
+        5.0,
+        5.0,
+        0.0,
+    )
+    .with_row_pitch(pitch)
+    .with_row_pattern(pattern)
+    .with_edge_look(10.0, 16.0)
+    .with_view_ahead(4.0)
+}
+
+#[test]
+fn the_look_past_the_edge_is_made_a_view_ahead_past_where_the_row_was_seen() {
+    // Taken at the run-in's start, where the rows may begin at the frame's
+    // far edge: the vehicle first moves on at the row's height, then climbs.
+    let mut g = first_row_seeing_ahead();
+    let v = [-5.0, 0.0];
+    g.setpoint(0.0, v);
+    for k in 0..5 {
+        let t = 0.1 * f64::from(k);
+        g.on_sighting(t, v, &sighting(v, [0.0, 0.5], 0.0), 0.9);
+        g.setpoint(t, v);
+    }
+    let sp = g.setpoint(0.6, v);
+    assert!(
+        matches!(g.edge_look(), EdgeLook::Approaching { at_m, .. } if (at_m + 1.0).abs() < 1e-9),
+        "{:?}",
+        g.edge_look()
+    );
+    assert!(
+        (sp.down_m + 16.0).abs() < 1e-9,
+        "climbed before moving on: {sp:?}"
+    );
+    assert!(
+        sp.carrot_along_m > -4.0 && sp.carrot_along_m <= -1.0 + 1e-9,
+        "{sp:?}"
+    );
+    // There, the look: up over the row taken.
+    let there = [-1.2, 0.5];
+    g.on_sighting(0.7, there, &sighting(there, [0.0, 0.5], 0.0), 0.9);
+    let up = g.setpoint(0.8, there);
+    assert!(
+        matches!(g.edge_look(), EdgeLook::Looking { .. }),
+        "{:?}",
+        g.edge_look()
+    );
+    assert!((up.down_m + 26.0).abs() < 1e-9, "{up:?}");
+}
+
+#[test]
+fn the_search_from_higher_up_is_made_at_the_entry_after_the_run_in() {
+    // Nothing in view at the run-in's start: the vehicle creeps over the
+    // run-in at the row's height and climbs at the map's entry, where the
+    // camera sees past it, not 5 m before it.
+    let mut g = first_row_seeing_ahead();
+    let mut v = [-5.0, 0.0];
+    let mut t = 0.0;
+    while t < 30.0 && !matches!(g.edge_look(), EdgeLook::Searching { .. }) {
+        let sp = g.setpoint(t, v);
+        assert!(
+            (sp.down_m + 16.0).abs() < 1e-9 || sp.along_m >= -ENTRY_WAIT_BEFORE_M - ENTRY_REACHED_M,
+            "climbed at {:.1} m along: {sp:?}",
+            sp.along_m
+        );
+        assert!(sp.carrot_along_m <= -ENTRY_WAIT_BEFORE_M + 1e-9, "{sp:?}");
+        // The vehicle a metre behind its carrot.
+        v = [(sp.carrot_along_m - 0.5).max(v[0]), 0.0];
+        t += 0.05;
+    }
+    assert!(
+        matches!(g.edge_look(), EdgeLook::Searching { .. }),
+        "{:?}",
+        g.edge_look()
+    );
+    assert!(
+        v[0] >= -ENTRY_WAIT_BEFORE_M - ENTRY_REACHED_M,
+        "climbed at {:.1} m",
+        v[0]
+    );
+    assert!(g.setpoint(t, v).down_m < -16.0 - 15.9);
+}
+
 #[test]
 fn the_search_stands_while_a_row_is_in_view_but_not_yet_taken() {
     let cfg = GuidanceConfig {
