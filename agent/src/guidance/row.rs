@@ -251,9 +251,6 @@ pub struct RowGuidance {
     pattern: Option<RowPattern>,
     /// The rows flown placed this one ([`Self::with_place_learnt`]).
     place_learnt: bool,
-    /// How far ahead of the vehicle the camera sees at the row's height,
-    /// metres ([`Self::with_view_ahead`]); 0 when not told.
-    view_ahead_m: f64,
     /// Sightings beyond the jump gate that agree among themselves, with
     /// none at the held place since (see [`MOVED_S`]).
     moved: Option<MovedRow>,
@@ -326,7 +323,6 @@ impl RowGuidance {
             seen_s: None,
             pattern: None,
             place_learnt: false,
-            view_ahead_m: 0.0,
             entry: if cfg.entry_hold_s > 0.0 {
                 Entry::Waiting {
                     reached_s: None,
@@ -355,19 +351,6 @@ impl RowGuidance {
     /// that passes direction and confidence is acquired.
     pub fn with_row_pitch(mut self, pitch_m: f64) -> Self {
         self.row_pitch_m = (pitch_m.is_finite() && pitch_m > 0.0).then_some(pitch_m);
-        self
-    }
-
-    /// The camera sees `m` metres ahead of the vehicle at the row's height
-    /// (half its footprint along the flight). The first row's look past
-    /// the plant's edge and its search from higher up are then made where
-    /// the climbed camera sees the rows' length, not their start at the
-    /// frame's edge: the look on past where the row was first seen by this
-    /// much ([`EdgeLook::Approaching`]), the search at the map's entry
-    /// after the creep over the run-in. Without it both are made where the
-    /// vehicle waits, at the run-in's start.
-    pub fn with_view_ahead(mut self, m: f64) -> Self {
-        self.view_ahead_m = if m.is_finite() { m.max(0.0) } else { 0.0 };
         self
     }
 

@@ -63,8 +63,7 @@ impl Runner {
                 // With no row in view at the wait, twice as high: the
                 // camera sees twice as far ahead and either side.
                 let search = climb.max(m.height_m).min(room);
-                let ahead = self.cfg.camera_model().footprint_m(m.height_m).1 / 2.0;
-                g = g.with_edge_look(climb, search).with_view_ahead(ahead);
+                g = g.with_edge_look(climb, search);
             }
         }
         let id = self.rows[i].id.clone();
@@ -238,7 +237,7 @@ impl Runner {
             self.event(
                 EventKind::Info,
                 format!(
-                    "row {id}: no row in view over the run-in; \
+                    "row {id}: no row in view at the start of the run-in; \
                      climbing {climb_m:.1} m to look for it"
                 ),
                 Some(id),

@@ -73,17 +73,6 @@ pub enum EdgeLook {
         climb_m: f64,
         search_climb_m: f64,
     },
-    /// The row taken at the wait, from the run-in's start where the rows
-    /// may show only at the frame's far edge: the vehicle moves on along
-    /// the row at its height to `at_m` (along the line), a view ahead past
-    /// where the row was first seen, and the look starts there
-    /// ([`RowGuidance::with_view_ahead`]). Climbed where the rows begin at
-    /// the frame's edge, the camera sees too little of them to find any.
-    Approaching {
-        outward: f64,
-        climb_m: f64,
-        at_m: f64,
-    },
     /// No row in view yet at the first row's wait: up by `climb_m` over
     /// the map's line (the search's climb, at least the look's: the
     /// camera sees twice as far either side and ahead), from `from_s`, for
@@ -462,33 +451,10 @@ impl RowGuidance {
             seen: 0,
             moved: 0,
         };
-        // The search climbs at the map's entry once the run-in is crept
-        // over, where the camera sees ahead past the entry, when the
-        // camera's view ahead is known; else where the vehicle waits.
-        let at_entry =
-            self.view_ahead_m <= 0.0 || along_m >= -ENTRY_WAIT_BEFORE_M - ENTRY_REACHED_M;
         match *edge {
             EdgeLook::Pending {
                 outward, climb_m, ..
-            } if acquired && pitch > 0.0 && self.view_ahead_m > 0.0 && along_m.is_finite() => {
-                let at_m = along_m + self.view_ahead_m;
-                *stop_m = stop_m.max(at_m);
-                *edge = EdgeLook::Approaching {
-                    outward,
-                    climb_m,
-                    at_m,
-                };
-            }
-            EdgeLook::Pending {
-                outward, climb_m, ..
             } if acquired && pitch > 0.0 => {
-                *edge = look(outward, climb_m, time_s);
-            }
-            EdgeLook::Approaching {
-                outward,
-                climb_m,
-                at_m,
-            } if along_m >= at_m - ENTRY_REACHED_M => {
                 *edge = look(outward, climb_m, time_s);
             }
             EdgeLook::Pending {
@@ -498,7 +464,6 @@ impl RowGuidance {
             } if !acquired
                 && search_climb_m > 0.0
                 && nothing_seen
-                && at_entry
                 && time_s - since > ENTRY_SEARCH_S =>
             {
                 self.clock_from = Some(time_s);
@@ -583,16 +548,11 @@ impl RowGuidance {
         // but not yet taken for this one (a neighbour's place, a jump) are
         // weighed where the vehicle is, not while it moves along. With a
         // search climb to come, or any climb going on, it stands.
-        // A search climb to come is made at the entry, crept to over the
-        // run-in, when the view ahead is known.
         let may_creep = match *edge {
-            EdgeLook::Pending { search_climb_m, .. } => {
-                search_climb_m <= 0.0 || (self.view_ahead_m > 0.0 && *stop_m < -ENTRY_WAIT_BEFORE_M)
+            EdgeLook::Pending { search_climb_m, .. } => search_climb_m <= 0.0,
+            EdgeLook::Searching { .. } | EdgeLook::Looking { .. } | EdgeLook::Returning { .. } => {
+                false
             }
-            EdgeLook::Approaching { .. }
-            | EdgeLook::Searching { .. }
-            | EdgeLook::Looking { .. }
-            | EdgeLook::Returning { .. } => false,
             EdgeLook::Off | EdgeLook::Done { .. } => true,
         };
         let dt = crept_s.map_or(0.0, |c| (time_s - c).max(0.0));
@@ -614,9 +574,6 @@ impl RowGuidance {
             let step = dt.min(time_s - since - ENTRY_SEARCH_S);
             let forward = (*searched_s + step - sweep_s).clamp(0.0, step);
             *stop_m += ENTRY_CREEP_M_S * forward;
-            if matches!(edge, EdgeLook::Pending { search_climb_m, .. } if *search_climb_m > 0.0) {
-                *stop_m = stop_m.min(-ENTRY_WAIT_BEFORE_M);
-            }
             *searched_s += step;
         }
         // The hold counts from the row's first sighting; without one, from
