@@ -716,19 +716,25 @@ fn the_vehicle_searches_forward_for_a_row_that_starts_past_the_maps_entry() {
     let bias = [0.0, 1.0];
     let row_start = 7.0;
     let trace = fly_case(&GuidanceConfig::default(), 60.0, bias, 2.0, row_start);
-    assert!(trace.finished_at.is_some(), "the row was never finished");
-    let over_row: Vec<f64> = (trace.samples.iter())
-        .filter(|s| s.2 >= row_start)
-        .map(|s| s.1.abs())
-        .collect();
-    let worst = over_row.iter().copied().fold(0.0f64, f64::max);
+    let worst = worst_over_row(&trace, row_start);
     let waited = (trace.samples.iter())
         .filter(|s| s.2 > 0.0 && s.2 < row_start)
         .count() as f64
         * 0.05;
     eprintln!("worst cross-track over the row {worst:.3} m, {waited:.1} s before it");
-    assert!(!over_row.is_empty());
     assert!(worst < 0.4, "{worst:.3} m off the row over it");
+}
+
+/// The largest cross-track of a finished flight over the true row, which
+/// starts `row_start` along the map row.
+fn worst_over_row(trace: &Trace, row_start: f64) -> f64 {
+    assert!(trace.finished_at.is_some(), "the row was never finished");
+    let over_row: Vec<f64> = (trace.samples.iter())
+        .filter(|s| s.2 >= row_start)
+        .map(|s| s.1.abs())
+        .collect();
+    assert!(!over_row.is_empty(), "never over the row");
+    over_row.into_iter().fold(0.0f64, f64::max)
 }
 
 #[test]
@@ -742,14 +748,7 @@ fn the_search_along_covers_the_maps_error_before_the_hold_runs_out() {
     let cfg = GuidanceConfig::default();
     let row_start = VIEW_AHEAD_M + cfg.entry_hold_s * ENTRY_CREEP_M_S + 2.0;
     assert!(row_start <= VIEW_AHEAD_M + ENTRY_SEARCH_ALONG_M);
-    let trace = fly_case(&cfg, 60.0, bias, 2.0, row_start);
-    assert!(trace.finished_at.is_some(), "the row was never finished");
-    let over_row: Vec<f64> = (trace.samples.iter())
-        .filter(|s| s.2 >= row_start)
-        .map(|s| s.1.abs())
-        .collect();
-    let worst = over_row.iter().copied().fold(0.0f64, f64::max);
-    assert!(!over_row.is_empty());
+    let worst = worst_over_row(&fly_case(&cfg, 60.0, bias, 2.0, row_start), row_start);
     assert!(worst < 0.4, "{worst:.3} m off the row over it");
 }
 
