@@ -248,7 +248,12 @@ impl RowGrouper {
         );
         self.aligned.sort_by(|a, b| a.rho.total_cmp(&b.rho));
         let min_w = (cfg.min_width_frac * w).max(cfg.min_width_px);
-        let max_w = cfg.max_width_frac * w;
+        // Measured against the frame's extent across bands of this
+        // orientation, at most its width: a band lying across a landscape
+        // frame may span only its height, and module frames that far apart
+        // across a row seen from above make just such a band.
+        let across = w * theta.cos().abs() + gray.height as f32 * theta.sin().abs();
+        let max_w = cfg.max_width_frac * across.min(w);
         for i in 0..self.aligned.len() {
             for j in i + 1..self.aligned.len() {
                 let (a, b) = (self.aligned[i], self.aligned[j]);

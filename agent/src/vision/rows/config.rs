@@ -26,7 +26,9 @@ pub struct RowConfig {
     /// rows score higher wins: a road's two long edges and a fence can
     /// outvote the rows' edges, but not make rows of their own.
     pub orientations_tried: u8,
-    /// Row width bounds, as fractions of the image width.
+    /// Row width bounds, as fractions of the image width (the widest, of
+    /// the frame's extent across the rows when that is less: a row lying
+    /// across a landscape frame is measured against its height).
     pub min_width_frac: f32,
     pub max_width_frac: f32,
     /// Minimum row width in working pixels whatever the image size (18 px

@@ -91,6 +91,24 @@ fn a_band_wider_than_max_width_frac_is_no_row() {
 }
 
 #[test]
+fn the_widest_row_is_measured_against_the_frames_extent_across_it() {
+    // 150 px: 0.47 of a 320 px frame's width but 0.63 of its 240 px height.
+    // Upright it is a row; lying across the frame, with max_width_frac 0.6,
+    // it is no row: module frames a band's height apart across a frame make
+    // such a band (a row's modules seen from above, lying across it).
+    let narrow = RowConfig {
+        max_width_frac: 0.6,
+        ..Default::default()
+    };
+    let upright = band_image(320, 240, 160.0, 0.0, 150.0, true);
+    let found = widths(narrow, &upright);
+    assert_eq!(found.len(), 1, "{found:?}");
+    let across = band_image(320, 240, 160.0, 90.0, 150.0, true);
+    assert_eq!(widths(RowConfig::default(), &across).len(), 1);
+    assert!(widths(narrow, &across).is_empty());
+}
+
+#[test]
 fn a_band_fainter_than_min_contrast_is_no_row() {
     let img = faint_band(20.0);
     assert_eq!(widths(RowConfig::default(), &img).len(), 1);
