@@ -221,9 +221,10 @@ pub const ENTRY_CREEP_M_S: f64 = 1.0;
 /// map's error along the row (its shift along, and its rotation times the
 /// distance across the plant) puts a row's entry up to this far before the
 /// true row's start, and a row flown the other way starts at the map row's
-/// far end. With nothing at all in view the vehicle creeps on until it has
-/// looked that far ahead, and flies over the first panels on the line
-/// rather than on the correction in force.
+/// far end. The hold counts only after the creep's time for that distance
+/// (a weak hint that stands the creep meanwhile shortens the distance, not
+/// the time), so that the vehicle meets the first panels on the line rather
+/// than on the correction in force.
 pub const ENTRY_SEARCH_ALONG_M: f64 = 12.0;
 
 /// ... and across it at this speed, m/s, out to
